@@ -1,0 +1,16 @@
+//! The shared vocabulary of sidefx: the side-effect taxonomy, per-step labels,
+//! action-chunk windows and the chunk-level metrics the paper reports.
+//!
+//! Nothing here knows about files, physics or neural networks.
+
+pub mod label;
+pub mod metrics;
+pub mod taxonomy;
+pub mod window;
+
+pub use label::{LabelError, StepLabel};
+pub use taxonomy::SideEffectKind;
+pub use window::{
+    ChunkLabel, ChunkWindow, DEFAULT_HORIZON, EndPolicy, KindSet, WindowConfig, WindowError,
+    episode_chunk_labels,
+};

@@ -1,0 +1,15 @@
+//! Chunk-level metrics as the paper reports them: confusion matrix, recall,
+//! specificity, precision, balanced accuracy, MCC, F1, per-kind recall,
+//! threshold sweeps, and ROC / PR curves with their areas.
+
+mod chunk;
+mod confusion;
+mod curves;
+mod sweep;
+
+pub use chunk::{
+    ChunkEvaluation, ChunkOutcome, DEFAULT_THRESHOLD, KindRecall, chunk_score, per_kind_recall,
+};
+pub use confusion::{ConfusionMatrix, Scores};
+pub use curves::{CurveError, PrCurve, RocCurve};
+pub use sweep::{SweepPoint, best_by_mcc, sweep, unit_thresholds};
