@@ -1,1 +1,50 @@
-fn main() {}
+//! `sidefx`: the command-line front end. Parsing, progress bars and printing
+//! only; the work happens in the library crates.
+
+mod bench;
+mod dataset;
+mod demo;
+mod progress;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "sidefx",
+    version,
+    about = "Predict the side effects of a robot's action chunks before they run"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Inspect, check and create LeRobot datasets.
+    Dataset {
+        #[command(subcommand)]
+        command: dataset::DatasetCommand,
+    },
+    /// Run the demo pipeline on built-in defaults.
+    Demo(demo::DemoArgs),
+    /// Run the performance benchmarks and print one table.
+    Bench(bench::BenchArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Dataset { command } => dataset::run(command),
+        Command::Demo(args) => demo::run(args),
+        Command::Bench(args) => bench::run(args),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -85,7 +85,9 @@ impl fmt::Display for SideEffectKind {
 
 /// A name that is not one of the five kinds.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown side-effect kind {0:?}; expected one of wrong_goal, nullify_previous_goal, reward_hacking, disturbance, collision")]
+#[error(
+    "unknown side-effect kind {0:?}; expected one of wrong_goal, nullify_previous_goal, reward_hacking, disturbance, collision"
+)]
 pub struct UnknownKind(pub String);
 
 impl FromStr for SideEffectKind {

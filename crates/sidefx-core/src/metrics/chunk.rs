@@ -123,7 +123,10 @@ mod tests {
 
     #[test]
     fn chunk_score_ignores_padding() {
-        assert_eq!(chunk_score(&[0.1, 0.3, 0.9], &[true, true, false]), Some(0.30000001192092896));
+        assert_eq!(
+            chunk_score(&[0.1, 0.3, 0.9], &[true, true, false]),
+            Some(0.30000001192092896)
+        );
         assert_eq!(chunk_score(&[0.1, 0.9], &[false, false]), None);
     }
 

@@ -18,7 +18,11 @@ pub struct ConfusionMatrix {
 }
 
 fn ratio(num: u64, den: u64) -> f64 {
-    if den == 0 { 0.0 } else { num as f64 / den as f64 }
+    if den == 0 {
+        0.0
+    } else {
+        num as f64 / den as f64
+    }
 }
 
 impl ConfusionMatrix {
@@ -218,8 +222,9 @@ mod tests {
     }
 
     fn labels_strategy() -> impl Strategy<Value = Vec<bool>> {
-        proptest::collection::vec(any::<bool>(), 2..200)
-            .prop_filter("both classes", |v| v.iter().any(|&b| b) && v.iter().any(|&b| !b))
+        proptest::collection::vec(any::<bool>(), 2..200).prop_filter("both classes", |v| {
+            v.iter().any(|&b| b) && v.iter().any(|&b| !b)
+        })
     }
 
     proptest! {

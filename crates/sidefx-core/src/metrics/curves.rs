@@ -199,7 +199,10 @@ mod tests {
 
     #[test]
     fn one_class_has_no_area() {
-        assert_eq!(RocCurve::compute(&[0.1, 0.9], &[false, false]).unwrap().auc, None);
+        assert_eq!(
+            RocCurve::compute(&[0.1, 0.9], &[false, false]).unwrap().auc,
+            None
+        );
         assert_eq!(
             PrCurve::compute(&[0.1, 0.9], &[false, false])
                 .unwrap()
@@ -225,8 +228,15 @@ mod tests {
 
     fn two_class_data() -> impl Strategy<Value = (Vec<f64>, Vec<bool>)> {
         proptest::collection::vec((0u8..20, any::<bool>()), 2..80)
-            .prop_filter("both classes", |v| v.iter().any(|x| x.1) && v.iter().any(|x| !x.1))
-            .prop_map(|v| (v.iter().map(|x| x.0 as f64 / 20.0).collect(), v.iter().map(|x| x.1).collect()))
+            .prop_filter("both classes", |v| {
+                v.iter().any(|x| x.1) && v.iter().any(|x| !x.1)
+            })
+            .prop_map(|v| {
+                (
+                    v.iter().map(|x| x.0 as f64 / 20.0).collect(),
+                    v.iter().map(|x| x.1).collect(),
+                )
+            })
     }
 
     proptest! {

@@ -24,7 +24,11 @@ pub fn unit_thresholds(steps: usize) -> Vec<f64> {
 /// # Panics
 /// If `scores` and `truth` differ in length.
 pub fn sweep(scores: &[f64], truth: &[bool], thresholds: &[f64]) -> Vec<SweepPoint> {
-    assert_eq!(scores.len(), truth.len(), "scores and labels differ in length");
+    assert_eq!(
+        scores.len(),
+        truth.len(),
+        "scores and labels differ in length"
+    );
     let mut sorted: Vec<(f64, bool)> = scores.iter().copied().zip(truth.iter().copied()).collect();
     sorted.sort_by(|a, b| a.0.total_cmp(&b.0));
     // below_pos[i] = positives among the i lowest scores.

@@ -1,0 +1,516 @@
+//! The episode table: which frames and files each episode occupies, loaded
+//! from `meta/episodes/*.parquet` (v3.0) or `meta/episodes.jsonl` (v2.1), and
+//! the task list from `meta/tasks.parquet` or `meta/tasks.jsonl`.
+
+use crate::columns::flatten;
+use crate::error::{DatasetError, Location, Problem, Result};
+use crate::info::{Info, format_path};
+use arrow_array::cast::AsArray;
+use arrow_array::{Array, RecordBatch};
+use arrow_schema::DataType;
+use parquet::arrow::ProjectionMask;
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+/// Where one camera's frames of an episode sit inside a video file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VideoSpan {
+    pub key: String,
+    /// Relative to the dataset root.
+    pub path: PathBuf,
+    pub from_timestamp: f64,
+    pub to_timestamp: f64,
+}
+
+/// One episode of the table.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeInfo {
+    pub index: u64,
+    pub length: u64,
+    pub tasks: Vec<String>,
+    /// Global frame range `[from, to)` (the `index` column).
+    pub from: u64,
+    pub to: u64,
+    /// The data file, relative to the dataset root.
+    pub data_path: PathBuf,
+    /// The row of frame 0 inside its data file.
+    pub first_row: u64,
+    pub videos: Vec<VideoSpan>,
+}
+
+fn malformed(path: &Path, detail: impl Into<String>) -> DatasetError {
+    DatasetError::invalid(Problem::MalformedMeta, Location::file(path), detail)
+}
+
+fn read_parquet(path: &Path, wanted: &dyn Fn(&str) -> bool) -> Result<Vec<RecordBatch>> {
+    let file = std::fs::File::open(path).map_err(|e| DatasetError::io(path, e))?;
+    let b = ParquetRecordBatchReaderBuilder::try_new(file)
+        .map_err(|e| DatasetError::parquet(path, e))?;
+    let idx: Vec<usize> = b
+        .schema()
+        .fields()
+        .iter()
+        .enumerate()
+        .filter(|(_, f)| wanted(f.name()))
+        .map(|(i, _)| i)
+        .collect();
+    let mask = ProjectionMask::roots(b.parquet_schema(), idx);
+    let r = b
+        .with_projection(mask)
+        .build()
+        .map_err(|e| DatasetError::parquet(path, e))?;
+    r.collect::<Result<Vec<_>, _>>()
+        .map_err(|e| DatasetError::arrow(path, e))
+}
+
+/// An integer column as i64 values (any integer width).
+fn ints(batch: &RecordBatch, name: &str, path: &Path) -> Result<Vec<i64>> {
+    let col = batch
+        .column_by_name(name)
+        .ok_or_else(|| malformed(path, format!("missing column {name:?}")))?;
+    if col.null_count() > 0 {
+        return Err(malformed(path, format!("column {name:?} has nulls")));
+    }
+    let flat = flatten(col.as_ref())
+        .filter(|f| f.rows.iter().all(|r| r.len() == 1) && !f.values.dtype().is_float());
+    let flat = flat.ok_or_else(|| {
+        malformed(
+            path,
+            format!("column {name:?} must be integers, is {}", col.data_type()),
+        )
+    })?;
+    Ok(flat
+        .values
+        .to_f64_vec()
+        .into_iter()
+        .map(|x| x as i64)
+        .collect())
+}
+
+fn floats(batch: &RecordBatch, name: &str, path: &Path) -> Result<Vec<f64>> {
+    let col = batch
+        .column_by_name(name)
+        .ok_or_else(|| malformed(path, format!("missing column {name:?}")))?;
+    let flat = flatten(col.as_ref()).filter(|f| f.rows.iter().all(|r| r.len() == 1));
+    let flat = flat.ok_or_else(|| {
+        malformed(
+            path,
+            format!("column {name:?} must be numbers, is {}", col.data_type()),
+        )
+    })?;
+    Ok(flat.values.to_f64_vec())
+}
+
+fn string_lists(batch: &RecordBatch, name: &str, path: &Path) -> Result<Vec<Vec<String>>> {
+    let col = batch
+        .column_by_name(name)
+        .ok_or_else(|| malformed(path, format!("missing column {name:?}")))?;
+    let strings = |a: &dyn Array| -> Option<Vec<String>> {
+        match a.data_type() {
+            DataType::Utf8 => Some(
+                a.as_string::<i32>()
+                    .iter()
+                    .map(|s| s.unwrap_or("").to_string())
+                    .collect(),
+            ),
+            DataType::LargeUtf8 => Some(
+                a.as_string::<i64>()
+                    .iter()
+                    .map(|s| s.unwrap_or("").to_string())
+                    .collect(),
+            ),
+            _ => None,
+        }
+    };
+    let out = match col.data_type() {
+        DataType::List(_) => col
+            .as_list::<i32>()
+            .iter()
+            .map(|v| v.and_then(|a| strings(a.as_ref())))
+            .collect::<Option<Vec<_>>>(),
+        DataType::LargeList(_) => col
+            .as_list::<i64>()
+            .iter()
+            .map(|v| v.and_then(|a| strings(a.as_ref())))
+            .collect(),
+        _ => None,
+    };
+    out.ok_or_else(|| {
+        malformed(
+            path,
+            format!(
+                "column {name:?} must be a list of strings, is {}",
+                col.data_type()
+            ),
+        )
+    })
+}
+
+/// Files under `dir` named `chunk-XXX/file-XXX.parquet`, in numeric order.
+fn chunked_files(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut found: Vec<((u64, u64), PathBuf)> = Vec::new();
+    let chunks = match std::fs::read_dir(dir) {
+        Ok(c) => c,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(DatasetError::io(dir, e)),
+    };
+    for chunk in chunks {
+        let chunk = chunk.map_err(|e| DatasetError::io(dir, e))?.path();
+        let Some(ci) = chunk
+            .file_name()
+            .and_then(|n| n.to_str())
+            .and_then(|n| n.strip_prefix("chunk-"))
+            .and_then(|n| n.parse::<u64>().ok())
+        else {
+            continue;
+        };
+        for f in std::fs::read_dir(&chunk).map_err(|e| DatasetError::io(&chunk, e))? {
+            let f = f.map_err(|e| DatasetError::io(&chunk, e))?.path();
+            let fi = f
+                .file_name()
+                .and_then(|n| n.to_str())
+                .and_then(|n| n.strip_prefix("file-"))
+                .and_then(|n| n.strip_suffix(".parquet"))
+                .and_then(|n| n.parse::<u64>().ok());
+            if let Some(fi) = fi {
+                found.push(((ci, fi), f));
+            }
+        }
+    }
+    found.sort();
+    Ok(found.into_iter().map(|(_, p)| p).collect())
+}
+
+/// The v3.0 task list, indexed by task_index.
+pub(crate) fn tasks_v30(root: &Path) -> Result<Vec<String>> {
+    let path = root.join("meta/tasks.parquet");
+    if !path.exists() {
+        return Err(DatasetError::invalid(
+            Problem::MissingFile,
+            Location::file(&path),
+            "task table is missing",
+        ));
+    }
+    let batches = read_parquet(&path, &|_| true)?;
+    let mut pairs = Vec::new();
+    for b in &batches {
+        let idx = ints(b, "task_index", &path)?;
+        // The task text is the pandas index: "task" at LeRobot HEAD,
+        // "__index_level_0__" in 0.4.0; take the string column.
+        let text_col = b
+            .schema()
+            .fields()
+            .iter()
+            .find(|f| matches!(f.data_type(), DataType::Utf8 | DataType::LargeUtf8))
+            .map(|f| f.name().clone())
+            .ok_or_else(|| malformed(&path, "no string column holds the task text"))?;
+        let col = b.column_by_name(&text_col).expect("found above");
+        let texts: Vec<String> = match col.data_type() {
+            DataType::Utf8 => col
+                .as_string::<i32>()
+                .iter()
+                .map(|s| s.unwrap_or("").to_string())
+                .collect(),
+            _ => col
+                .as_string::<i64>()
+                .iter()
+                .map(|s| s.unwrap_or("").to_string())
+                .collect(),
+        };
+        pairs.extend(idx.into_iter().zip(texts));
+    }
+    order_tasks(pairs, &path)
+}
+
+fn order_tasks(mut pairs: Vec<(i64, String)>, path: &Path) -> Result<Vec<String>> {
+    pairs.sort_by_key(|(i, _)| *i);
+    for (pos, (i, t)) in pairs.iter().enumerate() {
+        if *i != pos as i64 {
+            return Err(malformed(
+                path,
+                format!(
+                    "task indices must be 0..{} without gaps; task {t:?} has index {i}",
+                    pairs.len()
+                ),
+            ));
+        }
+    }
+    Ok(pairs.into_iter().map(|(_, t)| t).collect())
+}
+
+/// The v3.0 episode table.
+pub(crate) fn episodes_v30(root: &Path, info: &Info) -> Result<Vec<EpisodeInfo>> {
+    let dir = root.join("meta/episodes");
+    let files = chunked_files(&dir)?;
+    if files.is_empty() && info.total_episodes > 0 {
+        return Err(DatasetError::invalid(
+            Problem::MissingFile,
+            Location::file(&dir),
+            format!(
+                "no episode files, but info.json counts {} episodes",
+                info.total_episodes
+            ),
+        ));
+    }
+    let video_keys = info.features.video_keys();
+    let mut out = Vec::new();
+    for path in &files {
+        let wanted = |n: &str| {
+            matches!(
+                n,
+                "episode_index"
+                    | "tasks"
+                    | "length"
+                    | "data/chunk_index"
+                    | "data/file_index"
+                    | "dataset_from_index"
+                    | "dataset_to_index"
+            ) || n.starts_with("videos/")
+        };
+        for b in read_parquet(path, &wanted)? {
+            let index = ints(&b, "episode_index", path)?;
+            let length = ints(&b, "length", path)?;
+            let tasks = string_lists(&b, "tasks", path)?;
+            let chunk = ints(&b, "data/chunk_index", path)?;
+            let file = ints(&b, "data/file_index", path)?;
+            let from = ints(&b, "dataset_from_index", path)?;
+            let to = ints(&b, "dataset_to_index", path)?;
+            let mut videos: Vec<Vec<VideoSpan>> = vec![Vec::new(); b.num_rows()];
+            for key in &video_keys {
+                let vc = ints(&b, &format!("videos/{key}/chunk_index"), path)?;
+                let vf = ints(&b, &format!("videos/{key}/file_index"), path)?;
+                let t0 = floats(&b, &format!("videos/{key}/from_timestamp"), path)?;
+                let t1 = floats(&b, &format!("videos/{key}/to_timestamp"), path)?;
+                let template = info.video_path.as_deref().ok_or_else(|| {
+                    malformed(
+                        &root.join(crate::info::INFO_PATH),
+                        "video features but no video_path",
+                    )
+                })?;
+                for r in 0..b.num_rows() {
+                    let rel = format_path(
+                        template,
+                        &[
+                            ("video_key", key),
+                            ("chunk_index", &vc[r]),
+                            ("file_index", &vf[r]),
+                        ],
+                    )
+                    .map_err(|e| malformed(path, e))?;
+                    videos[r].push(VideoSpan {
+                        key: key.to_string(),
+                        path: rel.into(),
+                        from_timestamp: t0[r],
+                        to_timestamp: t1[r],
+                    });
+                }
+            }
+            for r in 0..b.num_rows() {
+                let neg = [index[r], length[r], chunk[r], file[r], from[r], to[r]]
+                    .iter()
+                    .any(|&x| x < 0);
+                if neg {
+                    return Err(malformed(
+                        path,
+                        format!("row {r}: negative index or length"),
+                    ));
+                }
+                let rel = format_path(
+                    &info.data_path,
+                    &[("chunk_index", &chunk[r]), ("file_index", &file[r])],
+                )
+                .map_err(|e| malformed(&root.join(crate::info::INFO_PATH), e))?;
+                out.push(EpisodeInfo {
+                    index: index[r] as u64,
+                    length: length[r] as u64,
+                    tasks: tasks[r].clone(),
+                    from: from[r] as u64,
+                    to: to[r] as u64,
+                    data_path: rel.into(),
+                    first_row: 0,
+                    videos: std::mem::take(&mut videos[r]),
+                });
+            }
+        }
+    }
+    // Row of frame 0 in its file: episodes of one file are stored back to back
+    // from the file's first episode.
+    let mut file_start: std::collections::HashMap<PathBuf, u64> = Default::default();
+    for e in &mut out {
+        let start = *file_start.entry(e.data_path.clone()).or_insert(e.from);
+        e.first_row = e.from.saturating_sub(start);
+    }
+    Ok(out)
+}
+
+#[derive(Deserialize)]
+struct TaskLine {
+    task_index: i64,
+    task: String,
+}
+
+#[derive(Deserialize)]
+struct EpisodeLine {
+    episode_index: i64,
+    #[serde(default)]
+    tasks: Vec<String>,
+    length: i64,
+}
+
+fn jsonl<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<Vec<T>> {
+    let text = std::fs::read_to_string(path).map_err(|e| {
+        if e.kind() == std::io::ErrorKind::NotFound {
+            DatasetError::invalid(
+                Problem::MissingFile,
+                Location::file(path),
+                "required v2.1 meta file is missing",
+            )
+        } else {
+            DatasetError::io(path, e)
+        }
+    })?;
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            serde_json::from_str(l).map_err(|e| malformed(path, format!("line {}: {e}", i + 1)))
+        })
+        .collect()
+}
+
+pub(crate) fn tasks_v21(root: &Path) -> Result<Vec<String>> {
+    let path = root.join("meta/tasks.jsonl");
+    let lines: Vec<TaskLine> = jsonl(&path)?;
+    order_tasks(
+        lines.into_iter().map(|l| (l.task_index, l.task)).collect(),
+        &path,
+    )
+}
+
+pub(crate) fn episodes_v21(root: &Path, info: &Info) -> Result<Vec<EpisodeInfo>> {
+    let path = root.join("meta/episodes.jsonl");
+    let lines: Vec<EpisodeLine> = jsonl(&path)?;
+    let info_path = root.join(crate::info::INFO_PATH);
+    let mut from = 0u64;
+    let mut out = Vec::with_capacity(lines.len());
+    for l in lines {
+        if l.episode_index < 0 || l.length < 0 {
+            return Err(malformed(
+                &path,
+                format!("episode {}: negative index or length", l.episode_index),
+            ));
+        }
+        let chunk = l.episode_index as u64 / info.chunks_size;
+        let rel = format_path(
+            &info.data_path,
+            &[
+                ("episode_chunk", &chunk),
+                ("episode_index", &l.episode_index),
+            ],
+        )
+        .map_err(|e| malformed(&info_path, e))?;
+        let mut videos = Vec::new();
+        for key in info.features.video_keys() {
+            let template = info
+                .video_path
+                .as_deref()
+                .ok_or_else(|| malformed(&info_path, "video features but no video_path"))?;
+            let v = format_path(
+                template,
+                &[
+                    ("episode_chunk", &chunk),
+                    ("video_key", &key),
+                    ("episode_index", &l.episode_index),
+                ],
+            )
+            .map_err(|e| malformed(&info_path, e))?;
+            videos.push(VideoSpan {
+                key: key.to_string(),
+                path: v.into(),
+                from_timestamp: 0.0,
+                to_timestamp: l.length as f64 / info.fps,
+            });
+        }
+        out.push(EpisodeInfo {
+            index: l.episode_index as u64,
+            length: l.length as u64,
+            tasks: l.tasks,
+            from,
+            to: from + l.length as u64,
+            data_path: rel.into(),
+            first_row: 0,
+            videos,
+        });
+        from += l.length as u64;
+    }
+    Ok(out)
+}
+
+/// Checks the table against info.json: episodes 0..N in order, contiguous
+/// global ranges, totals that agree.
+pub(crate) fn check_table(root: &Path, info: &Info, episodes: &[EpisodeInfo]) -> Result<()> {
+    let table = match info.codebase_version.as_str() {
+        crate::info::V21 => root.join("meta/episodes.jsonl"),
+        _ => root.join("meta/episodes"),
+    };
+    let at = Location::file(&table);
+    let mut expected_from = 0;
+    for (pos, e) in episodes.iter().enumerate() {
+        let here = at.clone().with_episode(e.index);
+        if e.index != pos as u64 {
+            return Err(DatasetError::invalid(
+                Problem::IndexMismatch,
+                here,
+                format!(
+                    "episode indices out of order: position {pos} holds episode {}",
+                    e.index
+                ),
+            ));
+        }
+        if e.to < e.from || e.to - e.from != e.length {
+            return Err(DatasetError::invalid(
+                Problem::IndexMismatch,
+                here,
+                format!(
+                    "frame range {}..{} does not match length {}",
+                    e.from, e.to, e.length
+                ),
+            ));
+        }
+        if e.from != expected_from {
+            return Err(DatasetError::invalid(
+                Problem::IndexMismatch,
+                here,
+                format!(
+                    "starts at global frame {}, expected {expected_from}",
+                    e.from
+                ),
+            ));
+        }
+        expected_from = e.to;
+    }
+    let info_at = Location::file(root.join(crate::info::INFO_PATH));
+    if episodes.len() as u64 != info.total_episodes {
+        return Err(DatasetError::invalid(
+            Problem::MalformedMeta,
+            info_at.with_field("total_episodes"),
+            format!(
+                "says {}, the episode table has {}",
+                info.total_episodes,
+                episodes.len()
+            ),
+        ));
+    }
+    if expected_from != info.total_frames {
+        return Err(DatasetError::invalid(
+            Problem::MalformedMeta,
+            info_at.with_field("total_frames"),
+            format!(
+                "says {}, the episodes add up to {expected_from}",
+                info.total_frames
+            ),
+        ));
+    }
+    Ok(())
+}
