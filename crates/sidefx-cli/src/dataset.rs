@@ -7,7 +7,7 @@ use sidefx_core::{EndPolicy, WindowConfig};
 use sidefx_dataset::summary::{DatasetSummary, summarize};
 use sidefx_dataset::synthetic::SyntheticConfig;
 use sidefx_dataset::validate::{ValidateOptions, ValidationReport, validate};
-use sidefx_dataset::{Dataset, WriterConfig};
+use sidefx_dataset::{Dataset, NumericVec, Value, WriterConfig};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -19,6 +19,19 @@ pub enum DatasetCommand {
     Validate(ValidateArgs),
     /// Write a small synthetic labeled dataset (no simulator needed).
     Synth(SynthArgs),
+    /// Print one frame's values (images as size, channel means and a pixel hash).
+    Frame(FrameArgs),
+}
+
+#[derive(Args)]
+pub struct FrameArgs {
+    pub path: PathBuf,
+    #[arg(long)]
+    pub episode: u64,
+    #[arg(long)]
+    pub frame: u64,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Args)]
@@ -73,7 +86,87 @@ pub fn run(cmd: DatasetCommand) -> Result<ExitCode> {
         DatasetCommand::Info(a) => info(a),
         DatasetCommand::Validate(a) => validate_cmd(a),
         DatasetCommand::Synth(a) => synth(a).map(|_| ExitCode::SUCCESS),
+        DatasetCommand::Frame(a) => frame(a),
     }
+}
+
+/// FNV-1a, 64 bit: a dependency-free fingerprint that scripts can recompute.
+fn fnv1a64(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+fn value_json(v: &Value) -> Result<serde_json::Value> {
+    Ok(match v {
+        Value::Numeric(n) => match n {
+            NumericVec::Bool(b) => serde_json::json!(b),
+            NumericVec::Float32(x) => serde_json::json!(x),
+            NumericVec::Float64(x) => serde_json::json!(x),
+            other => serde_json::json!(
+                other
+                    .to_f64_vec()
+                    .into_iter()
+                    .map(|x| x as i64)
+                    .collect::<Vec<_>>()
+            ),
+        },
+        Value::String(s) => serde_json::json!(s),
+        Value::Image(img) => {
+            let rgb = img.to_rgb().map_err(anyhow::Error::msg)?;
+            let n = (rgb.width * rgb.height).max(1) as f64;
+            let mean: Vec<f64> = (0..3)
+                .map(|c| {
+                    rgb.pixels
+                        .iter()
+                        .skip(c)
+                        .step_by(3)
+                        .map(|&p| p as f64)
+                        .sum::<f64>()
+                        / n
+                })
+                .collect();
+            serde_json::json!({"width": rgb.width, "height": rgb.height, "mean": mean, "pixels_fnv1a64": format!("{:016x}", fnv1a64(&rgb.pixels))})
+        }
+    })
+}
+
+fn frame(a: FrameArgs) -> Result<ExitCode> {
+    let ds = open(&a.path)?;
+    let f = ds.frame(a.episode, a.frame)?;
+    let mut values = serde_json::Map::new();
+    for (k, v) in &f.values {
+        values.insert(
+            k.clone(),
+            value_json(v).with_context(|| format!("feature {k}"))?,
+        );
+    }
+    let out = serde_json::json!({
+        "episode_index": f.episode_index,
+        "frame_index": f.frame_index,
+        "index": f.index,
+        "timestamp": f.timestamp,
+        "task_index": f.task_index,
+        "task": ds.task(f.task_index),
+        "label": f.label()?,
+        "values": values,
+    });
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        println!(
+            "episode {} frame {} (global {}), t = {:.4} s, task {:?}",
+            f.episode_index,
+            f.frame_index,
+            f.index,
+            f.timestamp,
+            ds.task(f.task_index).unwrap_or("?")
+        );
+        for (k, v) in values {
+            println!("  {k:28} {v}");
+        }
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn open(path: &std::path::Path) -> Result<Dataset> {

@@ -136,8 +136,49 @@ fn flatten_numbers(v: &Json, out: &mut Vec<f64>) -> Result<(), String> {
             out.push(if *b { 1.0 } else { 0.0 });
             Ok(())
         }
+        // Python's NaN and Infinity tokens, after `python_json_to_standard`.
+        Json::Null => {
+            out.push(f64::NAN);
+            Ok(())
+        }
         other => Err(format!("expected numbers, found {other}")),
     }
+}
+
+/// Python's `json` module writes NaN, Infinity and -Infinity as bare tokens,
+/// which is not JSON; LeRobot's stats.json holds them when the data does.
+/// Replaces them (outside strings) by `null` so the file parses.
+pub fn python_json_to_standard(text: &str) -> std::borrow::Cow<'_, str> {
+    if !(text.contains("NaN") || text.contains("Infinity")) {
+        return std::borrow::Cow::Borrowed(text);
+    }
+    let mut out = String::with_capacity(text.len());
+    let mut in_string = false;
+    let mut escaped = false;
+    let mut rest = text;
+    while let Some(c) = rest.chars().next() {
+        if in_string {
+            if escaped {
+                escaped = false;
+            } else if c == '\\' {
+                escaped = true;
+            } else if c == '"' {
+                in_string = false;
+            }
+        } else if c == '"' {
+            in_string = true;
+        } else if let Some(token) = ["-Infinity", "Infinity", "NaN"]
+            .into_iter()
+            .find(|t| rest.starts_with(t))
+        {
+            out.push_str("null");
+            rest = &rest[token.len()..];
+            continue;
+        }
+        out.push(c);
+        rest = &rest[c.len_utf8()..];
+    }
+    std::borrow::Cow::Owned(out)
 }
 
 /// Quantile `q` of sorted data with numpy's linear interpolation.
@@ -463,6 +504,17 @@ mod tests {
             let (g, d) = (got.quantiles[qi][0], direct.quantiles[qi][0]);
             assert!(close(g, d, span * 2e-3), "{key}: {g} vs {d}");
         }
+    }
+
+    #[test]
+    fn python_nan_tokens_parse() {
+        let text = r#"{"a": {"min": [NaN, -Infinity], "max": [Infinity, 1], "mean": [0], "std": [0], "count": [2]}, "NaN key": "NaN"}"#;
+        let fixed = python_json_to_standard(text);
+        let v: Json = serde_json::from_str(&fixed).unwrap();
+        assert_eq!(v["NaN key"], "NaN");
+        let s = FeatureStats::from_json(&v["a"]).unwrap();
+        assert!(s.min[0].is_nan() && s.min[1].is_nan());
+        assert_eq!(s.max[1], 1.0);
     }
 
     #[test]

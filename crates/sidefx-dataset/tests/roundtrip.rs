@@ -136,3 +136,53 @@ fn deterministic_bytes() {
         );
     }
 }
+
+mod property {
+    use proptest::prelude::*;
+    use sidefx_dataset::{
+        Columns, DType, Dataset, DatasetWriter, Feature, Features, Value, Values, WriterConfig,
+    };
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+        #[test]
+        fn numeric_values_survive_the_round_trip(
+            episodes in proptest::collection::vec(
+                proptest::collection::vec((proptest::collection::vec(-1e30f32..1e30, 3), any::<i64>(), any::<bool>(), any::<f64>().prop_filter("finite", |x| x.is_finite())), 1..12),
+                1..4),
+        ) {
+            let dir = tempfile::tempdir().unwrap();
+            let root = dir.path().join("ds");
+            let feats = Features::new()
+                .with("action", Feature::vector(DType::Float32, 3))
+                .with("count", Feature::vector(DType::Int64, 1))
+                .with("flag", Feature::vector(DType::Bool, 1))
+                .with("reward", Feature::vector(DType::Float64, 1));
+            let mut w = DatasetWriter::create(&root, &feats, WriterConfig::default()).unwrap();
+            for ep in &episodes {
+                w.begin_episode().unwrap();
+                for (a, c, f, r) in ep {
+                    let mut v = Values::new();
+                    v.insert("action".into(), Value::f32(a.clone()));
+                    v.insert("count".into(), Value::i64(vec![*c]));
+                    v.insert("flag".into(), Value::bool(vec![*f]));
+                    v.insert("reward".into(), Value::f64(vec![*r]));
+                    w.push_frame(&v, "t").unwrap();
+                }
+                w.end_episode().unwrap();
+            }
+            w.finish().unwrap();
+            let ds = Dataset::open(&root).unwrap();
+            for (e, ep) in episodes.iter().enumerate() {
+                let frames = ds.episode_frames(e as u64, &Columns::All).unwrap();
+                prop_assert_eq!(frames.len(), ep.len());
+                for (fr, (a, c, f, r)) in frames.iter().zip(ep) {
+                    prop_assert_eq!(&fr.values["action"], &Value::f32(a.clone()));
+                    prop_assert_eq!(&fr.values["count"], &Value::i64(vec![*c]));
+                    prop_assert_eq!(&fr.values["flag"], &Value::bool(vec![*f]));
+                    prop_assert_eq!(&fr.values["reward"], &Value::f64(vec![*r]));
+                }
+            }
+        }
+    }
+}

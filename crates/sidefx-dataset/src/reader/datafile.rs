@@ -115,8 +115,11 @@ impl DataFile {
 /// episode files keeps memory flat.
 pub(crate) struct FileCache {
     capacity: usize,
-    inner: Mutex<(HashMap<PathBuf, Arc<DataFile>>, VecDeque<PathBuf>)>,
+    inner: Mutex<CacheEntries>,
 }
+
+/// Open files by path, and paths in the order they were opened.
+type CacheEntries = (HashMap<PathBuf, Arc<DataFile>>, VecDeque<PathBuf>);
 
 impl FileCache {
     pub fn new(capacity: usize) -> Self {

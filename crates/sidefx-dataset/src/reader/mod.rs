@@ -140,6 +140,7 @@ fn load_stats(path: &Path) -> Result<BTreeMap<String, FeatureStats>> {
             d,
         )
     };
+    let text = crate::stats::python_json_to_standard(&text);
     let json: serde_json::Map<String, serde_json::Value> =
         serde_json::from_str(&text).map_err(|e| bad(None, format!("not valid JSON: {e}")))?;
     json.iter()

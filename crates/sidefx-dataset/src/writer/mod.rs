@@ -137,6 +137,16 @@ fn remove_dir(path: &Path) -> Result<()> {
     }
 }
 
+impl std::fmt::Debug for DatasetWriter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("DatasetWriter")
+            .field("root", &self.root)
+            .field("episodes", &self.total_episodes)
+            .field("frames", &self.total_frames)
+            .finish()
+    }
+}
+
 impl DatasetWriter {
     /// Starts a dataset at `root` with these features (the default columns
     /// are added). `root` must not exist unless `config.overwrite`.

@@ -1,0 +1,222 @@
+//! The `sidefx` binary end to end.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn sidefx(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_sidefx"))
+        .args(args)
+        .output()
+        .expect("sidefx runs")
+}
+
+fn ok(args: &[&str]) -> String {
+    let o = sidefx(args);
+    assert!(
+        o.status.success(),
+        "sidefx {args:?} failed:\n{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8(o.stdout).unwrap()
+}
+
+fn p(path: &Path) -> &str {
+    path.to_str().unwrap()
+}
+
+#[test]
+fn synth_info_validate_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dir.path().join("ds");
+    ok(&[
+        "dataset",
+        "synth",
+        "--out",
+        p(&ds),
+        "--episodes",
+        "6",
+        "--seed",
+        "1",
+        "--resolution",
+        "32",
+        "--side-effect-rate",
+        "1.0",
+    ]);
+
+    let info: serde_json::Value = serde_json::from_str(&ok(&[
+        "dataset",
+        "info",
+        p(&ds),
+        "--json",
+        "--horizon",
+        "10",
+        "--stride",
+        "5",
+    ]))
+    .unwrap();
+    assert_eq!(info["episodes"], 6);
+    assert_eq!(info["codebase_version"], "v3.0");
+    let labels = &info["labels"];
+    assert_eq!(labels["episodes_with_side_effects"], 6);
+    assert_eq!(labels["window"]["horizon"], 10);
+    let frames = info["frames"].as_u64().unwrap();
+    assert_eq!(labels["frames"].as_u64().unwrap(), frames);
+    let by_kind_frames: u64 = labels["by_kind"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|k| k["frames"].as_u64().unwrap())
+        .sum();
+    assert_eq!(by_kind_frames, labels["positive_frames"].as_u64().unwrap());
+    assert!(labels["positive_chunks"].as_u64().unwrap() > 0);
+
+    let text = ok(&["dataset", "info", p(&ds)]);
+    assert!(
+        text.contains("positive frames") && text.contains("nullify_previous_goal"),
+        "{text}"
+    );
+
+    let text = ok(&["dataset", "validate", p(&ds)]);
+    assert!(
+        text.contains("valid") && text.contains(&format!("{frames} frames")),
+        "{text}"
+    );
+
+    let fr: serde_json::Value = serde_json::from_str(&ok(&[
+        "dataset",
+        "frame",
+        p(&ds),
+        "--episode",
+        "2",
+        "--frame",
+        "3",
+        "--json",
+    ]))
+    .unwrap();
+    assert_eq!(fr["episode_index"], 2);
+    assert_eq!(fr["frame_index"], 3);
+    assert_eq!(fr["values"]["observation.images.top"]["width"], 32);
+    assert_eq!(
+        fr["values"]["observation.state"].as_array().unwrap().len(),
+        7
+    );
+}
+
+#[test]
+fn validate_reports_problems_and_fails() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dir.path().join("ds");
+    ok(&[
+        "dataset",
+        "synth",
+        "--out",
+        p(&ds),
+        "--episodes",
+        "2",
+        "--resolution",
+        "16",
+    ]);
+    let info_path = ds.join("meta/info.json");
+    let text = std::fs::read_to_string(&info_path)
+        .unwrap()
+        .replace("\"float32\"", "\"float64\"");
+    std::fs::write(&info_path, text).unwrap();
+    let o = sidefx(&["dataset", "validate", p(&ds)]);
+    assert!(!o.status.success());
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("problem") && out.contains("float64"), "{out}");
+
+    let o = sidefx(&[
+        "dataset",
+        "validate",
+        p(&dir.path().join("missing")),
+        "--json",
+    ]);
+    assert!(!o.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["valid"], false);
+    assert!(v["errors"][0].as_str().unwrap().contains("does not exist"));
+
+    let o = sidefx(&["dataset", "info", p(&dir.path().join("missing"))]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("meta/info.json"));
+}
+
+#[test]
+fn synth_refuses_to_overwrite() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dir.path().join("ds");
+    ok(&[
+        "dataset",
+        "synth",
+        "--out",
+        p(&ds),
+        "--episodes",
+        "1",
+        "--resolution",
+        "16",
+    ]);
+    let o = sidefx(&[
+        "dataset",
+        "synth",
+        "--out",
+        p(&ds),
+        "--episodes",
+        "1",
+        "--resolution",
+        "16",
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("exists already"));
+    ok(&[
+        "dataset",
+        "synth",
+        "--out",
+        p(&ds),
+        "--episodes",
+        "1",
+        "--resolution",
+        "16",
+        "--overwrite",
+    ]);
+}
+
+#[test]
+fn demo_runs_and_reuses_its_dataset() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let first = ok(&["demo", "--out", p(&out), "--episodes", "3"]);
+    assert!(
+        first.contains("validated") && first.contains("side-effect labels"),
+        "{first}"
+    );
+    let before = std::fs::metadata(out.join("dataset/meta/info.json"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    let second = ok(&["demo", "--out", p(&out), "--episodes", "3"]);
+    assert!(second.contains("reusing"), "{second}");
+    assert_eq!(
+        std::fs::metadata(out.join("dataset/meta/info.json"))
+            .unwrap()
+            .modified()
+            .unwrap(),
+        before
+    );
+    let fresh = ok(&["demo", "--out", p(&out), "--episodes", "3", "--fresh"]);
+    assert!(!fresh.contains("reusing"));
+}
+
+#[test]
+fn bench_prints_every_row() {
+    let o = ok(&["bench", "--frames", "600", "--repeat", "1", "--json"]);
+    let v: serde_json::Value = serde_json::from_str(&o).unwrap();
+    let rows = v["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 7);
+    assert!(
+        rows.iter().all(|r| r["median"].as_f64().unwrap() > 0.0),
+        "{o}"
+    );
+    assert!(v["cores"].as_u64().unwrap() >= 1);
+}

@@ -1,0 +1,94 @@
+//! Reading LeRobot v2.1 (one file per episode, JSON-lines meta).
+
+mod common;
+
+use common::*;
+use sidefx_dataset::{Columns, Dataset, Problem, Version};
+
+#[test]
+fn v21_reads_the_same_frames_as_v30() {
+    let dir = tempfile::tempdir().unwrap();
+    let v3 = dir.path().join("v3");
+    let v21 = dir.path().join("v21");
+    write_small(&v3);
+    to_v21(&v3, &v21, &|_, b| b);
+    let a = Dataset::open(&v3).unwrap();
+    let b = Dataset::open(&v21).unwrap();
+    assert_eq!(b.version(), Version::V21);
+    assert_eq!(b.num_episodes(), a.num_episodes());
+    assert_eq!(b.tasks(), a.tasks());
+    assert!(b.stats().is_empty(), "v2.1 keeps no stats.json");
+    for e in 0..a.num_episodes() as u64 {
+        assert_eq!(
+            b.episode(e).unwrap().data_path.to_str().unwrap(),
+            format!("data/chunk-000/episode_{e:06}.parquet")
+        );
+        assert_eq!(
+            a.episode_frames(e, &Columns::All).unwrap(),
+            b.episode_frames(e, &Columns::All).unwrap()
+        );
+        assert_eq!(a.labels(e).unwrap(), b.labels(e).unwrap());
+    }
+    let report = sidefx_dataset::validate::validate(&b, Default::default(), &mut |_| {});
+    assert!(report.is_valid(), "{:?}", report.errors);
+}
+
+#[test]
+fn v21_episodes_out_of_order_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let v3 = dir.path().join("v3");
+    let v21 = dir.path().join("v21");
+    write_small(&v3);
+    to_v21(&v3, &v21, &|_, b| b);
+    let p = v21.join("meta/episodes.jsonl");
+    let text = std::fs::read_to_string(&p).unwrap();
+    let mut lines: Vec<&str> = text.lines().collect();
+    lines.swap(0, 1);
+    std::fs::write(&p, lines.join("\n")).unwrap();
+    let e = Dataset::open(&v21).unwrap_err();
+    assert_eq!(e.problem(), Some(Problem::IndexMismatch));
+    assert!(e.to_string().contains("out of order"), "{e}");
+    assert!(e.to_string().contains("episodes.jsonl"), "{e}");
+}
+
+#[test]
+fn v21_missing_episode_file_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let v3 = dir.path().join("v3");
+    let v21 = dir.path().join("v21");
+    write_small(&v3);
+    to_v21(&v3, &v21, &|_, b| b);
+    std::fs::remove_file(v21.join("data/chunk-000/episode_000002.parquet")).unwrap();
+    let ds = Dataset::open(&v21).unwrap();
+    let e = ds.frame(2, 0).unwrap_err();
+    assert_eq!(e.problem(), Some(Problem::MissingFile));
+    assert!(e.to_string().contains("episode_000002.parquet"), "{e}");
+    let report = sidefx_dataset::validate::validate(&ds, Default::default(), &mut |_| {});
+    assert!(!report.is_valid());
+    assert!(
+        report
+            .errors
+            .iter()
+            .any(|e| e.to_string().contains("episode_000002.parquet"))
+    );
+}
+
+#[test]
+fn malformed_jsonl_names_the_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let v3 = dir.path().join("v3");
+    let v21 = dir.path().join("v21");
+    write_small(&v3);
+    to_v21(&v3, &v21, &|_, b| b);
+    std::fs::write(
+        v21.join("meta/tasks.jsonl"),
+        "{\"task_index\": 0, \"task\": \"a\"}\n{\"task_index\": 1\n",
+    )
+    .unwrap();
+    let e = Dataset::open(&v21).unwrap_err();
+    assert_eq!(e.problem(), Some(Problem::MalformedMeta));
+    assert!(
+        e.to_string().contains("tasks.jsonl") && e.to_string().contains("line 2"),
+        "{e}"
+    );
+}
