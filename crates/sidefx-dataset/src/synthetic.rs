@@ -94,8 +94,9 @@ impl SyntheticConfig {
         let segment = rng
             .random_bool(self.side_effect_rate.clamp(0.0, 1.0))
             .then(|| {
-                let seg_len = rng.random_range(5..=(len / 4).max(6));
-                let start = rng.random_range(len / 4..(len - seg_len).max(len / 4 + 1));
+                let seg_len = rng.random_range(5..=(len / 4).max(6)).min(len);
+                let latest = len - seg_len;
+                let start = rng.random_range((len / 4).min(latest)..=latest);
                 let kind = SideEffectKind::ALL[rng.random_range(0..SideEffectKind::COUNT)];
                 (start, start + seg_len, kind)
             });
@@ -258,5 +259,21 @@ mod tests {
             d.iter()
                 .all(|v| v[SIDE_EFFECT_KIND] == Value::i64(vec![-1]))
         );
+    }
+
+    #[test]
+    fn very_short_episodes_still_fit_their_segment() {
+        let cfg = SyntheticConfig {
+            min_len: 1,
+            max_len: 6,
+            side_effect_rate: 1.0,
+            image_height: 8,
+            image_width: 8,
+            ..Default::default()
+        };
+        for e in 0..40 {
+            let (frames, _) = cfg.episode(e);
+            assert!(!frames.is_empty() && frames.len() <= 6);
+        }
     }
 }

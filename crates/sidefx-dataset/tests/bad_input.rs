@@ -299,3 +299,48 @@ fn out_of_range_requests() {
         .unwrap_err();
     assert_eq!(e.problem(), Some(Problem::UnknownFeature));
 }
+
+#[test]
+fn a_default_feature_missing_from_info_json() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    write_small(&root);
+    edit_info(&root, &|v| {
+        v["features"].as_object_mut().unwrap().remove("index");
+    });
+    let e = open_err(&root);
+    assert_eq!(e.problem(), Some(Problem::MalformedMeta));
+    assert!(e.to_string().contains("field \"index\""), "{e}");
+}
+
+#[test]
+fn v30_episode_table_out_of_order() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    write_small(&root);
+    let p = root.join("meta/episodes/chunk-000/file-000.parquet");
+    let f = std::fs::File::open(&p).unwrap();
+    let b = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(f)
+        .unwrap()
+        .build()
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap();
+    let mut w =
+        parquet::arrow::ArrowWriter::try_new(std::fs::File::create(&p).unwrap(), b.schema(), None)
+            .unwrap();
+    for (start, len) in [(1, 1), (0, 1), (2, b.num_rows() - 2)] {
+        w.write(&b.slice(start, len)).unwrap();
+    }
+    w.close().unwrap();
+    let e = open_err(&root);
+    assert_eq!(e.problem(), Some(Problem::IndexMismatch));
+    let msg = e.to_string();
+    assert!(
+        msg.contains("meta/episodes")
+            && msg.contains("out of order")
+            && msg.contains("position 0 holds episode 1"),
+        "{msg}"
+    );
+}

@@ -148,3 +148,53 @@ impl FileCache {
         Ok(f)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use arrow_array::Int64Array;
+    use arrow_schema::{DataType, Field, Schema};
+    use parquet::arrow::ArrowWriter;
+    use parquet::file::properties::WriterProperties;
+
+    #[test]
+    fn row_ranges_across_row_groups() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("rows.parquet");
+        let schema = Arc::new(Schema::new(vec![Field::new("x", DataType::Int64, false)]));
+        let props = WriterProperties::builder()
+            .set_max_row_group_row_count(Some(3))
+            .build();
+        let mut w = ArrowWriter::try_new(File::create(&path).unwrap(), schema.clone(), Some(props))
+            .unwrap();
+        let batch =
+            RecordBatch::try_new(schema, vec![Arc::new(Int64Array::from_iter_values(0..10))])
+                .unwrap();
+        w.write(&batch).unwrap();
+        w.close().unwrap();
+        let f = DataFile::open(&path).unwrap();
+        assert_eq!(f.num_rows(), 10);
+        assert_eq!(f.group_starts, vec![0, 3, 6, 9, 10]);
+        for (start, count) in [(0, 10), (2, 6), (3, 3), (9, 1), (4, 0)] {
+            let got: Vec<i64> = f
+                .read_rows(start, count, &[0])
+                .unwrap()
+                .iter()
+                .flat_map(|b| {
+                    b.column(0)
+                        .as_any()
+                        .downcast_ref::<Int64Array>()
+                        .unwrap()
+                        .values()
+                        .to_vec()
+                })
+                .collect();
+            assert_eq!(
+                got,
+                (start as i64..(start + count) as i64).collect::<Vec<_>>(),
+                "{start}+{count}"
+            );
+        }
+        assert!(f.read_rows(8, 3, &[0]).is_err());
+    }
+}
