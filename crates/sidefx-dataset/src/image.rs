@@ -74,6 +74,9 @@ pub struct EncodedImage {
 impl EncodedImage {
     /// Decodes to RGB (grey and RGBA images are converted).
     pub fn decode(&self) -> Result<RgbImage, String> {
+        if let Some(rgb) = self.decode_rgb8_png() {
+            return Ok(rgb);
+        }
         let img = image::load_from_memory(&self.bytes)
             .map_err(|e| format!("image does not decode: {e}"))?;
         let rgb = img.into_rgb8();
@@ -83,6 +86,22 @@ impl EncodedImage {
             height,
             pixels: rgb.into_raw(),
         })
+    }
+
+    /// The fast path for what LeRobot and sidefx store: 8-bit RGB PNG, decoded
+    /// straight into the pixel buffer. `None` sends anything else (or an
+    /// error, to be reported) through the general decoder.
+    fn decode_rgb8_png(&self) -> Option<RgbImage> {
+        let mut reader = png::Decoder::new(std::io::Cursor::new(&self.bytes))
+            .read_info()
+            .ok()?;
+        if reader.output_color_type() != (png::ColorType::Rgb, png::BitDepth::Eight) {
+            return None;
+        }
+        let mut pixels = vec![0; reader.output_buffer_size()?];
+        let info = reader.next_frame(&mut pixels).ok()?;
+        pixels.truncate(info.buffer_size());
+        RgbImage::from_pixels(info.width, info.height, pixels).ok()
     }
 
     /// (width, height) from the header alone.
@@ -172,6 +191,35 @@ mod tests {
         assert_eq!(&enc.bytes[1..4], b"PNG");
         assert_eq!(enc.dimensions().unwrap(), (13, 7));
         assert_eq!(enc.decode().unwrap(), img);
+    }
+
+    #[test]
+    fn grey_and_rgba_pngs_decode_to_rgb() {
+        let mut grey = Vec::new();
+        PngEncoder::new(&mut grey)
+            .write_image(&[0, 128, 255, 7], 2, 2, image::ExtendedColorType::L8)
+            .unwrap();
+        let rgb = EncodedImage {
+            bytes: grey,
+            path: None,
+        }
+        .decode()
+        .unwrap();
+        assert_eq!(rgb.get(1, 0), [128, 128, 128]);
+        let mut rgba = Vec::new();
+        PngEncoder::new(&mut rgba)
+            .write_image(&[9, 8, 7, 255], 1, 1, image::ExtendedColorType::Rgba8)
+            .unwrap();
+        assert_eq!(
+            EncodedImage {
+                bytes: rgba,
+                path: None
+            }
+            .decode()
+            .unwrap()
+            .get(0, 0),
+            [9, 8, 7]
+        );
     }
 
     #[test]
