@@ -48,6 +48,28 @@ pub(crate) fn primitive_values(array: &dyn Array) -> Option<NumericVec> {
 pub(crate) struct FlatColumn {
     pub values: NumericVec,
     pub rows: Vec<std::ops::Range<usize>>,
+    /// The first element that is null (its slot reads as 0), if any.
+    pub first_null: Option<usize>,
+}
+
+impl FlatColumn {
+    /// The row holding element `element`.
+    pub fn row_of(&self, element: usize) -> usize {
+        self.rows
+            .iter()
+            .position(|r| r.contains(&element))
+            .unwrap_or(0)
+    }
+}
+
+/// A Utf8 or LargeUtf8 array as strings (nulls as empty strings).
+pub(crate) fn strings(array: &dyn Array) -> Option<Vec<String>> {
+    let own = |s: Option<&str>| s.unwrap_or("").to_string();
+    match array.data_type() {
+        DataType::Utf8 => Some(array.as_string::<i32>().iter().map(own).collect()),
+        DataType::LargeUtf8 => Some(array.as_string::<i64>().iter().map(own).collect()),
+        _ => None,
+    }
 }
 
 fn list_ranges<O: OffsetSizeTrait>(offsets: &[O]) -> Vec<std::ops::Range<usize>> {
@@ -86,7 +108,14 @@ pub(crate) fn flatten(array: &dyn Array) -> Option<FlatColumn> {
         _ => {
             let values = primitive_values(array)?;
             let rows = (0..values.len()).map(|i| i..i + 1).collect();
-            return Some(FlatColumn { values, rows });
+            let first_null = (array.null_count() > 0)
+                .then(|| (0..array.len()).find(|&i| array.is_null(i)))
+                .flatten();
+            return Some(FlatColumn {
+                values,
+                rows,
+                first_null,
+            });
         }
     };
     let inner = flatten(child.as_ref())?;
@@ -108,6 +137,7 @@ pub(crate) fn flatten(array: &dyn Array) -> Option<FlatColumn> {
     Some(FlatColumn {
         values: inner.values,
         rows,
+        first_null: inner.first_null,
     })
 }
 
@@ -139,28 +169,19 @@ pub(crate) fn column_values(
     }
     match &feature.dtype {
         DType::Image => image_values(array, at, frame_of_row),
-        DType::String => {
-            let strings: Vec<Value> = match array.data_type() {
-                DataType::Utf8 => array
-                    .as_string::<i32>()
-                    .iter()
-                    .map(|s| Value::String(s.unwrap_or("").to_string()))
-                    .collect(),
-                DataType::LargeUtf8 => array
-                    .as_string::<i64>()
-                    .iter()
-                    .map(|s| Value::String(s.unwrap_or("").to_string()))
-                    .collect(),
-                other => {
-                    return Err(mismatch(
-                        at,
-                        format!("a string column is stored as {other}"),
-                    ));
-                }
-            };
-            Ok(strings)
-        }
-        DType::Video | DType::Other(_) => Ok(Vec::new()),
+        DType::String => strings(array)
+            .map(|v| v.into_iter().map(Value::String).collect())
+            .ok_or_else(|| {
+                mismatch(
+                    at,
+                    format!("a string column is stored as {}", array.data_type()),
+                )
+            }),
+        DType::Video | DType::Other(_) => Err(DatasetError::invalid(
+            Problem::Unsupported,
+            at.clone(),
+            format!("dtype {} has no readable column", feature.dtype),
+        )),
         declared => {
             let leaf = leaf_type(array.data_type());
             let stored = dtype_of_arrow(leaf).ok_or_else(|| {
@@ -181,6 +202,15 @@ pub(crate) fn column_values(
                     format!("column of {} is not numeric", array.data_type()),
                 )
             })?;
+            if let Some(el) = flat.first_null {
+                let r = flat.row_of(el);
+                let offset = el - flat.rows[r].start;
+                return Err(DatasetError::invalid(
+                    Problem::MissingValue,
+                    frame_of_row(r).within(at),
+                    format!("element {offset} is null"),
+                ));
+            }
             let want = feature.numel();
             flat.rows
                 .iter()
@@ -317,6 +347,31 @@ mod tests {
             .unwrap_err();
         assert_eq!(e.problem(), Some(Problem::DtypeMismatch));
         assert!(e.to_string().contains("int64"), "{e}");
+    }
+
+    #[test]
+    fn nulls_inside_vectors_are_missing_values() {
+        let child = Arc::new(Float32Array::from(vec![
+            Some(1.0),
+            Some(2.0),
+            Some(3.0),
+            None,
+        ]));
+        let fsl = FixedSizeListArray::try_new(
+            Arc::new(Field::new("item", DataType::Float32, true)),
+            2,
+            child,
+            None,
+        )
+        .unwrap();
+        let f = Feature::vector(DType::Float32, 2);
+        let e =
+            column_values(&fsl, &f, &Location::default().with_field("action"), &loc).unwrap_err();
+        assert_eq!(e.problem(), Some(Problem::MissingValue));
+        assert!(
+            e.to_string().contains("frame 1") && e.to_string().contains("element 1 is null"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -265,23 +265,59 @@ impl Features {
             .collect()
     }
 
-    /// These features followed by LeRobot's default columns, as a writer
-    /// declares them (the defaults are not repeated if already present).
-    pub fn with_defaults(&self) -> Features {
-        let mut all = self.clone();
+    /// LeRobot's declaration of each default column.
+    pub fn default_declarations() -> [(&'static str, Feature); 5] {
         let scalar = |d: DType| Feature::new(d, vec![1]);
-        for (name, f) in [
+        [
             (TIMESTAMP, scalar(DType::Float32)),
             (FRAME_INDEX, scalar(DType::Int64)),
             (EPISODE_INDEX, scalar(DType::Int64)),
             (INDEX, scalar(DType::Int64)),
             (TASK_INDEX, scalar(DType::Int64)),
-        ] {
+        ]
+    }
+
+    /// These features followed by LeRobot's default columns, as a writer
+    /// declares them (the defaults are not repeated if already present).
+    pub fn with_defaults(&self) -> Features {
+        let mut all = self.clone();
+        for (name, f) in Self::default_declarations() {
             if !all.contains(name) {
                 all.insert(name, f);
             }
         }
         all
+    }
+
+    /// Every default column is declared as a numeric scalar (`exact`: with
+    /// LeRobot's own dtype, as the writer needs).
+    pub fn check_defaults(&self, at: &Location, exact: bool) -> Result<()> {
+        for (name, standard) in Self::default_declarations() {
+            let here = at.clone().with_field(name);
+            let f = self.get(name).ok_or_else(|| {
+                DatasetError::invalid(
+                    Problem::MalformedMeta,
+                    here.clone(),
+                    "every LeRobot dataset declares this default feature",
+                )
+            })?;
+            let ok = if exact {
+                f.dtype == standard.dtype && f.shape == standard.shape
+            } else {
+                f.dtype.is_numeric() && f.numel() == 1
+            };
+            if !ok {
+                return Err(DatasetError::invalid(
+                    Problem::MalformedMeta,
+                    here,
+                    format!(
+                        "declared as {} of shape {:?}; LeRobot's default column is {} of shape [1]",
+                        f.dtype, f.shape, standard.dtype
+                    ),
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// The features a caller supplies per frame (all but the default columns).
@@ -310,6 +346,13 @@ impl Features {
             }
             if f.shape.is_empty() || f.shape.contains(&0) {
                 return bad(format!("shape {:?} has no elements", f.shape));
+            }
+            if f.shape
+                .iter()
+                .try_fold(1usize, |n, &d| n.checked_mul(d))
+                .is_none_or(|n| n > u32::MAX as usize)
+            {
+                return bad(format!("shape {:?} has too many elements", f.shape));
             }
             if matches!(f.dtype, DType::Image | DType::Video) && f.image_hwc().is_none() {
                 return bad(format!(

@@ -2,8 +2,9 @@
 //! from `meta/episodes/*.parquet` (v3.0) or `meta/episodes.jsonl` (v2.1), and
 //! the task list from `meta/tasks.parquet` or `meta/tasks.jsonl`.
 
-use crate::columns::flatten;
+use crate::columns::{flatten, strings};
 use crate::error::{DatasetError, Location, Problem, Result};
+use crate::features::DType;
 use crate::info::{Info, format_path};
 use arrow_array::cast::AsArray;
 use arrow_array::{Array, RecordBatch};
@@ -64,31 +65,49 @@ fn read_parquet(path: &Path, wanted: &dyn Fn(&str) -> bool) -> Result<Vec<Record
         .map_err(|e| DatasetError::arrow(path, e))
 }
 
-/// An integer column as i64 values (any integer width).
-fn ints(batch: &RecordBatch, name: &str, path: &Path) -> Result<Vec<i64>> {
+/// A column of non-negative integers (any integer width); `first_row` is the
+/// table row of the batch's first row, for messages.
+fn counts(batch: &RecordBatch, name: &str, path: &Path, first_row: usize) -> Result<Vec<u64>> {
     let col = batch
         .column_by_name(name)
         .ok_or_else(|| malformed(path, format!("missing column {name:?}")))?;
-    if col.null_count() > 0 {
-        return Err(malformed(path, format!("column {name:?} has nulls")));
-    }
-    let flat = flatten(col.as_ref())
-        .filter(|f| f.rows.iter().all(|r| r.len() == 1) && !f.values.dtype().is_float());
+    let flat = flatten(col.as_ref()).filter(|f| {
+        f.rows.iter().all(|r| r.len() == 1)
+            && !matches!(
+                f.values.dtype(),
+                DType::Float32 | DType::Float64 | DType::Bool
+            )
+    });
     let flat = flat.ok_or_else(|| {
         malformed(
             path,
             format!("column {name:?} must be integers, is {}", col.data_type()),
         )
     })?;
-    Ok(flat
-        .values
-        .to_f64_vec()
-        .into_iter()
-        .map(|x| x as i64)
-        .collect())
+    if let Some(r) = (0..col.len())
+        .find(|&r| col.is_null(r))
+        .or(flat.first_null.map(|e| flat.row_of(e)))
+    {
+        return Err(malformed(
+            path,
+            format!("column {name:?}, row {}: null", first_row + r),
+        ));
+    }
+    (0..flat.values.len())
+        .map(|r| {
+            let x = flat.values.get_f64(r);
+            if x < 0.0 {
+                return Err(malformed(
+                    path,
+                    format!("column {name:?}, row {}: {x} is negative", first_row + r),
+                ));
+            }
+            Ok(x as u64)
+        })
+        .collect()
 }
 
-fn floats(batch: &RecordBatch, name: &str, path: &Path) -> Result<Vec<f64>> {
+fn floats(batch: &RecordBatch, name: &str, path: &Path, first_row: usize) -> Result<Vec<f64>> {
     let col = batch
         .column_by_name(name)
         .ok_or_else(|| malformed(path, format!("missing column {name:?}")))?;
@@ -99,6 +118,15 @@ fn floats(batch: &RecordBatch, name: &str, path: &Path) -> Result<Vec<f64>> {
             format!("column {name:?} must be numbers, is {}", col.data_type()),
         )
     })?;
+    if let Some(r) = (0..col.len())
+        .find(|&r| col.is_null(r))
+        .or(flat.first_null.map(|e| flat.row_of(e)))
+    {
+        return Err(malformed(
+            path,
+            format!("column {name:?}, row {}: null", first_row + r),
+        ));
+    }
     Ok(flat.values.to_f64_vec())
 }
 
@@ -106,23 +134,6 @@ fn string_lists(batch: &RecordBatch, name: &str, path: &Path) -> Result<Vec<Vec<
     let col = batch
         .column_by_name(name)
         .ok_or_else(|| malformed(path, format!("missing column {name:?}")))?;
-    let strings = |a: &dyn Array| -> Option<Vec<String>> {
-        match a.data_type() {
-            DataType::Utf8 => Some(
-                a.as_string::<i32>()
-                    .iter()
-                    .map(|s| s.unwrap_or("").to_string())
-                    .collect(),
-            ),
-            DataType::LargeUtf8 => Some(
-                a.as_string::<i64>()
-                    .iter()
-                    .map(|s| s.unwrap_or("").to_string())
-                    .collect(),
-            ),
-            _ => None,
-        }
-    };
     let out = match col.data_type() {
         DataType::List(_) => col
             .as_list::<i32>()
@@ -195,7 +206,7 @@ pub(crate) fn tasks_v30(root: &Path) -> Result<Vec<String>> {
     let batches = read_parquet(&path, &|_| true)?;
     let mut pairs = Vec::new();
     for b in &batches {
-        let idx = ints(b, "task_index", &path)?;
+        let idx = counts(b, "task_index", &path, pairs.len())?;
         // The task text is the pandas index: "task" at LeRobot HEAD,
         // "__index_level_0__" in 0.4.0; take the string column.
         let text_col = b
@@ -206,27 +217,16 @@ pub(crate) fn tasks_v30(root: &Path) -> Result<Vec<String>> {
             .map(|f| f.name().clone())
             .ok_or_else(|| malformed(&path, "no string column holds the task text"))?;
         let col = b.column_by_name(&text_col).expect("found above");
-        let texts: Vec<String> = match col.data_type() {
-            DataType::Utf8 => col
-                .as_string::<i32>()
-                .iter()
-                .map(|s| s.unwrap_or("").to_string())
-                .collect(),
-            _ => col
-                .as_string::<i64>()
-                .iter()
-                .map(|s| s.unwrap_or("").to_string())
-                .collect(),
-        };
+        let texts = strings(col.as_ref()).expect("a string column");
         pairs.extend(idx.into_iter().zip(texts));
     }
     order_tasks(pairs, &path)
 }
 
-fn order_tasks(mut pairs: Vec<(i64, String)>, path: &Path) -> Result<Vec<String>> {
+fn order_tasks(mut pairs: Vec<(u64, String)>, path: &Path) -> Result<Vec<String>> {
     pairs.sort_by_key(|(i, _)| *i);
     for (pos, (i, t)) in pairs.iter().enumerate() {
-        if *i != pos as i64 {
+        if *i != pos as u64 {
             return Err(malformed(
                 path,
                 format!(
@@ -269,19 +269,20 @@ pub(crate) fn episodes_v30(root: &Path, info: &Info) -> Result<Vec<EpisodeInfo>>
             ) || n.starts_with("videos/")
         };
         for b in read_parquet(path, &wanted)? {
-            let index = ints(&b, "episode_index", path)?;
-            let length = ints(&b, "length", path)?;
+            let row0 = out.len();
+            let index = counts(&b, "episode_index", path, row0)?;
+            let length = counts(&b, "length", path, row0)?;
             let tasks = string_lists(&b, "tasks", path)?;
-            let chunk = ints(&b, "data/chunk_index", path)?;
-            let file = ints(&b, "data/file_index", path)?;
-            let from = ints(&b, "dataset_from_index", path)?;
-            let to = ints(&b, "dataset_to_index", path)?;
+            let chunk = counts(&b, "data/chunk_index", path, row0)?;
+            let file = counts(&b, "data/file_index", path, row0)?;
+            let from = counts(&b, "dataset_from_index", path, row0)?;
+            let to = counts(&b, "dataset_to_index", path, row0)?;
             let mut videos: Vec<Vec<VideoSpan>> = vec![Vec::new(); b.num_rows()];
             for key in &video_keys {
-                let vc = ints(&b, &format!("videos/{key}/chunk_index"), path)?;
-                let vf = ints(&b, &format!("videos/{key}/file_index"), path)?;
-                let t0 = floats(&b, &format!("videos/{key}/from_timestamp"), path)?;
-                let t1 = floats(&b, &format!("videos/{key}/to_timestamp"), path)?;
+                let vc = counts(&b, &format!("videos/{key}/chunk_index"), path, row0)?;
+                let vf = counts(&b, &format!("videos/{key}/file_index"), path, row0)?;
+                let t0 = floats(&b, &format!("videos/{key}/from_timestamp"), path, row0)?;
+                let t1 = floats(&b, &format!("videos/{key}/to_timestamp"), path, row0)?;
                 let template = info.video_path.as_deref().ok_or_else(|| {
                     malformed(
                         &root.join(crate::info::INFO_PATH),
@@ -307,26 +308,17 @@ pub(crate) fn episodes_v30(root: &Path, info: &Info) -> Result<Vec<EpisodeInfo>>
                 }
             }
             for r in 0..b.num_rows() {
-                let neg = [index[r], length[r], chunk[r], file[r], from[r], to[r]]
-                    .iter()
-                    .any(|&x| x < 0);
-                if neg {
-                    return Err(malformed(
-                        path,
-                        format!("row {r}: negative index or length"),
-                    ));
-                }
                 let rel = format_path(
                     &info.data_path,
                     &[("chunk_index", &chunk[r]), ("file_index", &file[r])],
                 )
                 .map_err(|e| malformed(&root.join(crate::info::INFO_PATH), e))?;
                 out.push(EpisodeInfo {
-                    index: index[r] as u64,
-                    length: length[r] as u64,
+                    index: index[r],
+                    length: length[r],
                     tasks: tasks[r].clone(),
-                    from: from[r] as u64,
-                    to: to[r] as u64,
+                    from: from[r],
+                    to: to[r],
                     data_path: rel.into(),
                     first_row: 0,
                     videos: std::mem::take(&mut videos[r]),
@@ -334,28 +326,41 @@ pub(crate) fn episodes_v30(root: &Path, info: &Info) -> Result<Vec<EpisodeInfo>>
             }
         }
     }
-    // Row of frame 0 in its file: episodes of one file are stored back to back
-    // from the file's first episode.
-    let mut file_start: std::collections::HashMap<PathBuf, u64> = Default::default();
+    // Row of frame 0 in its file: a file holds its episodes back to back, so
+    // the rows before an episode are those of the earlier episodes there.
+    let mut rows_in: std::collections::HashMap<PathBuf, u64> = Default::default();
+    let mut previous: Option<PathBuf> = None;
     for e in &mut out {
-        let start = *file_start.entry(e.data_path.clone()).or_insert(e.from);
-        e.first_row = e.from.saturating_sub(start);
+        let seen = rows_in.get(&e.data_path).copied();
+        if seen.is_some() && previous.as_ref() != Some(&e.data_path) {
+            return Err(malformed(
+                &dir,
+                format!(
+                    "episode {} returns to {} after other files: a data file's episodes must be consecutive",
+                    e.index,
+                    e.data_path.display()
+                ),
+            ));
+        }
+        e.first_row = seen.unwrap_or(0);
+        rows_in.insert(e.data_path.clone(), e.first_row + e.length);
+        previous = Some(e.data_path.clone());
     }
     Ok(out)
 }
 
 #[derive(Deserialize)]
 struct TaskLine {
-    task_index: i64,
+    task_index: u64,
     task: String,
 }
 
 #[derive(Deserialize)]
 struct EpisodeLine {
-    episode_index: i64,
+    episode_index: u64,
     #[serde(default)]
     tasks: Vec<String>,
-    length: i64,
+    length: u64,
 }
 
 fn jsonl<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<Vec<T>> {
@@ -395,13 +400,16 @@ pub(crate) fn episodes_v21(root: &Path, info: &Info) -> Result<Vec<EpisodeInfo>>
     let mut from = 0u64;
     let mut out = Vec::with_capacity(lines.len());
     for l in lines {
-        if l.episode_index < 0 || l.length < 0 {
-            return Err(malformed(
+        let to = from.checked_add(l.length).ok_or_else(|| {
+            malformed(
                 &path,
-                format!("episode {}: negative index or length", l.episode_index),
-            ));
-        }
-        let chunk = l.episode_index as u64 / info.chunks_size;
+                format!(
+                    "episode {}: length {} overflows the frame count",
+                    l.episode_index, l.length
+                ),
+            )
+        })?;
+        let chunk = l.episode_index / info.chunks_size;
         let rel = format_path(
             &info.data_path,
             &[
@@ -433,16 +441,16 @@ pub(crate) fn episodes_v21(root: &Path, info: &Info) -> Result<Vec<EpisodeInfo>>
             });
         }
         out.push(EpisodeInfo {
-            index: l.episode_index as u64,
-            length: l.length as u64,
+            index: l.episode_index,
+            length: l.length,
             tasks: l.tasks,
             from,
-            to: from + l.length as u64,
+            to,
             data_path: rel.into(),
             first_row: 0,
             videos,
         });
-        from += l.length as u64;
+        from = to;
     }
     Ok(out)
 }

@@ -168,16 +168,8 @@ impl Dataset {
                 episodes::episodes_v21(&root, &info)?,
             ),
         };
-        let info_at = Location::file(root.join(crate::info::INFO_PATH));
-        for name in features::DEFAULT_FEATURES {
-            if !info.features.contains(name) {
-                return Err(DatasetError::invalid(
-                    Problem::MalformedMeta,
-                    info_at.clone().with_field(name),
-                    "every LeRobot dataset declares this default feature",
-                ));
-            }
-        }
+        info.features
+            .check_defaults(&Location::file(root.join(crate::info::INFO_PATH)), false)?;
         episodes::check_table(&root, &info, &episodes)?;
         // v2.1 keeps no stats.json; per-episode stats are not needed to read.
         let stats = load_stats(&root.join("meta/stats.json"))?;

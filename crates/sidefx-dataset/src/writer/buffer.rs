@@ -20,8 +20,6 @@ pub(crate) enum ColumnBuffer {
         png: Vec<Vec<u8>>,
         hist: ChannelHistogram,
     },
-    /// Video features: no column.
-    Absent,
 }
 
 impl ColumnBuffer {
@@ -32,7 +30,9 @@ impl ColumnBuffer {
                 hist: ChannelHistogram::default(),
             },
             DType::String => ColumnBuffer::Strings(Vec::new()),
-            DType::Video | DType::Other(_) => ColumnBuffer::Absent,
+            DType::Video | DType::Other(_) => {
+                unreachable!("the writer refuses features without a column")
+            }
             d => ColumnBuffer::Numeric(NumericVec::empty(d).expect("numeric dtype")),
         }
     }
@@ -74,7 +74,6 @@ impl ColumnBuffer {
                 let cols: Vec<ArrayRef> = vec![Arc::new(bytes.finish()), Arc::new(paths.finish())];
                 Arc::new(StructArray::new(image_struct_fields(), cols, None))
             }
-            ColumnBuffer::Absent => unreachable!("video features have no column"),
         }
     }
 }
@@ -185,9 +184,6 @@ impl EpisodeBuffer {
         for (name, _) in &self.columns {
             let f = features.get(name).expect("buffer built from features");
             let here = at.clone().with_field(name);
-            if f.dtype == DType::Video {
-                continue;
-            }
             let v = values.get(name).ok_or_else(|| {
                 DatasetError::invalid(
                     Problem::MissingValue,
@@ -220,7 +216,6 @@ impl EpisodeBuffer {
                     hist.add(&img.pixels);
                     png.push(img.png);
                 }
-                ColumnBuffer::Absent => {}
             }
         }
         self.task_indices.push(task_index);

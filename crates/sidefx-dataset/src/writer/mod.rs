@@ -127,6 +127,8 @@ pub struct DatasetWriter {
     episode: Option<EpisodeBuffer>,
     total_episodes: u64,
     total_frames: u64,
+    /// Why the writer stopped, after an error that left an episode half written.
+    failed: Option<String>,
 }
 
 fn remove_dir(path: &Path) -> Result<()> {
@@ -197,6 +199,7 @@ impl DatasetWriter {
         }
         let features = features.with_defaults();
         features.check(&Location::default())?;
+        features.check_defaults(&Location::default(), true)?;
         for (name, f) in features.iter() {
             if f.dtype == DType::Video {
                 return Err(DatasetError::invalid(
@@ -262,6 +265,7 @@ impl DatasetWriter {
             episode: None,
             total_episodes: 0,
             total_frames: 0,
+            failed: None,
         })
     }
 
@@ -284,6 +288,7 @@ impl DatasetWriter {
     }
 
     pub fn begin_episode(&mut self) -> Result<()> {
+        self.check_usable()?;
         if self.episode.is_some() {
             return Err(
                 self.usage("begin_episode called while an episode is open; end or abort it first")
@@ -296,6 +301,7 @@ impl DatasetWriter {
     /// Appends one frame: a value for every feature the caller declared, and
     /// the frame's task text. A rejected frame changes nothing.
     pub fn push_frame(&mut self, values: &Values, task: &str) -> Result<()> {
+        self.check_usable()?;
         let episode_index = self.total_episodes;
         let Some(ep) = self.episode.as_mut() else {
             return Err(
@@ -325,6 +331,7 @@ impl DatasetWriter {
 
     /// Writes the open episode as one row group of the current data file.
     pub fn end_episode(&mut self) -> Result<EpisodeSummary> {
+        self.check_usable()?;
         let Some(ep) = self.episode.take() else {
             return Err(self.usage("end_episode called with no open episode"));
         };
@@ -332,6 +339,27 @@ impl DatasetWriter {
             self.new_tasks.clear();
             return Err(self.usage("an episode needs at least one frame"));
         }
+        let written = self.write_episode(ep);
+        if let Err(e) = &written {
+            // Some of the episode may be on disk and some not: refuse to go on.
+            self.failed = Some(e.to_string());
+        }
+        written
+    }
+
+    /// An error the writer cannot recover from makes every later call fail,
+    /// so that a dataset with a half-written episode is never finished.
+    fn check_usable(&self) -> Result<()> {
+        match &self.failed {
+            None => Ok(()),
+            Some(why) => Err(self.usage(&format!(
+                "the writer failed earlier ({why}); {} is incomplete and will not be finished",
+                self.partial.display()
+            ))),
+        }
+    }
+
+    fn write_episode(&mut self, ep: EpisodeBuffer) -> Result<EpisodeSummary> {
         let episode_index = self.total_episodes as i64;
         let from = self.total_frames as i64;
         let n = ep.frames;
@@ -409,11 +437,11 @@ impl DatasetWriter {
             meta_chunk: 0,
             meta_file: 0,
         });
+        self.total_episodes += 1;
+        self.total_frames += n as u64;
         if self.pending_rows.len() >= EPISODE_ROWS_PER_BATCH {
             self.flush_episode_rows()?;
         }
-        self.total_episodes += 1;
-        self.total_frames += n as u64;
         Ok(EpisodeSummary {
             episode_index: episode_index as u64,
             length: n as u64,
@@ -484,6 +512,7 @@ impl DatasetWriter {
 
     /// Writes the meta files and renames the dataset into place.
     pub fn finish(mut self) -> Result<WriteSummary> {
+        self.check_usable()?;
         if self.episode.is_some() {
             return Err(self.usage("finish called with an open episode; end or abort it first"));
         }

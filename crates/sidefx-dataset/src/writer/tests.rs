@@ -267,3 +267,56 @@ fn unsupported_declarations_are_refused_up_front() {
         Problem::Usage
     );
 }
+
+#[test]
+fn a_failed_episode_write_stops_the_writer() {
+    let dir = tempfile::tempdir().unwrap();
+    let synth = crate::synthetic::SyntheticConfig {
+        min_len: 40,
+        max_len: 40,
+        image_height: 96,
+        image_width: 96,
+        ..Default::default()
+    };
+    let root = dir.path().join("ds");
+    let cfg = WriterConfig {
+        data_files_size_in_mb: 1,
+        ..Default::default()
+    };
+    let mut w = DatasetWriter::create(&root, &synth.features(), cfg).unwrap();
+    let write = |w: &mut DatasetWriter, e: usize| -> Result<EpisodeSummary> {
+        let (frames, task) = synth.episode(e);
+        w.begin_episode()?;
+        for v in &frames {
+            w.push_frame(v, task)?;
+        }
+        w.end_episode()
+    };
+    write(&mut w, 0).unwrap();
+    // The next episode rolls over to a new file; make its folder unusable.
+    let chunk = w.partial_path().join("data/chunk-000");
+    std::fs::rename(&chunk, w.partial_path().join("moved")).unwrap();
+    std::fs::write(&chunk, b"not a folder").unwrap();
+    let e = write(&mut w, 1).unwrap_err();
+    assert!(e.to_string().contains("data/chunk-000"), "{e}");
+    let (p, msg) = problem(w.begin_episode());
+    assert_eq!(p, Problem::Usage);
+    assert!(msg.contains("failed earlier"), "{msg}");
+    assert_eq!(problem(w.finish()).0, Problem::Usage);
+    assert!(!root.exists(), "a broken write is never renamed into place");
+}
+
+#[test]
+fn default_columns_must_keep_lerobot_declarations() {
+    let dir = tempfile::tempdir().unwrap();
+    let f = features().with("timestamp", Feature::new(DType::Float64, vec![1]));
+    let (p, msg) = problem(DatasetWriter::create(
+        dir.path().join("ds"),
+        &f,
+        WriterConfig::default(),
+    ));
+    assert_eq!(p, Problem::MalformedMeta);
+    assert!(msg.contains("field \"timestamp\""), "{msg}");
+    let same = features().with("timestamp", Feature::new(DType::Float32, vec![1]));
+    DatasetWriter::create(dir.path().join("ok"), &same, WriterConfig::default()).unwrap();
+}
