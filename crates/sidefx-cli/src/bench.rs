@@ -10,11 +10,11 @@ use std::process::ExitCode;
 #[derive(Args)]
 pub struct BenchArgs {
     /// Frames written per repetition.
-    #[arg(long, default_value_t = 20_000)]
+    #[arg(long, default_value_t = 20_000, value_parser = clap::value_parser!(u64).range(1..))]
     pub frames: u64,
     /// Repetitions (median and spread are reported).
-    #[arg(long, default_value_t = 3)]
-    pub repeat: usize,
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..))]
+    pub repeat: u64,
     #[arg(long)]
     pub json: bool,
 }
@@ -45,7 +45,7 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         ..Default::default()
     };
     let mut runs = Vec::new();
-    for r in 0..a.repeat.max(1) {
+    for r in 0..a.repeat {
         let dir = tempfile::tempdir()?;
         let pb = bar(cfg.frames, "dataset");
         let res = run_dataset(dir.path(), cfg, &mut |stage, n, of| {

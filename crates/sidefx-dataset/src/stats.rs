@@ -78,8 +78,9 @@ impl FeatureStats {
     }
 
     /// Reads one feature's entry of a stats.json written by any LeRobot
-    /// version (quantiles may be absent; nested lists are flattened).
-    pub fn from_json(v: &Json) -> Result<Self, String> {
+    /// version (quantiles may be absent; nested lists are flattened). The
+    /// layout comes from the feature's dtype, not from the nesting.
+    pub fn from_json(v: &Json, layout: StatLayout) -> Result<Self, String> {
         let obj = v.as_object().ok_or("feature stats must be an object")?;
         let flat = |key: &str| -> Result<Vec<f64>, String> {
             let mut out = Vec::new();
@@ -87,11 +88,6 @@ impl FeatureStats {
             flatten_numbers(val, &mut out).map_err(|e| format!("{key:?}: {e}"))?;
             Ok(out)
         };
-        let nested = obj
-            .get("mean")
-            .and_then(|m| m.as_array())
-            .and_then(|a| a.first())
-            .is_some_and(Json::is_array);
         let count = match obj.get("count") {
             Some(c) => {
                 let mut out = Vec::new();
@@ -106,11 +102,7 @@ impl FeatureStats {
             .map(|(_, k)| flat(k))
             .collect::<Result<Vec<_>, _>>()?;
         Ok(FeatureStats {
-            layout: if nested {
-                StatLayout::Image
-            } else {
-                StatLayout::Vector
-            },
+            layout,
             min: flat("min")?,
             max: flat("max")?,
             mean: flat("mean")?,
@@ -278,6 +270,72 @@ pub fn image_stats(hist: &ChannelHistogram) -> FeatureStats {
         }
     }
     s
+}
+
+/// Dataset-wide statistics from per-episode ones, as LeRobot aggregates
+/// them: min of mins, max of maxes, count-weighted mean, pooled variance.
+/// Exact global quantiles cannot be recovered from per-episode ones; like
+/// LeRobot, the lower quantiles take the smallest and the upper the largest
+/// episode value (a bound, not an estimate).
+pub fn aggregate(parts: &[FeatureStats]) -> Option<FeatureStats> {
+    let first = parts.first()?;
+    let width = first.mean.len();
+    if parts.iter().any(|p| {
+        p.mean.len() != width
+            || p.min.len() != width
+            || p.max.len() != width
+            || p.std.len() != width
+    }) {
+        return None;
+    }
+    let count: u64 = parts.iter().map(|p| p.count).sum();
+    let n = count.max(1) as f64;
+    let mean: Vec<f64> = (0..width)
+        .map(|d| {
+            parts
+                .iter()
+                .map(|p| p.mean[d] * p.count as f64)
+                .sum::<f64>()
+                / n
+        })
+        .collect();
+    let std = (0..width)
+        .map(|d| {
+            let pooled: f64 = parts
+                .iter()
+                .map(|p| (p.std[d].powi(2) + (p.mean[d] - mean[d]).powi(2)) * p.count as f64)
+                .sum();
+            (pooled / n).sqrt()
+        })
+        .collect();
+    let fold = |get: &dyn Fn(&FeatureStats) -> f64, pick: fn(f64, f64) -> f64| {
+        parts.iter().map(get).reduce(pick).unwrap_or(0.0)
+    };
+    let quantiles = if parts.iter().all(|p| {
+        p.quantiles.len() == QUANTILES.len() && p.quantiles.iter().all(|q| q.len() == width)
+    }) {
+        QUANTILES
+            .iter()
+            .enumerate()
+            .map(|(qi, (q, _))| {
+                let pick: fn(f64, f64) -> f64 = if *q <= 0.5 { f64::min } else { f64::max };
+                (0..width)
+                    .map(|d| fold(&|p| p.quantiles[qi][d], pick))
+                    .collect()
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
+    Some(FeatureStats {
+        layout: first.layout,
+        min: (0..width).map(|d| fold(&|p| p.min[d], f64::min)).collect(),
+        max: (0..width).map(|d| fold(&|p| p.max[d], f64::max)).collect(),
+        mean,
+        std,
+        quantiles,
+        count,
+    })
 }
 
 /// A fixed-size histogram over a range that widens to fit new data.
@@ -478,7 +536,7 @@ mod tests {
         let j = s.to_json();
         assert_eq!(j["mean"][0], serde_json::json!([[1.0]]));
         assert_eq!(j["count"], serde_json::json!([1]));
-        let back = FeatureStats::from_json(&j).unwrap();
+        let back = FeatureStats::from_json(&j, StatLayout::Image).unwrap();
         assert_eq!(back.layout, StatLayout::Image);
         assert_eq!(back.mean, s.mean);
     }
@@ -507,12 +565,33 @@ mod tests {
     }
 
     #[test]
+    fn aggregate_pools_episodes() {
+        let a = NumericVec::Float64(vec![1.0, 2.0, 3.0]);
+        let b = NumericVec::Float64(vec![10.0, 20.0]);
+        let all = numeric_stats(&NumericVec::Float64(vec![1.0, 2.0, 3.0, 10.0, 20.0]), 1);
+        let agg = aggregate(&[numeric_stats(&a, 1), numeric_stats(&b, 1)]).unwrap();
+        assert_eq!(agg.count, 5);
+        assert!(close(agg.mean[0], all.mean[0], 1e-12));
+        assert!(close(agg.std[0], all.std[0], 1e-12));
+        assert_eq!((agg.min[0], agg.max[0]), (1.0, 20.0));
+        assert_eq!(
+            agg.quantile("q01").unwrap()[0],
+            numeric_stats(&a, 1).quantile("q01").unwrap()[0]
+        );
+        assert_eq!(
+            agg.quantile("q99").unwrap()[0],
+            numeric_stats(&b, 1).quantile("q99").unwrap()[0]
+        );
+        assert!(aggregate(&[]).is_none());
+    }
+
+    #[test]
     fn python_nan_tokens_parse() {
         let text = r#"{"a": {"min": [NaN, -Infinity], "max": [Infinity, 1], "mean": [0], "std": [0], "count": [2]}, "NaN key": "NaN"}"#;
         let fixed = python_json_to_standard(text);
         let v: Json = serde_json::from_str(&fixed).unwrap();
         assert_eq!(v["NaN key"], "NaN");
-        let s = FeatureStats::from_json(&v["a"]).unwrap();
+        let s = FeatureStats::from_json(&v["a"], StatLayout::Vector).unwrap();
         assert!(s.min[0].is_nan() && s.min[1].is_nan());
         assert_eq!(s.max[1], 1.0);
     }
@@ -520,9 +599,12 @@ mod tests {
     #[test]
     fn stats_json_from_older_lerobot_versions() {
         let j = serde_json::json!({"min": [false], "max": [true], "mean": [0.25], "std": [0.4], "count": [8]});
-        let s = FeatureStats::from_json(&j).unwrap();
+        let s = FeatureStats::from_json(&j, StatLayout::Vector).unwrap();
         assert_eq!(s.max, vec![1.0]);
         assert!(s.quantiles.is_empty());
-        assert!(FeatureStats::from_json(&serde_json::json!({"min": ["x"]})).is_err());
+        assert!(
+            FeatureStats::from_json(&serde_json::json!({"min": ["x"]}), StatLayout::Vector)
+                .is_err()
+        );
     }
 }

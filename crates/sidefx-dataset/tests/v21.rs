@@ -17,7 +17,10 @@ fn v21_reads_the_same_frames_as_v30() {
     assert_eq!(b.version(), Version::V21);
     assert_eq!(b.num_episodes(), a.num_episodes());
     assert_eq!(b.tasks(), a.tasks());
-    assert!(b.stats().is_empty(), "v2.1 keeps no stats.json");
+    assert!(
+        b.stats().is_empty(),
+        "no stats.json and no episodes_stats.jsonl"
+    );
     for e in 0..a.num_episodes() as u64 {
         assert_eq!(
             b.episode(e).unwrap().data_path.to_str().unwrap(),
@@ -91,4 +94,38 @@ fn malformed_jsonl_names_the_line() {
         e.to_string().contains("tasks.jsonl") && e.to_string().contains("line 2"),
         "{e}"
     );
+}
+
+#[test]
+fn v21_stats_are_aggregated_from_episode_stats() {
+    use sidefx_dataset::stats::numeric_stats;
+    let dir = tempfile::tempdir().unwrap();
+    let v3 = dir.path().join("v3");
+    let v21 = dir.path().join("v21");
+    write_small(&v3);
+    to_v21(&v3, &v21, &|_, b| b);
+    let a = Dataset::open(&v3).unwrap();
+    let mut lines = String::new();
+    for e in 0..a.num_episodes() as u64 {
+        let frames = a.episode_frames(e, &Columns::only(["action"])).unwrap();
+        let flat: Vec<f32> = frames
+            .iter()
+            .flat_map(|f| f.values["action"].as_f32().unwrap().to_vec())
+            .collect();
+        let s = numeric_stats(&sidefx_dataset::NumericVec::Float32(flat), 7);
+        // Written the way Python's json module writes a NaN-free record.
+        lines +=
+            &serde_json::json!({"episode_index": e, "stats": {"action": s.to_json()}}).to_string();
+        lines.push('\n');
+    }
+    std::fs::write(v21.join("meta/episodes_stats.jsonl"), lines).unwrap();
+    let b = Dataset::open(&v21).unwrap();
+    let (got, want) = (&b.stats()["action"], &a.stats()["action"]);
+    assert_eq!(got.count, want.count);
+    for d in 0..7 {
+        assert!((got.mean[d] - want.mean[d]).abs() < 1e-9);
+        assert!((got.std[d] - want.std[d]).abs() < 1e-9);
+        assert_eq!(got.min[d], want.min[d]);
+        assert_eq!(got.max[d], want.max[d]);
+    }
 }

@@ -130,8 +130,17 @@ impl FileCache {
     }
 
     pub fn get(&self, path: &Path) -> Result<Arc<DataFile>> {
-        if let Some(f) = self.inner.lock().expect("cache lock").0.get(path) {
-            return Ok(f.clone());
+        {
+            let mut g = self.inner.lock().expect("cache lock");
+            let (map, order) = &mut *g;
+            if let Some(f) = map.get(path).cloned() {
+                // Most recently used goes to the back, last to be evicted.
+                if let Some(pos) = order.iter().position(|p| p == path) {
+                    let p = order.remove(pos).expect("found");
+                    order.push_back(p);
+                }
+                return Ok(f);
+            }
         }
         // Opened outside the lock: another thread may open it too, harmlessly.
         let f = Arc::new(DataFile::open(path)?);

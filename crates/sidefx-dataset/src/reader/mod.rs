@@ -13,7 +13,7 @@ use crate::error::{DatasetError, Location, Problem, Result};
 use crate::features::{self, Features};
 use crate::info::{Info, Version};
 use crate::labels::{SIDE_EFFECT, SIDE_EFFECT_KIND};
-use crate::stats::FeatureStats;
+use crate::stats::{FeatureStats, StatLayout};
 use crate::value::{Value, Values};
 use datafile::{DataFile, FileCache};
 pub use episodes::{EpisodeInfo, VideoSpan};
@@ -123,32 +123,83 @@ impl std::fmt::Debug for Dataset {
     }
 }
 
-fn load_stats(path: &Path) -> Result<BTreeMap<String, FeatureStats>> {
-    let text = match std::fs::read_to_string(path) {
+fn stats_error(path: &Path, field: Option<&str>, detail: String) -> DatasetError {
+    let at = Location::file(path);
+    DatasetError::invalid(
+        Problem::MalformedMeta,
+        field.map_or(at.clone(), |f| at.with_field(f)),
+        detail,
+    )
+}
+
+fn layout_of(features: &Features, name: &str) -> StatLayout {
+    match features.get(name).map(|f| &f.dtype) {
+        Some(crate::DType::Image | crate::DType::Video) => StatLayout::Image,
+        _ => StatLayout::Vector,
+    }
+}
+
+fn parse_feature_stats(
+    obj: &serde_json::Map<String, serde_json::Value>,
+    features: &Features,
+    path: &Path,
+) -> Result<BTreeMap<String, FeatureStats>> {
+    obj.iter()
+        .map(|(k, v)| {
+            let s = FeatureStats::from_json(v, layout_of(features, k))
+                .map_err(|e| stats_error(path, Some(k), e))?;
+            Ok((k.clone(), s))
+        })
+        .collect()
+}
+
+/// `meta/stats.json`, or for v2.1 (which keeps none) the aggregate of
+/// `meta/episodes_stats.jsonl`; empty when neither exists.
+fn load_stats(root: &Path, features: &Features) -> Result<BTreeMap<String, FeatureStats>> {
+    let path = root.join("meta/stats.json");
+    match std::fs::read_to_string(&path) {
+        Ok(text) => {
+            let text = crate::stats::python_json_to_standard(&text);
+            let json: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&text)
+                .map_err(|e| stats_error(&path, None, format!("not valid JSON: {e}")))?;
+            return parse_feature_stats(&json, features, &path);
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        Err(e) => return Err(DatasetError::io(&path, e)),
+    }
+    let path = root.join("meta/episodes_stats.jsonl");
+    let text = match std::fs::read_to_string(&path) {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(BTreeMap::new()),
-        Err(e) => return Err(DatasetError::io(path, e)),
+        Err(e) => return Err(DatasetError::io(&path, e)),
     };
-    let bad = |field: Option<&str>, d: String| {
-        let at = Location::file(path);
-        DatasetError::invalid(
-            Problem::MalformedMeta,
-            match field {
-                Some(f) => at.with_field(f),
-                None => at,
-            },
-            d,
-        )
-    };
-    let text = crate::stats::python_json_to_standard(&text);
-    let json: serde_json::Map<String, serde_json::Value> =
-        serde_json::from_str(&text).map_err(|e| bad(None, format!("not valid JSON: {e}")))?;
-    json.iter()
-        .map(|(k, v)| {
-            Ok((
-                k.clone(),
-                FeatureStats::from_json(v).map_err(|e| bad(Some(k), e))?,
-            ))
+    let mut parts: BTreeMap<String, Vec<FeatureStats>> = BTreeMap::new();
+    for (i, line) in text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+    {
+        let line = crate::stats::python_json_to_standard(line);
+        let v: serde_json::Value = serde_json::from_str(&line)
+            .map_err(|e| stats_error(&path, None, format!("line {}: {e}", i + 1)))?;
+        let stats = v.get("stats").and_then(|s| s.as_object()).ok_or_else(|| {
+            stats_error(&path, None, format!("line {}: no \"stats\" object", i + 1))
+        })?;
+        for (k, s) in parse_feature_stats(stats, features, &path)? {
+            parts.entry(k).or_default().push(s);
+        }
+    }
+    parts
+        .into_iter()
+        .map(|(k, p)| {
+            let agg = crate::stats::aggregate(&p).ok_or_else(|| {
+                stats_error(
+                    &path,
+                    Some(&k),
+                    "episodes disagree on the stats' shape".into(),
+                )
+            })?;
+            Ok((k, agg))
         })
         .collect()
 }
@@ -171,8 +222,8 @@ impl Dataset {
         info.features
             .check_defaults(&Location::file(root.join(crate::info::INFO_PATH)), false)?;
         episodes::check_table(&root, &info, &episodes)?;
-        // v2.1 keeps no stats.json; per-episode stats are not needed to read.
-        let stats = load_stats(&root.join("meta/stats.json"))?;
+        // v2.1 keeps per-episode stats only; they are aggregated here.
+        let stats = load_stats(&root, &info.features)?;
         let has_labels = crate::labels::label_columns(
             &info.features,
             &Location::file(root.join(crate::info::INFO_PATH)),
@@ -260,7 +311,14 @@ impl Dataset {
 
     /// Frame `frame` of `episode`, all columns.
     pub fn frame(&self, episode: u64, frame: u64) -> Result<Frame> {
-        let mut v = self.frames(episode, frame..frame + 1, &Columns::All)?;
+        let end = frame.checked_add(1).ok_or_else(|| {
+            DatasetError::invalid(
+                Problem::OutOfRange,
+                Location::episode(episode).with_frame(frame),
+                "no such frame",
+            )
+        })?;
+        let mut v = self.frames(episode, frame..end, &Columns::All)?;
         Ok(v.pop().expect("one frame read"))
     }
 
@@ -296,7 +354,9 @@ impl Dataset {
             }
         }
         let idx = file.column_indices(&name_refs);
-        let batches = file.read_rows(ep.first_row + range.start, range.end - range.start, &idx)?;
+        let batches = file
+            .read_rows(ep.first_row + range.start, range.end - range.start, &idx)
+            .map_err(|e| e.within(&at))?;
         let mut out = Vec::with_capacity((range.end - range.start) as usize);
         for b in &batches {
             self.batch_frames(b, episode, range.start + out.len() as u64, &at, &mut out)?;
@@ -321,9 +381,14 @@ impl Dataset {
             cols.push(SIDE_EFFECT_KIND.to_string());
         }
         let frames = self.episode_frames(episode, &Columns::Only(cols))?;
+        let file = Location::file(self.root.join(&self.episode(episode)?.data_path));
         frames
             .iter()
-            .map(|f| Ok(f.label()?.expect("label columns read")))
+            .map(|f| {
+                Ok(f.label()
+                    .map_err(|e| e.within(&file))?
+                    .expect("label columns read"))
+            })
             .collect::<Result<Vec<_>>>()
             .map(Some)
     }
