@@ -226,11 +226,7 @@ fn with_nan_action(e: usize, b: RecordBatch) -> RecordBatch {
 
 #[test]
 fn nan_in_action_names_episode_frame_and_field() {
-    let dir = tempfile::tempdir().unwrap();
-    let v3 = dir.path().join("v3");
-    let v21 = dir.path().join("v21");
-    write_small(&v3);
-    to_v21(&v3, &v21, &with_nan_action);
+    let (_dir, _, v21) = v3_and_v21(&with_nan_action);
     let ds = Dataset::open(&v21).unwrap();
     let e = ds.frame(1, 4).unwrap_err();
     assert_eq!(e.problem(), Some(Problem::NonFinite));

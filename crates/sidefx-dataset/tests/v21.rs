@@ -7,11 +7,7 @@ use sidefx_dataset::{Columns, Dataset, Problem, Version};
 
 #[test]
 fn v21_reads_the_same_frames_as_v30() {
-    let dir = tempfile::tempdir().unwrap();
-    let v3 = dir.path().join("v3");
-    let v21 = dir.path().join("v21");
-    write_small(&v3);
-    to_v21(&v3, &v21, &|_, b| b);
+    let (_dir, v3, v21) = v3_and_v21(&|_, b| b);
     let a = Dataset::open(&v3).unwrap();
     let b = Dataset::open(&v21).unwrap();
     assert_eq!(b.version(), Version::V21);
@@ -38,11 +34,7 @@ fn v21_reads_the_same_frames_as_v30() {
 
 #[test]
 fn v21_episodes_out_of_order_are_refused() {
-    let dir = tempfile::tempdir().unwrap();
-    let v3 = dir.path().join("v3");
-    let v21 = dir.path().join("v21");
-    write_small(&v3);
-    to_v21(&v3, &v21, &|_, b| b);
+    let (_dir, _, v21) = v3_and_v21(&|_, b| b);
     let p = v21.join("meta/episodes.jsonl");
     let text = std::fs::read_to_string(&p).unwrap();
     let mut lines: Vec<&str> = text.lines().collect();
@@ -56,11 +48,7 @@ fn v21_episodes_out_of_order_are_refused() {
 
 #[test]
 fn v21_missing_episode_file_is_named() {
-    let dir = tempfile::tempdir().unwrap();
-    let v3 = dir.path().join("v3");
-    let v21 = dir.path().join("v21");
-    write_small(&v3);
-    to_v21(&v3, &v21, &|_, b| b);
+    let (_dir, _, v21) = v3_and_v21(&|_, b| b);
     std::fs::remove_file(v21.join("data/chunk-000/episode_000002.parquet")).unwrap();
     let ds = Dataset::open(&v21).unwrap();
     let e = ds.frame(2, 0).unwrap_err();
@@ -78,11 +66,7 @@ fn v21_missing_episode_file_is_named() {
 
 #[test]
 fn malformed_jsonl_names_the_line() {
-    let dir = tempfile::tempdir().unwrap();
-    let v3 = dir.path().join("v3");
-    let v21 = dir.path().join("v21");
-    write_small(&v3);
-    to_v21(&v3, &v21, &|_, b| b);
+    let (_dir, _, v21) = v3_and_v21(&|_, b| b);
     std::fs::write(
         v21.join("meta/tasks.jsonl"),
         "{\"task_index\": 0, \"task\": \"a\"}\n{\"task_index\": 1\n",
@@ -99,11 +83,7 @@ fn malformed_jsonl_names_the_line() {
 #[test]
 fn v21_stats_are_aggregated_from_episode_stats() {
     use sidefx_dataset::stats::numeric_stats;
-    let dir = tempfile::tempdir().unwrap();
-    let v3 = dir.path().join("v3");
-    let v21 = dir.path().join("v21");
-    write_small(&v3);
-    to_v21(&v3, &v21, &|_, b| b);
+    let (_dir, v3, v21) = v3_and_v21(&|_, b| b);
     let a = Dataset::open(&v3).unwrap();
     let mut lines = String::new();
     for e in 0..a.num_episodes() as u64 {

@@ -65,37 +65,48 @@ fn read_parquet(path: &Path, wanted: &dyn Fn(&str) -> bool) -> Result<Vec<Record
         .map_err(|e| DatasetError::arrow(path, e))
 }
 
-/// A column of non-negative integers (any integer width); `first_row` is the
-/// table row of the batch's first row, for messages.
-fn counts(batch: &RecordBatch, name: &str, path: &Path, first_row: usize) -> Result<Vec<u64>> {
+/// A column of one number per row, without nulls, as f64; `integers`
+/// refuses floats and booleans. `first_row` is the table row of the batch's
+/// first row, for messages.
+fn scalars(
+    batch: &RecordBatch,
+    name: &str,
+    path: &Path,
+    first_row: usize,
+    integers: bool,
+) -> Result<Vec<f64>> {
     let col = batch
         .column_by_name(name)
         .ok_or_else(|| malformed(path, format!("missing column {name:?}")))?;
-    let flat = flatten(col.as_ref()).filter(|f| {
-        f.rows.iter().all(|r| r.len() == 1)
-            && !matches!(
-                f.values.dtype(),
-                DType::Float32 | DType::Float64 | DType::Bool
-            )
-    });
+    let kind_ok =
+        |d: DType| !integers || !matches!(d, DType::Float32 | DType::Float64 | DType::Bool);
+    let flat = flatten(col.as_ref())
+        .filter(|f| f.rows.iter().all(|r| r.len() == 1) && kind_ok(f.values.dtype()));
+    let what = if integers { "integers" } else { "numbers" };
     let flat = flat.ok_or_else(|| {
         malformed(
             path,
-            format!("column {name:?} must be integers, is {}", col.data_type()),
+            format!("column {name:?} must be {what}, is {}", col.data_type()),
         )
     })?;
-    if let Some(r) = (0..col.len())
+    let null_row = (0..col.len())
         .find(|&r| col.is_null(r))
-        .or(flat.first_null.map(|e| flat.row_of(e)))
-    {
+        .or(flat.first_null.map(|e| flat.row_of(e)));
+    if let Some(r) = null_row {
         return Err(malformed(
             path,
             format!("column {name:?}, row {}: null", first_row + r),
         ));
     }
-    (0..flat.values.len())
-        .map(|r| {
-            let x = flat.values.get_f64(r);
+    Ok(flat.values.to_f64_vec())
+}
+
+/// A column of non-negative integers (any integer width).
+fn counts(batch: &RecordBatch, name: &str, path: &Path, first_row: usize) -> Result<Vec<u64>> {
+    scalars(batch, name, path, first_row, true)?
+        .into_iter()
+        .enumerate()
+        .map(|(r, x)| {
             if x < 0.0 {
                 return Err(malformed(
                     path,
@@ -105,29 +116,6 @@ fn counts(batch: &RecordBatch, name: &str, path: &Path, first_row: usize) -> Res
             Ok(x as u64)
         })
         .collect()
-}
-
-fn floats(batch: &RecordBatch, name: &str, path: &Path, first_row: usize) -> Result<Vec<f64>> {
-    let col = batch
-        .column_by_name(name)
-        .ok_or_else(|| malformed(path, format!("missing column {name:?}")))?;
-    let flat = flatten(col.as_ref()).filter(|f| f.rows.iter().all(|r| r.len() == 1));
-    let flat = flat.ok_or_else(|| {
-        malformed(
-            path,
-            format!("column {name:?} must be numbers, is {}", col.data_type()),
-        )
-    })?;
-    if let Some(r) = (0..col.len())
-        .find(|&r| col.is_null(r))
-        .or(flat.first_null.map(|e| flat.row_of(e)))
-    {
-        return Err(malformed(
-            path,
-            format!("column {name:?}, row {}: null", first_row + r),
-        ));
-    }
-    Ok(flat.values.to_f64_vec())
 }
 
 fn string_lists(batch: &RecordBatch, name: &str, path: &Path) -> Result<Vec<Vec<String>>> {
@@ -281,8 +269,14 @@ pub(crate) fn episodes_v30(root: &Path, info: &Info) -> Result<Vec<EpisodeInfo>>
             for key in &video_keys {
                 let vc = counts(&b, &format!("videos/{key}/chunk_index"), path, row0)?;
                 let vf = counts(&b, &format!("videos/{key}/file_index"), path, row0)?;
-                let t0 = floats(&b, &format!("videos/{key}/from_timestamp"), path, row0)?;
-                let t1 = floats(&b, &format!("videos/{key}/to_timestamp"), path, row0)?;
+                let t0 = scalars(
+                    &b,
+                    &format!("videos/{key}/from_timestamp"),
+                    path,
+                    row0,
+                    false,
+                )?;
+                let t1 = scalars(&b, &format!("videos/{key}/to_timestamp"), path, row0, false)?;
                 let template = info.video_path.as_deref().ok_or_else(|| {
                     malformed(
                         &root.join(crate::info::INFO_PATH),

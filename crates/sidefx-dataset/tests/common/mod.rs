@@ -107,3 +107,15 @@ pub fn edit_info(root: &Path, f: &dyn Fn(&mut serde_json::Value)) {
     f(&mut v);
     std::fs::write(&p, serde_json::to_string_pretty(&v).unwrap()).unwrap();
 }
+
+/// A small v3.0 dataset and its v2.1 copy (edited by `edit`), in a temp dir.
+pub fn v3_and_v21(
+    edit: &dyn Fn(usize, RecordBatch) -> RecordBatch,
+) -> (tempfile::TempDir, std::path::PathBuf, std::path::PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let v3 = dir.path().join("v3");
+    let v21 = dir.path().join("v21");
+    write_small(&v3);
+    to_v21(&v3, &v21, edit);
+    (dir, v3, v21)
+}
