@@ -340,3 +340,53 @@ fn v30_episode_table_out_of_order() {
         "{msg}"
     );
 }
+
+#[test]
+fn v30_data_file_whose_episodes_are_not_consecutive() {
+    use arrow_array::Int64Array;
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    // Big noisy frames and a 1 MB cap: every episode gets a file of its own.
+    let cfg = sidefx_dataset::synthetic::SyntheticConfig {
+        episodes: 3,
+        min_len: 40,
+        max_len: 40,
+        image_height: 96,
+        image_width: 96,
+        ..small()
+    };
+    let wc = sidefx_dataset::WriterConfig {
+        data_files_size_in_mb: 1,
+        ..Default::default()
+    };
+    cfg.write(&root, wc, &mut |_| {}).unwrap();
+    assert!(Dataset::open(&root).is_ok());
+    let p = root.join("meta/episodes/chunk-000/file-000.parquet");
+    let f = std::fs::File::open(&p).unwrap();
+    let b = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(f)
+        .unwrap()
+        .build()
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap();
+    let idx = b.schema().index_of("data/file_index").unwrap();
+    let files = b
+        .column(idx)
+        .as_any()
+        .downcast_ref::<Int64Array>()
+        .unwrap()
+        .values()
+        .to_vec();
+    assert_eq!(files, vec![0, 1, 2]);
+    let mut cols = b.columns().to_vec();
+    cols[idx] = Arc::new(Int64Array::from(vec![0, 1, 0]));
+    write_parquet(&p, &RecordBatch::try_new(b.schema(), cols).unwrap());
+    let e = open_err(&root);
+    assert_eq!(e.problem(), Some(Problem::MalformedMeta));
+    assert!(
+        e.to_string()
+            .contains("episode 2 returns to data/chunk-000/file-000.parquet"),
+        "{e}"
+    );
+}
