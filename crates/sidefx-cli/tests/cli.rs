@@ -25,24 +25,30 @@ fn p(path: &Path) -> &str {
     path.to_str().unwrap()
 }
 
+/// `dataset synth --out DS` followed by `extra`.
+fn synth_args<'a>(ds: &'a Path, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut args = vec!["dataset", "synth", "--out", p(ds)];
+    args.extend_from_slice(extra);
+    args
+}
+
 #[test]
 fn synth_info_validate_frame() {
     let dir = tempfile::tempdir().unwrap();
     let ds = dir.path().join("ds");
-    ok(&[
-        "dataset",
-        "synth",
-        "--out",
-        p(&ds),
-        "--episodes",
-        "6",
-        "--seed",
-        "1",
-        "--resolution",
-        "32",
-        "--side-effect-rate",
-        "1.0",
-    ]);
+    ok(&synth_args(
+        &ds,
+        &[
+            "--episodes",
+            "6",
+            "--seed",
+            "1",
+            "--resolution",
+            "32",
+            "--side-effect-rate",
+            "1.0",
+        ],
+    ));
 
     let info: serde_json::Value = serde_json::from_str(&ok(&[
         "dataset",
@@ -107,16 +113,7 @@ fn synth_info_validate_frame() {
 fn validate_reports_problems_and_fails() {
     let dir = tempfile::tempdir().unwrap();
     let ds = dir.path().join("ds");
-    ok(&[
-        "dataset",
-        "synth",
-        "--out",
-        p(&ds),
-        "--episodes",
-        "2",
-        "--resolution",
-        "16",
-    ]);
+    ok(&synth_args(&ds, &["--episodes", "2", "--resolution", "16"]));
     let info_path = ds.join("meta/info.json");
     let text = std::fs::read_to_string(&info_path)
         .unwrap()
@@ -147,39 +144,14 @@ fn validate_reports_problems_and_fails() {
 fn synth_refuses_to_overwrite() {
     let dir = tempfile::tempdir().unwrap();
     let ds = dir.path().join("ds");
-    ok(&[
-        "dataset",
-        "synth",
-        "--out",
-        p(&ds),
-        "--episodes",
-        "1",
-        "--resolution",
-        "16",
-    ]);
-    let o = sidefx(&[
-        "dataset",
-        "synth",
-        "--out",
-        p(&ds),
-        "--episodes",
-        "1",
-        "--resolution",
-        "16",
-    ]);
+    ok(&synth_args(&ds, &["--episodes", "1", "--resolution", "16"]));
+    let o = sidefx(&synth_args(&ds, &["--episodes", "1", "--resolution", "16"]));
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("exists already"));
-    ok(&[
-        "dataset",
-        "synth",
-        "--out",
-        p(&ds),
-        "--episodes",
-        "1",
-        "--resolution",
-        "16",
-        "--overwrite",
-    ]);
+    ok(&synth_args(
+        &ds,
+        &["--episodes", "1", "--resolution", "16", "--overwrite"],
+    ));
 }
 
 #[test]

@@ -32,9 +32,7 @@ fn missing_or_malformed_info_json() {
 
 #[test]
 fn info_json_missing_a_key_or_with_bad_values() {
-    let dir = tempfile::tempdir().unwrap();
-    let root = dir.path().join("ds");
-    write_small(&root);
+    let (_dir, root) = small_dataset();
     edit_info(&root, &|v| {
         v.as_object_mut().unwrap().remove("fps");
     });
@@ -53,9 +51,7 @@ fn info_json_missing_a_key_or_with_bad_values() {
 
 #[test]
 fn unsupported_codebase_version() {
-    let dir = tempfile::tempdir().unwrap();
-    let root = dir.path().join("ds");
-    write_small(&root);
+    let (_dir, root) = small_dataset();
     for v in ["v1.6", "v2.0"] {
         edit_info(&root, &|i| i["codebase_version"] = v.into());
         let e = open_err(&root);
@@ -69,9 +65,7 @@ fn unsupported_codebase_version() {
 
 #[test]
 fn missing_meta_files() {
-    let dir = tempfile::tempdir().unwrap();
-    let root = dir.path().join("ds");
-    write_small(&root);
+    let (dir, root) = small_dataset();
     std::fs::remove_file(root.join("meta/tasks.parquet")).unwrap();
     let e = open_err(&root);
     assert_eq!(e.problem(), Some(Problem::MissingFile));
@@ -98,9 +92,7 @@ fn missing_meta_files() {
 
 #[test]
 fn truncated_data_file_is_named() {
-    let dir = tempfile::tempdir().unwrap();
-    let root = dir.path().join("ds");
-    write_small(&root);
+    let (_dir, root) = small_dataset();
     let p = root.join("data/chunk-000/file-000.parquet");
     let bytes = std::fs::read(&p).unwrap();
     std::fs::write(&p, &bytes[..bytes.len() / 2]).unwrap();
@@ -114,9 +106,7 @@ fn truncated_data_file_is_named() {
 
 #[test]
 fn declared_dtype_or_shape_that_disagrees_with_the_data() {
-    let dir = tempfile::tempdir().unwrap();
-    let root = dir.path().join("ds");
-    write_small(&root);
+    let (_dir, root) = small_dataset();
     edit_info(&root, &|v| {
         v["features"]["action"]["dtype"] = "float64".into()
     });
@@ -174,9 +164,7 @@ fn declared_dtype_or_shape_that_disagrees_with_the_data() {
 
 #[test]
 fn a_declared_column_missing_from_the_data() {
-    let dir = tempfile::tempdir().unwrap();
-    let root = dir.path().join("ds");
-    write_small(&root);
+    let (_dir, root) = small_dataset();
     edit_info(
         &root,
         &|v| {
@@ -265,9 +253,7 @@ fn rows_that_are_not_the_frames_the_table_says() {
 
 #[test]
 fn labels_that_contradict_the_taxonomy() {
-    let dir = tempfile::tempdir().unwrap();
-    let root = dir.path().join("ds");
-    write_small(&root);
+    let (_dir, root) = small_dataset();
     edit_info(&root, &|v| {
         v["features"]["side_effect.kind"]["names"]["3"] = "collision".into()
     });
@@ -278,9 +264,7 @@ fn labels_that_contradict_the_taxonomy() {
 
 #[test]
 fn out_of_range_requests() {
-    let dir = tempfile::tempdir().unwrap();
-    let root = dir.path().join("ds");
-    write_small(&root);
+    let (_dir, root) = small_dataset();
     let ds = Dataset::open(&root).unwrap();
     assert_eq!(
         ds.frame(9, 0).unwrap_err().problem(),
@@ -298,9 +282,7 @@ fn out_of_range_requests() {
 
 #[test]
 fn a_default_feature_missing_from_info_json() {
-    let dir = tempfile::tempdir().unwrap();
-    let root = dir.path().join("ds");
-    write_small(&root);
+    let (_dir, root) = small_dataset();
     edit_info(&root, &|v| {
         v["features"].as_object_mut().unwrap().remove("index");
     });
@@ -311,9 +293,7 @@ fn a_default_feature_missing_from_info_json() {
 
 #[test]
 fn v30_episode_table_out_of_order() {
-    let dir = tempfile::tempdir().unwrap();
-    let root = dir.path().join("ds");
-    write_small(&root);
+    let (_dir, root) = small_dataset();
     let p = root.join("meta/episodes/chunk-000/file-000.parquet");
     let f = std::fs::File::open(&p).unwrap();
     let b = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(f)

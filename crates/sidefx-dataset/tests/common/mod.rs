@@ -119,3 +119,11 @@ pub fn v3_and_v21(
     to_v21(&v3, &v21, edit);
     (dir, v3, v21)
 }
+
+/// A small v3.0 dataset at `<tempdir>/ds`.
+pub fn small_dataset() -> (tempfile::TempDir, std::path::PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    write_small(&root);
+    (dir, root)
+}
