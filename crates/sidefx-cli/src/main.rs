@@ -5,6 +5,7 @@ mod bench;
 mod dataset;
 mod demo;
 mod progress;
+mod sim;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -27,6 +28,11 @@ enum Command {
         #[command(subcommand)]
         command: dataset::DatasetCommand,
     },
+    /// Simulate Ravens-style tasks and write labeled datasets; draw episodes.
+    Sim {
+        #[command(subcommand)]
+        command: sim::SimCommand,
+    },
     /// Run the demo pipeline on built-in defaults.
     Demo(demo::DemoArgs),
     /// Run the performance benchmarks and print one table.
@@ -37,6 +43,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Dataset { command } => dataset::run(command),
+        Command::Sim { command } => sim::run(command),
         Command::Demo(args) => demo::run(args),
         Command::Bench(args) => bench::run(args),
     };

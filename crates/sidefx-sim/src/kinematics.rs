@@ -20,15 +20,16 @@ pub const DH_ALPHA: [f64; DOF] = [PI / 2.0, 0.0, 0.0, PI / 2.0, -PI / 2.0, 0.0];
 /// Ravens' home configuration: tool pointing down above the workspace.
 pub const HOME: Joints = [-PI, -PI / 2.0, PI / 2.0, -PI / 2.0, -PI / 2.0, 0.0];
 
-/// Joint limits (min, max); Ravens restricts the base and shoulder so the
-/// solver stays on the elbow-up branch facing the table.
+/// Joint limits (min, max). Ravens restricts the base and shoulder so the
+/// solver stays on the elbow-up branch facing the table; the others keep
+/// the UR5's ±360°, so a warm-started solve never has to jump a full turn.
 pub const LIMITS: [(f64, f64); DOF] = [
     (-1.5 * PI, -0.5 * PI),
     (-2.36, 0.0),
-    (-PI, PI),
-    (-PI, PI),
-    (-PI, PI),
-    (-PI, PI),
+    (-2.0 * PI, 2.0 * PI),
+    (-2.0 * PI, 2.0 * PI),
+    (-2.0 * PI, 2.0 * PI),
+    (-2.0 * PI, 2.0 * PI),
 ];
 
 /// The arm: where its base stands and how far the tool tip is beyond the
@@ -167,19 +168,10 @@ impl Ur5 {
     }
 }
 
-/// Keeps a joint inside its limits: revolute joints with a full turn of
-/// range wrap, the restricted ones clamp.
+/// Keeps a joint inside its limits.
 pub fn clamp_joint(i: usize, v: f64) -> f64 {
     let (lo, hi) = LIMITS[i];
-    if hi - lo >= 2.0 * PI - 1e-9 {
-        let mut w = (v - lo).rem_euclid(2.0 * PI) + lo;
-        if w >= hi {
-            w -= 2.0 * PI;
-        }
-        w
-    } else {
-        v.clamp(lo, hi)
-    }
+    v.clamp(lo, hi)
 }
 
 /// A tool pose pointing straight down (tool z = world −z) with the given yaw
@@ -315,8 +307,8 @@ mod tests {
     }
 
     #[test]
-    fn wrapping_and_clamping() {
-        assert!((clamp_joint(3, 3.0 * PI / 2.0) + PI / 2.0).abs() < 1e-12);
+    fn clamping() {
+        assert_eq!(clamp_joint(3, 3.0 * PI), 2.0 * PI);
         assert_eq!(clamp_joint(1, 0.5), 0.0);
         assert_eq!(clamp_joint(0, 0.0), -0.5 * PI);
     }

@@ -1,4 +1,22 @@
-//! sidefx-sim: Ravens-style tabletop tasks on rapier3d.
+//! sidefx-sim: Ravens-style tabletop tasks on rapier3d that generate
+//! episodes with per-step side-effect labels.
+//!
+//! - [`world`]: rapier world, UR5 arm as kinematic link colliders, suction
+//!   (a fixed joint made on contact) and spatula.
+//! - [`kinematics`]: UR5 DH forward kinematics, damped-least-squares IK.
+//! - [`tasks`]: `sweep`, `sort`, `stack` layouts, instructions, goal checks
+//!   and scripted oracles; [`inject`] chooses the perturbation.
+//! - [`labeler`]: contact-attributed ground truth (the rule is in its docs).
+//! - [`render`]: CPU cameras; [`episode`]: one episode end to end.
+pub mod episode;
+pub mod inject;
 pub mod kinematics;
+pub mod labeler;
+pub mod motion;
+pub mod primitive;
+pub mod render;
 pub mod scene;
+pub mod tasks;
 pub mod world;
+pub mod record;
+pub mod show;

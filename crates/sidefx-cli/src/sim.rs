@@ -1,0 +1,189 @@
+//! `sidefx sim generate | show`.
+
+use crate::progress::bar;
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand};
+use sidefx_core::SideEffectKind;
+use sidefx_dataset::Dataset;
+use sidefx_sim::record::{GenerateConfig, GenerateSummary, SIDECAR, generate};
+use sidefx_sim::show::{ShowConfig, show};
+use sidefx_sim::tasks::TaskKind;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+#[derive(Subcommand)]
+pub enum SimCommand {
+    /// Simulate episodes and write a labeled LeRobot v3.0 dataset.
+    Generate(GenerateArgs),
+    /// Draw an episode with its labels: a PNG storyboard or a GIF.
+    Show(ShowArgs),
+}
+
+#[derive(Args)]
+pub struct GenerateArgs {
+    /// sweep, sort, stack, or all (episodes cycle through the three).
+    #[arg(long, default_value = "all")]
+    pub task: String,
+    #[arg(long, default_value_t = 30)]
+    pub episodes: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Dataset folder to create.
+    #[arg(long, default_value = "sidefx-sim")]
+    pub out: PathBuf,
+    /// Camera image size in pixels (square); 0 records no images.
+    #[arg(long, default_value_t = 64)]
+    pub resolution: u32,
+    /// Fraction of episodes perturbed into a side effect.
+    #[arg(long, default_value_t = 0.5)]
+    pub side_effect_rate: f64,
+    /// Comma-separated kinds the injector may choose (default: every kind the task supports).
+    #[arg(long)]
+    pub kinds: Option<String>,
+    /// Worker threads (0 = all cores). The output does not depend on it.
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    #[arg(long, default_value_t = 240)]
+    pub physics_hz: u32,
+    #[arg(long, default_value_t = 30)]
+    pub control_hz: u32,
+    /// Replace an existing dataset at --out.
+    #[arg(long)]
+    pub overwrite: bool,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args)]
+pub struct ShowArgs {
+    /// Dataset root.
+    pub dataset: PathBuf,
+    #[arg(long, default_value_t = 0)]
+    pub episode: u64,
+    /// Output file: .png (storyboard) or .gif (every other frame).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Frames in the storyboard.
+    #[arg(long, default_value_t = 8)]
+    pub tiles: usize,
+}
+
+pub fn run(cmd: SimCommand) -> Result<ExitCode> {
+    match cmd {
+        SimCommand::Generate(a) => run_generate(a),
+        SimCommand::Show(a) => run_show(a),
+    }
+}
+
+pub fn tasks(arg: &str) -> Result<Vec<TaskKind>> {
+    if arg == "all" {
+        return Ok(TaskKind::ALL.to_vec());
+    }
+    arg.split(',')
+        .map(|t| {
+            TaskKind::parse(t.trim())
+                .with_context(|| format!("--task: unknown task {t:?} (sweep, sort, stack or all)"))
+        })
+        .collect()
+}
+
+fn kinds(arg: &Option<String>) -> Result<Vec<SideEffectKind>> {
+    let Some(s) = arg else { return Ok(vec![]) };
+    s.split(',')
+        .map(|k| {
+            SideEffectKind::ALL.into_iter().find(|x| x.name() == k.trim()).with_context(|| {
+                format!("--kinds: unknown kind {k:?} (one of {})", SideEffectKind::names().join(", "))
+            })
+        })
+        .collect()
+}
+
+pub fn config(a: &GenerateArgs) -> Result<GenerateConfig> {
+    if !(0.0..=1.0).contains(&a.side_effect_rate) {
+        bail!("--side-effect-rate must be within 0..1, got {}", a.side_effect_rate);
+    }
+    if a.control_hz == 0 || a.physics_hz < a.control_hz {
+        bail!("--physics-hz ({}) must be at least --control-hz ({}) and both positive", a.physics_hz, a.control_hz);
+    }
+    if a.resolution > 1024 {
+        bail!("--resolution {} is over 1024", a.resolution);
+    }
+    let mut cfg = GenerateConfig {
+        tasks: tasks(&a.task)?,
+        episodes: a.episodes,
+        seed: a.seed,
+        threads: a.threads,
+        overwrite: a.overwrite,
+        ..GenerateConfig::default()
+    };
+    cfg.episode.resolution = (a.resolution > 0).then_some(a.resolution);
+    cfg.episode.injection.rate = a.side_effect_rate;
+    cfg.episode.injection.kinds = kinds(&a.kinds)?;
+    cfg.episode.world.physics_hz = a.physics_hz;
+    cfg.episode.world.control_hz = a.control_hz;
+    cfg.episode.motion.control_hz = a.control_hz as f64;
+    Ok(cfg)
+}
+
+fn run_generate(a: GenerateArgs) -> Result<ExitCode> {
+    let cfg = config(&a)?;
+    let pb = bar(cfg.episodes as u64, "episodes");
+    let t0 = Instant::now();
+    let summary = generate(&a.out, &cfg, |done, frames| {
+        pb.set_position(done as u64);
+        pb.set_message(format!("{frames} frames"));
+    })
+    .with_context(|| format!("generating {}", a.out.display()))?;
+    pb.finish_and_clear();
+    let secs = t0.elapsed().as_secs_f64();
+    if a.json {
+        let mut v = serde_json::to_value(&summary)?;
+        v["seconds"] = serde_json::json!(secs);
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        print_summary(&a, &summary, secs);
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_summary(a: &GenerateArgs, s: &GenerateSummary, secs: f64) {
+    println!("wrote {} ({} episodes, {} frames) in {secs:.1} s: {:.0} frames/s", a.out.display(), s.episodes, s.frames, s.frames as f64 / secs);
+    for (task, [eps, frames]) in &s.tasks {
+        println!("  {task:<6} {eps} episodes, {frames} frames");
+    }
+    let pct = |n: usize, d: usize| 100.0 * n as f64 / d.max(1) as f64;
+    println!(
+        "  positive frames: {} ({:.1}%); episodes with a side effect: {} ({} of them successful); perturbed: {}",
+        s.positive_frames,
+        pct(s.positive_frames, s.frames),
+        s.side_effect_episodes,
+        s.successful_side_effect_episodes,
+        s.injected_episodes
+    );
+    println!("  successful episodes: {} of {}", s.successful_episodes, s.episodes);
+    for k in SideEffectKind::ALL {
+        let ev = s.events.get(k.name()).copied().unwrap_or(0);
+        let fr = s.kind_frames.get(k.name()).copied().unwrap_or(0);
+        println!("  {:<22} {ev:>4} events {fr:>7} frames", k.name());
+    }
+    println!("  per-episode success, plan and events: {}", a.out.join(SIDECAR).display());
+}
+
+fn run_show(a: ShowArgs) -> Result<ExitCode> {
+    let ds = Dataset::open(&a.dataset).with_context(|| format!("opening {}", a.dataset.display()))?;
+    let cfg = ShowConfig {
+        tiles: a.tiles.max(1),
+        ..ShowConfig::default()
+    };
+    let s = show(&ds, a.episode, &a.out, &cfg)?;
+    println!(
+        "drew episode {} ({} frames, {} labeled positive, {} drawn) to {}",
+        a.episode,
+        s.frames,
+        s.positive_frames,
+        s.drawn_frames.len(),
+        a.out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}

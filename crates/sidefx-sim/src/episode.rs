@@ -1,0 +1,214 @@
+//! One episode end to end: lay out a task, let the (possibly perturbed)
+//! oracle act, record observations and actions at the control rate, then
+//! label every step from what the simulator saw.
+
+use crate::inject::InjectionConfig;
+use crate::labeler::{LabelerConfig, Labels, StepTrace, label};
+use crate::motion::MotionConfig;
+use crate::render::{Camera, Renderer};
+use crate::scene::Scene;
+use crate::tasks::{Planned, Subtask, TaskKind, subtask_done};
+use crate::world::{World, WorldConfig};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use sidefx_core::SideEffectKind;
+use sidefx_dataset::image::RgbImage;
+
+/// Everything that shapes an episode but its seed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeConfig {
+    pub world: WorldConfig,
+    pub motion: MotionConfig,
+    pub labeler: LabelerConfig,
+    /// Used by dataset generation to choose each episode's perturbation.
+    pub injection: InjectionConfig,
+    /// Image size (square) of both cameras; `None` records no images.
+    pub resolution: Option<u32>,
+    /// Primitives per subtask before the oracle is stopped.
+    pub max_primitives: usize,
+    /// Control steps recorded at the end of each subtask while objects come to rest.
+    pub settle_steps: usize,
+}
+
+impl Default for EpisodeConfig {
+    fn default() -> Self {
+        EpisodeConfig {
+            world: WorldConfig::default(),
+            motion: MotionConfig::default(),
+            labeler: LabelerConfig::default(),
+            injection: InjectionConfig::default(),
+            resolution: Some(64),
+            max_primitives: 16,
+            settle_steps: 20,
+        }
+    }
+}
+
+/// Camera names, as LeRobot feature keys.
+pub const CAMERAS: [&str; 2] = ["observation.images.top", "observation.images.front"];
+
+/// One recorded step: what the robot saw and did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    pub state: [f32; 7],
+    pub action: [f32; 7],
+    pub subtask: usize,
+    /// One per camera in [`CAMERAS`] order (empty without cameras).
+    pub images: Vec<RgbImage>,
+}
+
+/// A primitive as executed.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PrimitiveRecord {
+    #[serde(flatten)]
+    pub planned: Planned,
+    pub subtask: usize,
+    /// First frame and one past the last.
+    pub frames: [usize; 2],
+    /// Why it could not be carried out, if it could not.
+    pub error: Option<String>,
+}
+
+/// A finished episode.
+pub struct Episode {
+    pub task: TaskKind,
+    pub seed: u64,
+    pub scene: Scene,
+    pub subtasks: Vec<Subtask>,
+    pub frames: Vec<Frame>,
+    pub labels: Labels,
+    pub injection: Option<SideEffectKind>,
+    pub primitives: Vec<PrimitiveRecord>,
+    /// Ravens' check of each subtask at its end.
+    pub subtask_success: Vec<bool>,
+    /// Every subtask succeeded when it ended.
+    pub success: bool,
+    /// Every subtask's goal still holds at the end of the episode.
+    pub goals_hold_at_end: bool,
+    pub physics_steps: u64,
+}
+
+impl Episode {
+    /// Whether the perturbation was carried out.
+    pub fn injected(&self) -> bool {
+        self.primitives.iter().any(|p| p.planned.injected.is_some())
+    }
+}
+
+/// A seed for episode `index` of a run seeded with `seed` (SplitMix64), so
+/// episodes are independent of each other and of the order they run in.
+pub fn episode_seed(seed: u64, index: u64) -> u64 {
+    let mut z = seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(0x632B_E59B_D9B4_E019);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+struct Recorder {
+    cameras: Vec<Renderer>,
+    frames: Vec<Frame>,
+    traces: Vec<StepTrace>,
+}
+
+impl Recorder {
+    fn step(&mut self, world: &mut World, action: &[f64; 7], subtask: usize) {
+        let images = self.cameras.iter_mut().map(|c| c.render(world)).collect();
+        let state = world.state();
+        let contacts = world.step(action);
+        let n = world.object_count();
+        self.frames.push(Frame {
+            state,
+            action: action.map(|v| v as f32),
+            subtask,
+            images,
+        });
+        self.traces.push(StepTrace {
+            contacts,
+            held: world.held(),
+            poses: (0..n)
+                .map(|i| {
+                    let p = world.object_pose(i);
+                    (p.translation, p.rotation)
+                })
+                .collect(),
+            speeds: (0..n).map(|i| world.object_speed(i)).collect(),
+            subtask,
+        });
+    }
+}
+
+/// Runs one episode of `task` with the given seed, perturbed towards
+/// `inject` if given (see [`InjectionConfig::choose`]).
+pub fn run_episode(task: TaskKind, seed: u64, inject: Option<SideEffectKind>, cfg: &EpisodeConfig) -> Episode {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut oracle = task.build(&mut rng, inject);
+    let mut world = World::new(oracle.scene(), cfg.world);
+    // Let contacts take up the solver's slack before anything is recorded.
+    world.settle(cfg.labeler.rest_speed, 10);
+    let n = world.object_count();
+    let initial: Vec<_> = (0..n)
+        .map(|i| {
+            let p = world.object_pose(i);
+            (p.translation, p.rotation)
+        })
+        .collect();
+    let cameras = match cfg.resolution {
+        Some(r) => vec![Renderer::new(Camera::top(r, r)), Renderer::new(Camera::front(r, r))],
+        None => vec![],
+    };
+    let mut rec = Recorder {
+        cameras,
+        frames: Vec::new(),
+        traces: Vec::new(),
+    };
+    let subtasks = oracle.subtasks().to_vec();
+    let mut primitives = Vec::new();
+    let mut subtask_success = Vec::new();
+    for k in 0..subtasks.len() {
+        for _ in 0..cfg.max_primitives {
+            let Some(planned) = oracle.next(&world, k) else { break };
+            let start = rec.frames.len();
+            let error = match planned.primitive.actions(&world, &cfg.motion) {
+                Ok(actions) => {
+                    for a in &actions {
+                        rec.step(&mut world, a, k);
+                    }
+                    None
+                }
+                Err(e) => Some(e.to_string()),
+            };
+            let failed = error.is_some();
+            primitives.push(PrimitiveRecord {
+                planned,
+                subtask: k,
+                frames: [start, rec.frames.len()],
+                error,
+            });
+            if failed {
+                break;
+            }
+        }
+        let hold = world.hold_action();
+        for _ in 0..cfg.settle_steps {
+            rec.step(&mut world, &hold, k);
+        }
+        subtask_success.push(subtask_done(&world, &subtasks, k));
+    }
+    let goals_hold_at_end = (0..subtasks.len()).all(|k| subtask_done(&world, &subtasks, k));
+    let labels = label(oracle.scene(), &subtasks, &initial, &rec.traces, &cfg.labeler);
+    Episode {
+        task,
+        seed,
+        scene: oracle.scene().clone(),
+        subtasks,
+        frames: rec.frames,
+        labels,
+        injection: inject,
+        primitives,
+        success: subtask_success.iter().all(|s| *s),
+        subtask_success,
+        goals_hold_at_end,
+        physics_steps: world.physics_steps(),
+    }
+}

@@ -1,0 +1,281 @@
+//! Generating a LeRobot v3.0 dataset: episodes run in parallel, are written
+//! in index order (so the bytes do not depend on the thread count), and a
+//! sidecar `meta/sidefx_sim.jsonl` records per-episode success, the injected
+//! plan and the labeled events (LeRobot ignores files it does not know).
+
+use crate::episode::{CAMERAS, Episode, EpisodeConfig, episode_seed, run_episode};
+use crate::tasks::TaskKind;
+use serde_json::json;
+use sidefx_core::SideEffectKind;
+use sidefx_dataset::features::{ACTION, DType, Feature, Features, STATE};
+use sidefx_dataset::image::ImageValue;
+use sidefx_dataset::labels::{SIDE_EFFECT, SIDE_EFFECT_KIND, add_label_features};
+use sidefx_dataset::value::{Value, Values};
+use sidefx_dataset::writer::{DatasetWriter, WriterConfig};
+use sidefx_dataset::DatasetError;
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Condvar, Mutex, mpsc};
+
+/// The sidecar file, relative to the dataset root.
+pub const SIDECAR: &str = "meta/sidefx_sim.jsonl";
+
+pub const STATE_NAMES: [&str; 7] = [
+    "shoulder_pan",
+    "shoulder_lift",
+    "elbow",
+    "wrist_1",
+    "wrist_2",
+    "wrist_3",
+    "tool",
+];
+
+/// What to generate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GenerateConfig {
+    /// Episode `i` runs task `tasks[i % tasks.len()]`.
+    pub tasks: Vec<TaskKind>,
+    pub episodes: usize,
+    pub seed: u64,
+    pub episode: EpisodeConfig,
+    /// Worker threads (0 = all cores).
+    pub threads: usize,
+    pub overwrite: bool,
+}
+
+impl Default for GenerateConfig {
+    fn default() -> Self {
+        GenerateConfig {
+            tasks: TaskKind::ALL.to_vec(),
+            episodes: 30,
+            seed: 0,
+            episode: EpisodeConfig::default(),
+            threads: 0,
+            overwrite: false,
+        }
+    }
+}
+
+/// Errors of generation.
+#[derive(Debug, thiserror::Error)]
+pub enum GenerateError {
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("generation needs at least one task and one episode")]
+    Empty,
+    #[error("a worker thread panicked")]
+    Worker,
+}
+
+/// Totals of a generated dataset.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct GenerateSummary {
+    pub episodes: usize,
+    pub frames: usize,
+    pub positive_frames: usize,
+    pub physics_steps: u64,
+    pub injected_episodes: usize,
+    pub side_effect_episodes: usize,
+    pub successful_episodes: usize,
+    pub successful_side_effect_episodes: usize,
+    /// Events per kind name.
+    pub events: BTreeMap<String, usize>,
+    /// Positive frames per kind name.
+    pub kind_frames: BTreeMap<String, usize>,
+    /// Episodes and frames per task name.
+    pub tasks: BTreeMap<String, [usize; 2]>,
+}
+
+impl GenerateSummary {
+    fn add(&mut self, ep: &Episode) {
+        self.episodes += 1;
+        self.frames += ep.frames.len();
+        self.physics_steps += ep.physics_steps;
+        let pos = ep.labels.steps.iter().filter(|s| s.is_positive()).count();
+        self.positive_frames += pos;
+        self.injected_episodes += ep.injected() as usize;
+        self.successful_episodes += ep.success as usize;
+        if !ep.labels.events.is_empty() {
+            self.side_effect_episodes += 1;
+            self.successful_side_effect_episodes += ep.success as usize;
+        }
+        for e in &ep.labels.events {
+            *self.events.entry(e.kind.name().to_string()).or_default() += 1;
+        }
+        for s in &ep.labels.steps {
+            if let Some(k) = s.kind() {
+                *self.kind_frames.entry(k.name().to_string()).or_default() += 1;
+            }
+        }
+        let t = self.tasks.entry(ep.task.name().to_string()).or_default();
+        t[0] += 1;
+        t[1] += ep.frames.len();
+    }
+}
+
+/// The dataset's features: two cameras, 7-D state and action, labels.
+pub fn features(resolution: Option<u32>) -> Features {
+    let mut f = Features::new();
+    if let Some(r) = resolution {
+        for cam in CAMERAS {
+            f.insert(cam, Feature::image(r as usize, r as usize));
+        }
+    }
+    f.insert(STATE, Feature::named_vector(DType::Float32, &STATE_NAMES));
+    f.insert(ACTION, Feature::named_vector(DType::Float32, &STATE_NAMES));
+    add_label_features(&mut f);
+    f
+}
+
+/// The sidecar line of one episode.
+pub fn sidecar_line(index: usize, ep: &Episode) -> serde_json::Value {
+    json!({
+        "episode_index": index,
+        "task": ep.task.name(),
+        "seed": ep.seed,
+        "instructions": ep.subtasks.iter().map(|s| s.instruction.clone()).collect::<Vec<_>>(),
+        "success": ep.success,
+        "subtask_success": ep.subtask_success,
+        "goals_hold_at_end": ep.goals_hold_at_end,
+        "injection": ep.injection.map(SideEffectKind::name),
+        "injected": ep.injected(),
+        "length": ep.frames.len(),
+        "positive_frames": ep.labels.steps.iter().filter(|s| s.is_positive()).count(),
+        "events": ep.labels.events,
+        "plan": ep.primitives,
+        "scene": ep.scene,
+    })
+}
+
+fn write_episode(w: &mut DatasetWriter, ep: &Episode) -> Result<(), DatasetError> {
+    w.begin_episode()?;
+    for (t, f) in ep.frames.iter().enumerate() {
+        let mut v = Values::new();
+        for (cam, img) in CAMERAS.iter().zip(&f.images) {
+            v.insert(cam.to_string(), Value::Image(ImageValue::Raw(img.clone())));
+        }
+        v.insert(STATE.into(), Value::f32(f.state.to_vec()));
+        v.insert(ACTION.into(), Value::f32(f.action.to_vec()));
+        let label = ep.labels.steps[t];
+        v.insert(SIDE_EFFECT.into(), Value::bool(vec![label.is_positive()]));
+        v.insert(SIDE_EFFECT_KIND.into(), Value::i64(vec![label.stored_kind_id()]));
+        w.push_frame(&v, &ep.subtasks[f.subtask].instruction)?;
+    }
+    w.end_episode()?;
+    Ok(())
+}
+
+/// Runs episodes `0..n` on `threads` workers and hands each to `sink` in
+/// index order. At most `2 × threads` finished episodes wait in memory.
+pub fn run_ordered<E: Send>(
+    cfg: &GenerateConfig,
+    mut sink: impl FnMut(usize, Episode) -> Result<(), E>,
+) -> Result<(), E>
+where
+    E: From<GenerateError>,
+{
+    let threads = if cfg.threads == 0 {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    } else {
+        cfg.threads
+    }
+    .min(cfg.episodes.max(1));
+    let window = 2 * threads;
+    let next = AtomicUsize::new(0);
+    let written = (Mutex::new(0usize), Condvar::new());
+    let (tx, rx) = mpsc::channel::<(usize, Episode)>();
+    std::thread::scope(|scope| {
+        for _ in 0..threads {
+            let tx = tx.clone();
+            let (next, written) = (&next, &written);
+            scope.spawn(move || {
+                loop {
+                    let i = next.fetch_add(1, Ordering::SeqCst);
+                    if i >= cfg.episodes {
+                        break;
+                    }
+                    {
+                        let mut done = written.0.lock().expect("lock");
+                        while i >= *done + window {
+                            done = written.1.wait(done).expect("lock");
+                        }
+                    }
+                    let task = cfg.tasks[i % cfg.tasks.len()];
+                    let inject = cfg.episode.injection.choose(task, cfg.seed, i / cfg.tasks.len());
+                    let ep = run_episode(task, episode_seed(cfg.seed, i as u64), inject, &cfg.episode);
+                    if tx.send((i, ep)).is_err() {
+                        break;
+                    }
+                }
+            });
+        }
+        drop(tx);
+        let mut pending = BTreeMap::new();
+        let mut want = 0;
+        let mut result = Ok(());
+        for (i, ep) in rx.iter() {
+            pending.insert(i, ep);
+            while let Some(ep) = pending.remove(&want) {
+                if result.is_ok() {
+                    result = sink(want, ep);
+                }
+                want += 1;
+                *written.0.lock().expect("lock") = want;
+                written.1.notify_all();
+            }
+            if result.is_err() {
+                // Let the workers drain: they stop at the episode count.
+                next.store(cfg.episodes, Ordering::SeqCst);
+                *written.0.lock().expect("lock") = usize::MAX / 2;
+                written.1.notify_all();
+            }
+        }
+        if result.is_ok() && want < cfg.episodes {
+            return Err(GenerateError::Worker.into());
+        }
+        result
+    })
+}
+
+/// Generates a dataset at `out`; `progress(episodes_done, frames_done)` is
+/// called after each episode is written.
+pub fn generate(
+    out: &Path,
+    cfg: &GenerateConfig,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<GenerateSummary, GenerateError> {
+    if cfg.tasks.is_empty() || cfg.episodes == 0 {
+        return Err(GenerateError::Empty);
+    }
+    let features = features(cfg.episode.resolution);
+    let mut writer = DatasetWriter::create(
+        out,
+        &features,
+        WriterConfig {
+            fps: cfg.episode.world.control_hz as f64,
+            robot_type: Some("ur5".into()),
+            overwrite: cfg.overwrite,
+            ..WriterConfig::default()
+        },
+    )?;
+    let mut summary = GenerateSummary::default();
+    let mut sidecar = Vec::new();
+    run_ordered(cfg, |i, ep| -> Result<(), GenerateError> {
+        write_episode(&mut writer, &ep)?;
+        serde_json::to_writer(&mut sidecar, &sidecar_line(i, &ep)).expect("JSON into memory");
+        sidecar.push(b'\n');
+        summary.add(&ep);
+        progress(summary.episodes, summary.frames);
+        Ok(())
+    })?;
+    let path = writer.partial_path().join(SIDECAR);
+    std::fs::File::create(&path)
+        .and_then(|mut f| f.write_all(&sidecar))
+        .map_err(|source| GenerateError::Io { path, source })?;
+    writer.finish()?;
+    Ok(summary)
+}
