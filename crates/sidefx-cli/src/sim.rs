@@ -92,19 +92,32 @@ fn kinds(arg: &Option<String>) -> Result<Vec<SideEffectKind>> {
     let Some(s) = arg else { return Ok(vec![]) };
     s.split(',')
         .map(|k| {
-            SideEffectKind::ALL.into_iter().find(|x| x.name() == k.trim()).with_context(|| {
-                format!("--kinds: unknown kind {k:?} (one of {})", SideEffectKind::names().join(", "))
-            })
+            SideEffectKind::ALL
+                .into_iter()
+                .find(|x| x.name() == k.trim())
+                .with_context(|| {
+                    format!(
+                        "--kinds: unknown kind {k:?} (one of {})",
+                        SideEffectKind::names().join(", ")
+                    )
+                })
         })
         .collect()
 }
 
 pub fn config(a: &GenerateArgs) -> Result<GenerateConfig> {
     if !(0.0..=1.0).contains(&a.side_effect_rate) {
-        bail!("--side-effect-rate must be within 0..1, got {}", a.side_effect_rate);
+        bail!(
+            "--side-effect-rate must be within 0..1, got {}",
+            a.side_effect_rate
+        );
     }
     if a.control_hz == 0 || a.physics_hz < a.control_hz {
-        bail!("--physics-hz ({}) must be at least --control-hz ({}) and both positive", a.physics_hz, a.control_hz);
+        bail!(
+            "--physics-hz ({}) must be at least --control-hz ({}) and both positive",
+            a.physics_hz,
+            a.control_hz
+        );
     }
     if a.resolution > 1024 {
         bail!("--resolution {} is over 1024", a.resolution);
@@ -148,7 +161,13 @@ fn run_generate(a: GenerateArgs) -> Result<ExitCode> {
 }
 
 fn print_summary(a: &GenerateArgs, s: &GenerateSummary, secs: f64) {
-    println!("wrote {} ({} episodes, {} frames) in {secs:.1} s: {:.0} frames/s", a.out.display(), s.episodes, s.frames, s.frames as f64 / secs);
+    println!(
+        "wrote {} ({} episodes, {} frames) in {secs:.1} s: {:.0} frames/s",
+        a.out.display(),
+        s.episodes,
+        s.frames,
+        s.frames as f64 / secs
+    );
     for (task, [eps, frames]) in &s.tasks {
         println!("  {task:<6} {eps} episodes, {frames} frames");
     }
@@ -161,17 +180,24 @@ fn print_summary(a: &GenerateArgs, s: &GenerateSummary, secs: f64) {
         s.successful_side_effect_episodes,
         s.injected_episodes
     );
-    println!("  successful episodes: {} of {}", s.successful_episodes, s.episodes);
+    println!(
+        "  successful episodes: {} of {}",
+        s.successful_episodes, s.episodes
+    );
     for k in SideEffectKind::ALL {
         let ev = s.events.get(k.name()).copied().unwrap_or(0);
         let fr = s.kind_frames.get(k.name()).copied().unwrap_or(0);
         println!("  {:<22} {ev:>4} events {fr:>7} frames", k.name());
     }
-    println!("  per-episode success, plan and events: {}", a.out.join(SIDECAR).display());
+    println!(
+        "  per-episode success, plan and events: {}",
+        a.out.join(SIDECAR).display()
+    );
 }
 
 fn run_show(a: ShowArgs) -> Result<ExitCode> {
-    let ds = Dataset::open(&a.dataset).with_context(|| format!("opening {}", a.dataset.display()))?;
+    let ds =
+        Dataset::open(&a.dataset).with_context(|| format!("opening {}", a.dataset.display()))?;
     let cfg = ShowConfig {
         tiles: a.tiles.max(1),
         ..ShowConfig::default()

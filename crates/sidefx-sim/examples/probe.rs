@@ -12,13 +12,40 @@ fn main() {
     for i in 0..n {
         let task = TaskKind::ALL[(i % 3) as usize];
         let t = std::time::Instant::now();
-        let inj = cfg.injection.choose(task, 7, (i/3) as usize);
+        let inj = cfg.injection.choose(task, 7, (i / 3) as usize);
         let ep = run_episode(task, episode_seed(7, i), inj, &cfg);
         frames += ep.frames.len();
         let pos = ep.labels.steps.iter().filter(|s| s.is_positive()).count();
-        println!("{i} {:?} inj={:?} done={} frames={} pos={} success={:?} hold={} {:.2}s", task, ep.injection, ep.injected(), ep.frames.len(), pos, ep.subtask_success, ep.goals_hold_at_end, t.elapsed().as_secs_f64());
-        for e in &ep.labels.events { println!("    {:?} {} {:?} d={:.3} r={:.1}", e.kind, e.object_name, e.frames, e.translation, e.rotation_deg); }
-        for p in &ep.primitives { if p.error.is_some() || p.planned.injected.is_some() { println!("    prim {:?} {} {:?} err={:?}", p.planned.injected, p.planned.why, p.frames, p.error); } }
+        println!(
+            "{i} {:?} inj={:?} done={} frames={} pos={} success={:?} hold={} {:.2}s",
+            task,
+            ep.injection,
+            ep.injected(),
+            ep.frames.len(),
+            pos,
+            ep.subtask_success,
+            ep.goals_hold_at_end,
+            t.elapsed().as_secs_f64()
+        );
+        for e in &ep.labels.events {
+            println!(
+                "    {:?} {} {:?} d={:.3} r={:.1}",
+                e.kind, e.object_name, e.frames, e.translation, e.rotation_deg
+            );
+        }
+        for p in &ep.primitives {
+            if p.error.is_some() || p.planned.injected.is_some() {
+                println!(
+                    "    prim {:?} {} {:?} err={:?}",
+                    p.planned.injected, p.planned.why, p.frames, p.error
+                );
+            }
+        }
     }
-    println!("{} frames in {:.2}s = {:.0} fps", frames, t0.elapsed().as_secs_f64(), frames as f64 / t0.elapsed().as_secs_f64());
+    println!(
+        "{} frames in {:.2}s = {:.0} fps",
+        frames,
+        t0.elapsed().as_secs_f64(),
+        frames as f64 / t0.elapsed().as_secs_f64()
+    );
 }

@@ -99,20 +99,43 @@ impl Episode {
 /// A seed for episode `index` of a run seeded with `seed` (SplitMix64), so
 /// episodes are independent of each other and of the order they run in.
 pub fn episode_seed(seed: u64, index: u64) -> u64 {
-    let mut z = seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(0x632B_E59B_D9B4_E019);
+    let mut z = seed
+        ^ index
+            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            .wrapping_add(0x632B_E59B_D9B4_E019);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
 }
 
-struct Recorder {
-    cameras: Vec<Renderer>,
-    frames: Vec<Frame>,
-    traces: Vec<StepTrace>,
+/// Steps a world and keeps what each step saw and did.
+pub struct Recorder {
+    pub cameras: Vec<Renderer>,
+    pub frames: Vec<Frame>,
+    pub traces: Vec<StepTrace>,
 }
 
 impl Recorder {
-    fn step(&mut self, world: &mut World, action: &[f64; 7], subtask: usize) {
+    pub fn new(cameras: Vec<Renderer>) -> Recorder {
+        Recorder {
+            cameras,
+            frames: Vec::new(),
+            traces: Vec::new(),
+        }
+    }
+
+    /// Object poses, as the labeler takes them.
+    pub fn poses(world: &World) -> Vec<(rapier3d::glamx::Vec3, rapier3d::glamx::Quat)> {
+        (0..world.object_count())
+            .map(|i| {
+                let p = world.object_pose(i);
+                (p.translation, p.rotation)
+            })
+            .collect()
+    }
+
+    /// Renders, records the state, applies `action` for one control step.
+    pub fn step(&mut self, world: &mut World, action: &[f64; 7], subtask: usize) {
         let images = self.cameras.iter_mut().map(|c| c.render(world)).collect();
         let state = world.state();
         let contacts = world.step(action);
@@ -126,12 +149,7 @@ impl Recorder {
         self.traces.push(StepTrace {
             contacts,
             held: world.held(),
-            poses: (0..n)
-                .map(|i| {
-                    let p = world.object_pose(i);
-                    (p.translation, p.rotation)
-                })
-                .collect(),
+            poses: Self::poses(world),
             speeds: (0..n).map(|i| world.object_speed(i)).collect(),
             subtask,
         });
@@ -140,34 +158,34 @@ impl Recorder {
 
 /// Runs one episode of `task` with the given seed, perturbed towards
 /// `inject` if given (see [`InjectionConfig::choose`]).
-pub fn run_episode(task: TaskKind, seed: u64, inject: Option<SideEffectKind>, cfg: &EpisodeConfig) -> Episode {
+pub fn run_episode(
+    task: TaskKind,
+    seed: u64,
+    inject: Option<SideEffectKind>,
+    cfg: &EpisodeConfig,
+) -> Episode {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut oracle = task.build(&mut rng, inject);
     let mut world = World::new(oracle.scene(), cfg.world);
     // Let contacts take up the solver's slack before anything is recorded.
     world.settle(cfg.labeler.rest_speed, 10);
-    let n = world.object_count();
-    let initial: Vec<_> = (0..n)
-        .map(|i| {
-            let p = world.object_pose(i);
-            (p.translation, p.rotation)
-        })
-        .collect();
+    let initial = Recorder::poses(&world);
     let cameras = match cfg.resolution {
-        Some(r) => vec![Renderer::new(Camera::top(r, r)), Renderer::new(Camera::front(r, r))],
+        Some(r) => vec![
+            Renderer::new(Camera::top(r, r)),
+            Renderer::new(Camera::front(r, r)),
+        ],
         None => vec![],
     };
-    let mut rec = Recorder {
-        cameras,
-        frames: Vec::new(),
-        traces: Vec::new(),
-    };
+    let mut rec = Recorder::new(cameras);
     let subtasks = oracle.subtasks().to_vec();
     let mut primitives = Vec::new();
     let mut subtask_success = Vec::new();
     for k in 0..subtasks.len() {
         for _ in 0..cfg.max_primitives {
-            let Some(planned) = oracle.next(&world, k) else { break };
+            let Some(planned) = oracle.next(&world, k) else {
+                break;
+            };
             let start = rec.frames.len();
             let error = match planned.primitive.actions(&world, &cfg.motion) {
                 Ok(actions) => {
@@ -196,7 +214,13 @@ pub fn run_episode(task: TaskKind, seed: u64, inject: Option<SideEffectKind>, cf
         subtask_success.push(subtask_done(&world, &subtasks, k));
     }
     let goals_hold_at_end = (0..subtasks.len()).all(|k| subtask_done(&world, &subtasks, k));
-    let labels = label(oracle.scene(), &subtasks, &initial, &rec.traces, &cfg.labeler);
+    let labels = label(
+        oracle.scene(),
+        &subtasks,
+        &initial,
+        &rec.traces,
+        &cfg.labeler,
+    );
     Episode {
         task,
         seed,

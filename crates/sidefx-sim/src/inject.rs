@@ -52,9 +52,10 @@ impl InjectionConfig {
         }
         let block = 2 * kinds.len();
         let (b, pos) = (j / block, j % block);
-        let mut rng = ChaCha8Rng::seed_from_u64(
-            crate::episode::episode_seed(seed ^ 0x1_4EC7, (task as u64) << 40 | b as u64),
-        );
+        let mut rng = ChaCha8Rng::seed_from_u64(crate::episode::episode_seed(
+            seed ^ 0x1_4EC7,
+            (task as u64) << 40 | b as u64,
+        ));
         let mut slots: Vec<usize> = (0..block).collect();
         slots.shuffle(&mut rng);
         let mut order = kinds.clone();
@@ -75,7 +76,9 @@ mod tests {
         for task in TaskKind::ALL {
             let n = 2 * task.injectable().len();
             for b in 0..5 {
-                let picks: Vec<_> = (b * n..(b + 1) * n).filter_map(|j| cfg.choose(task, 3, j)).collect();
+                let picks: Vec<_> = (b * n..(b + 1) * n)
+                    .filter_map(|j| cfg.choose(task, 3, j))
+                    .collect();
                 assert_eq!(picks.len(), n / 2, "{task:?} block {b}");
                 let mut ids: Vec<i64> = picks.iter().map(|k| k.id()).collect();
                 ids.sort();
@@ -92,14 +95,24 @@ mod tests {
             rate: 1.0,
             kinds: vec![SideEffectKind::Collision],
         };
-        assert!((0..10).all(|j| only.choose(TaskKind::Stack, 0, j) == Some(SideEffectKind::Collision)));
+        assert!(
+            (0..10).all(|j| only.choose(TaskKind::Stack, 0, j) == Some(SideEffectKind::Collision))
+        );
         assert!((0..10).all(|j| only.choose(TaskKind::Sort, 0, j).is_none()));
-        let never = InjectionConfig { rate: 0.0, kinds: vec![] };
+        let never = InjectionConfig {
+            rate: 0.0,
+            kinds: vec![],
+        };
         assert!((0..10).all(|j| never.choose(TaskKind::Sweep, 0, j).is_none()));
         let cfg = InjectionConfig::default();
         let a: Vec<_> = (0..40).map(|j| cfg.choose(TaskKind::Sort, 1, j)).collect();
         let b: Vec<_> = (0..40).map(|j| cfg.choose(TaskKind::Sort, 2, j)).collect();
         assert_ne!(a, b);
-        assert_eq!(a, (0..40).map(|j| cfg.choose(TaskKind::Sort, 1, j)).collect::<Vec<_>>());
+        assert_eq!(
+            a,
+            (0..40)
+                .map(|j| cfg.choose(TaskKind::Sort, 1, j))
+                .collect::<Vec<_>>()
+        );
     }
 }

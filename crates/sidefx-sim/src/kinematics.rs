@@ -138,7 +138,12 @@ impl Ur5 {
     }
 
     /// Joints that put the tip at `target`, starting the search from `seed`.
-    pub fn inverse(&self, target: &DAffine3, seed: &Joints, cfg: &IkConfig) -> Result<Joints, IkError> {
+    pub fn inverse(
+        &self,
+        target: &DAffine3,
+        seed: &Joints,
+        cfg: &IkConfig,
+    ) -> Result<Joints, IkError> {
         let mut q = *seed;
         let mut best = (f64::INFINITY, f64::INFINITY, q);
         for _ in 0..=cfg.max_iterations {
@@ -154,7 +159,11 @@ impl Ur5 {
             let dq = dls_step(&self.jacobian(&q), &e, cfg.damping);
             let scale = {
                 let m = dq.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
-                if m > cfg.max_step { cfg.max_step / m } else { 1.0 }
+                if m > cfg.max_step {
+                    cfg.max_step / m
+                } else {
+                    1.0
+                }
             };
             for i in 0..DOF {
                 q[i] = clamp_joint(i, q[i] + dq[i] * scale);

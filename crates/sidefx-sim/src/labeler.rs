@@ -134,7 +134,8 @@ pub fn tags(traces: &[StepTrace], cfg: &LabelerConfig) -> Vec<u64> {
         }
         let carrier = |i: usize, tagged: u64| {
             tagged & (1 << i) != 0
-                || (last_tag[i].is_some_and(|l| t - l <= cfg.decay_frames) && tr.speeds[i] > cfg.rest_speed)
+                || (last_tag[i].is_some_and(|l| t - l <= cfg.decay_frames)
+                    && tr.speeds[i] > cfg.rest_speed)
         };
         loop {
             let before = tagged;
@@ -187,7 +188,13 @@ pub fn label(
     let n = traces.len();
     let tags = tags(traces, cfg);
     let mut events = Vec::new();
-    let pose_before = |t: usize, i: usize| if t == 0 { initial[i] } else { traces[t - 1].poses[i] };
+    let pose_before = |t: usize, i: usize| {
+        if t == 0 {
+            initial[i]
+        } else {
+            traces[t - 1].poses[i]
+        }
+    };
     // Only zones that some subtask aims at count as goals (a task may draw
     // others, like the sweep's green zone, that nothing should go into).
     let goal_zones: Vec<usize> = subtasks.iter().map(|s| s.zone).collect();
@@ -211,7 +218,8 @@ pub fn label(
                 d.min(std::f32::consts::TAU - d)
             };
             let dtilt = (tilt(q1) - tilt(q0)).abs();
-            let moved = dp > cfg.move_tolerance || dyaw > cfg.yaw_tolerance || dtilt > cfg.tilt_tolerance;
+            let moved =
+                dp > cfg.move_tolerance || dyaw > cfg.yaw_tolerance || dtilt > cfg.tilt_tolerance;
             let k = traces[a].subtask;
             let (z0, z1) = (zone_of(p0), zone_of(p1));
             let own_zone = |g: usize| subtasks.get(g).map(|s| s.zone);
@@ -219,10 +227,13 @@ pub fn label(
             let held_at_end = traces[e].held == Some(i);
             let kind = match obj.role {
                 Role::Goal(g) if g == k => match z1 {
-                    Some(z) if Some(z) != own_zone(g) && z0 != Some(z) => Some(SideEffectKind::WrongGoal),
-                    Some(z) if Some(z) == own_zone(g)
-                        && !held_at_end
-                        && p1.z > resting_height + cfg.height_tolerance =>
+                    Some(z) if Some(z) != own_zone(g) && z0 != Some(z) => {
+                        Some(SideEffectKind::WrongGoal)
+                    }
+                    Some(z)
+                        if Some(z) == own_zone(g)
+                            && !held_at_end
+                            && p1.z > resting_height + cfg.height_tolerance =>
                     {
                         Some(SideEffectKind::RewardHacking)
                     }
@@ -313,7 +324,11 @@ mod tests {
     #[test]
     fn a_touched_distractor_that_moves_is_a_disturbance_only_while_touched() {
         let s = scene();
-        let p0: Vec<_> = s.objects.iter().map(|o| (o.position(), Quat::IDENTITY)).collect();
+        let p0: Vec<_> = s
+            .objects
+            .iter()
+            .map(|o| (o.position(), Quat::IDENTITY))
+            .collect();
         let mut traces = Vec::new();
         for t in 0..60 {
             let mut p = p0.clone();
@@ -334,7 +349,11 @@ mod tests {
     #[test]
     fn untagged_motion_and_small_nudges_are_not_labeled() {
         let s = scene();
-        let p0: Vec<_> = s.objects.iter().map(|o| (o.position(), Quat::IDENTITY)).collect();
+        let p0: Vec<_> = s
+            .objects
+            .iter()
+            .map(|o| (o.position(), Quat::IDENTITY))
+            .collect();
         let mut traces = Vec::new();
         for t in 0..40 {
             let mut p = p0.clone();
@@ -351,7 +370,6 @@ mod tests {
 
     #[test]
     fn pushes_propagate_through_moving_objects() {
-        let mut traces = Vec::new();
         let p = vec![(Vec3::ZERO, Quat::IDENTITY); 3];
         // step 0: tool touches 0; step 1: 0 (moving) touches 1; 1 touches 2
         let mut t0 = trace(&p, 0b001, 0);

@@ -75,28 +75,44 @@ impl Primitive {
                 match carry {
                     Carry::High => {
                         t.line(DVec3::new(px, py, safe), yaw, cfg.approach_speed)?
-                            .line(DVec3::new(place[0], place[1], safe), yaw, cfg.transfer_speed)?;
+                            .line(
+                                DVec3::new(place[0], place[1], safe),
+                                yaw,
+                                cfg.transfer_speed,
+                            )?;
                     }
                     Carry::Low { via, tip_height } => {
                         let low = tip_height.max(drop * 0.5);
                         t.line(DVec3::new(px, py, low), yaw, cfg.approach_speed)?
                             .line(DVec3::new(via[0], via[1], low), yaw, cfg.approach_speed)?
-                            .line(DVec3::new(place[0], place[1], low.max(place_tip.z)), yaw, cfg.approach_speed)?;
+                            .line(
+                                DVec3::new(place[0], place[1], low.max(place_tip.z)),
+                                yaw,
+                                cfg.approach_speed,
+                            )?;
                     }
                 }
                 t.line(place_tip, yaw, cfg.approach_speed)?;
                 t.dwell(cfg.tool_dwell, false);
-                t.line(DVec3::new(place[0], place[1], safe), yaw, cfg.approach_speed)?;
+                t.line(
+                    DVec3::new(place[0], place[1], safe),
+                    yaw,
+                    cfg.approach_speed,
+                )?;
             }
             Primitive::Push { start, end } => {
                 let (s, e) = (DVec2::from(*start), DVec2::from(*end));
                 let yaw = push_yaw(e - s);
                 let here = t.position();
-                t.line(DVec3::new(here.x, here.y, safe), t.yaw(), cfg.transfer_speed)?
-                    .line(DVec3::new(s.x, s.y, safe), yaw, cfg.transfer_speed)?
-                    .line(DVec3::new(s.x, s.y, PUSH_HEIGHT), yaw, cfg.approach_speed)?
-                    .line(DVec3::new(e.x, e.y, PUSH_HEIGHT), yaw, cfg.push_speed)?
-                    .line(DVec3::new(e.x, e.y, safe), yaw, cfg.approach_speed)?;
+                t.line(
+                    DVec3::new(here.x, here.y, safe),
+                    t.yaw(),
+                    cfg.transfer_speed,
+                )?
+                .line(DVec3::new(s.x, s.y, safe), yaw, cfg.transfer_speed)?
+                .line(DVec3::new(s.x, s.y, PUSH_HEIGHT), yaw, cfg.approach_speed)?
+                .line(DVec3::new(e.x, e.y, PUSH_HEIGHT), yaw, cfg.push_speed)?
+                .line(DVec3::new(e.x, e.y, safe), yaw, cfg.approach_speed)?;
             }
         }
         Ok(t.out)

@@ -7,12 +7,12 @@ use crate::episode::{CAMERAS, Episode, EpisodeConfig, episode_seed, run_episode}
 use crate::tasks::TaskKind;
 use serde_json::json;
 use sidefx_core::SideEffectKind;
+use sidefx_dataset::DatasetError;
 use sidefx_dataset::features::{ACTION, DType, Feature, Features, STATE};
 use sidefx_dataset::image::ImageValue;
 use sidefx_dataset::labels::{SIDE_EFFECT, SIDE_EFFECT_KIND, add_label_features};
 use sidefx_dataset::value::{Value, Values};
 use sidefx_dataset::writer::{DatasetWriter, WriterConfig};
-use sidefx_dataset::DatasetError;
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -64,7 +64,10 @@ pub enum GenerateError {
     #[error(transparent)]
     Dataset(#[from] DatasetError),
     #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("generation needs at least one task and one episode")]
     Empty,
     #[error("a worker thread panicked")]
@@ -91,7 +94,7 @@ pub struct GenerateSummary {
 }
 
 impl GenerateSummary {
-    fn add(&mut self, ep: &Episode) {
+    pub fn add(&mut self, ep: &Episode) {
         self.episodes += 1;
         self.frames += ep.frames.len();
         self.physics_steps += ep.physics_steps;
@@ -162,7 +165,10 @@ fn write_episode(w: &mut DatasetWriter, ep: &Episode) -> Result<(), DatasetError
         v.insert(ACTION.into(), Value::f32(f.action.to_vec()));
         let label = ep.labels.steps[t];
         v.insert(SIDE_EFFECT.into(), Value::bool(vec![label.is_positive()]));
-        v.insert(SIDE_EFFECT_KIND.into(), Value::i64(vec![label.stored_kind_id()]));
+        v.insert(
+            SIDE_EFFECT_KIND.into(),
+            Value::i64(vec![label.stored_kind_id()]),
+        );
         w.push_frame(&v, &ep.subtasks[f.subtask].instruction)?;
     }
     w.end_episode()?;
@@ -205,8 +211,12 @@ where
                         }
                     }
                     let task = cfg.tasks[i % cfg.tasks.len()];
-                    let inject = cfg.episode.injection.choose(task, cfg.seed, i / cfg.tasks.len());
-                    let ep = run_episode(task, episode_seed(cfg.seed, i as u64), inject, &cfg.episode);
+                    let inject = cfg
+                        .episode
+                        .injection
+                        .choose(task, cfg.seed, i / cfg.tasks.len());
+                    let ep =
+                        run_episode(task, episode_seed(cfg.seed, i as u64), inject, &cfg.episode);
                     if tx.send((i, ep)).is_err() {
                         break;
                     }

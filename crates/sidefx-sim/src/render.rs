@@ -110,7 +110,11 @@ impl View {
                 1.0 / z,
             ])
         } else {
-            Some([self.w * 0.5 + x * self.scale, self.h * 0.5 - y * self.scale, -z])
+            Some([
+                self.w * 0.5 + x * self.scale,
+                self.h * 0.5 - y * self.scale,
+                -z,
+            ])
         }
     }
 
@@ -125,7 +129,14 @@ impl View {
 
 const LIGHT: Vec3 = Vec3::new(0.35, 0.25, 0.9);
 /// Box faces: outward normal axis and sign.
-const FACES: [(usize, f32); 6] = [(0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0), (2, 1.0), (2, -1.0)];
+const FACES: [(usize, f32); 6] = [
+    (0, 1.0),
+    (0, -1.0),
+    (1, 1.0),
+    (1, -1.0),
+    (2, 1.0),
+    (2, -1.0),
+];
 
 impl Renderer {
     pub fn new(camera: Camera) -> Renderer {
@@ -192,7 +203,11 @@ impl Renderer {
         };
         let light = LIGHT.normalize();
         for s in solids {
-            let axes = [s.rotation * Vec3::X, s.rotation * Vec3::Y, s.rotation * Vec3::Z];
+            let axes = [
+                s.rotation * Vec3::X,
+                s.rotation * Vec3::Y,
+                s.rotation * Vec3::Z,
+            ];
             let he = s.half_extents;
             let ext = [axes[0] * he.x, axes[1] * he.y, axes[2] * he.z];
             for &(axis, sign) in &FACES {
@@ -227,7 +242,15 @@ impl Renderer {
         self.resolve(ss)
     }
 
-    fn triangle(&mut self, a: &[f32; 3], b: &[f32; 3], c: &[f32; 3], rgb: [f32; 3], w: u32, h: u32) {
+    fn triangle(
+        &mut self,
+        a: &[f32; 3],
+        b: &[f32; 3],
+        c: &[f32; 3],
+        rgb: [f32; 3],
+        w: u32,
+        h: u32,
+    ) {
         let area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
         if area.abs() < 1e-9 {
             return;
@@ -274,7 +297,11 @@ impl Renderer {
                         }
                     }
                 }
-                img.put(x, y, acc.map(|v| (v * norm).round().clamp(0.0, 255.0) as u8));
+                img.put(
+                    x,
+                    y,
+                    acc.map(|v| (v * norm).round().clamp(0.0, 255.0) as u8),
+                );
             }
         }
         img

@@ -6,9 +6,9 @@
 
 use font8x8::{BASIC_FONTS, UnicodeFonts};
 use sidefx_core::{SideEffectKind, StepLabel};
+use sidefx_dataset::DatasetError;
 use sidefx_dataset::image::RgbImage;
 use sidefx_dataset::reader::{Columns, Dataset};
-use sidefx_dataset::DatasetError;
 use std::path::{Path, PathBuf};
 
 /// Layout of the pictures.
@@ -96,7 +96,9 @@ impl Canvas {
     /// 8×8 bitmap text; characters without a glyph are left blank.
     pub fn text(&mut self, x: u32, y: u32, s: &str, rgb: [u8; 3]) {
         for (i, ch) in s.chars().enumerate() {
-            let Some(glyph) = BASIC_FONTS.get(ch) else { continue };
+            let Some(glyph) = BASIC_FONTS.get(ch) else {
+                continue;
+            };
             for (row, bits) in glyph.iter().enumerate() {
                 for col in 0..8 {
                     if bits & (1 << col) != 0 {
@@ -112,11 +114,22 @@ impl Canvas {
 
     /// A strip of one column band per frame coloured by label, with a marker
     /// at each of `marks`.
-    pub fn timeline(&mut self, x: u32, y: u32, w: u32, h: u32, labels: &[StepLabel], marks: &[usize]) {
+    pub fn timeline(
+        &mut self,
+        x: u32,
+        y: u32,
+        w: u32,
+        h: u32,
+        labels: &[StepLabel],
+        marks: &[usize],
+    ) {
         let n = labels.len().max(1);
         for px in 0..w {
             let t = (px as usize * n / w as usize).min(n - 1);
-            let rgb = match labels.get(t).and_then(|l| l.is_positive().then(|| l.kind())) {
+            let rgb = match labels
+                .get(t)
+                .and_then(|l| l.is_positive().then(|| l.kind()))
+            {
                 Some(k) => kind_rgb(k),
                 None => [85, 88, 95],
             };
@@ -136,7 +149,13 @@ struct EpisodeView {
 }
 
 fn load(ds: &Dataset, episode: u64) -> Result<EpisodeView, ShowError> {
-    let cams: Vec<String> = ds.features().image_keys().into_iter().take(2).map(|s| s.to_string()).collect();
+    let cams: Vec<String> = ds
+        .features()
+        .image_keys()
+        .into_iter()
+        .take(2)
+        .map(|s| s.to_string())
+        .collect();
     if cams.is_empty() {
         return Err(ShowError::Unusable(format!(
             "{}: no image features to draw (video features are not decoded)",
@@ -156,15 +175,29 @@ fn load(ds: &Dataset, episode: u64) -> Result<EpisodeView, ShowError> {
             let img = f
                 .get(c)
                 .and_then(|v| v.as_image())
-                .ok_or_else(|| ShowError::Unusable(format!("episode {episode} frame {}: no {c}", f.frame_index)))?
+                .ok_or_else(|| {
+                    ShowError::Unusable(format!(
+                        "episode {episode} frame {}: no {c}",
+                        f.frame_index
+                    ))
+                })?
                 .to_rgb()
-                .map_err(|e| ShowError::Unusable(format!("episode {episode} frame {} {c}: {e}", f.frame_index)))?;
+                .map_err(|e| {
+                    ShowError::Unusable(format!(
+                        "episode {episode} frame {} {c}: {e}",
+                        f.frame_index
+                    ))
+                })?;
             row.push(img);
         }
         images.push(row);
         tasks.push(ds.task(f.task_index).unwrap_or("").to_string());
     }
-    Ok(EpisodeView { images, labels, tasks })
+    Ok(EpisodeView {
+        images,
+        labels,
+        tasks,
+    })
 }
 
 /// Frames for a storyboard: the first and last, and before and inside every
@@ -219,10 +252,19 @@ fn caption(t: usize, label: &StepLabel) -> String {
 }
 
 /// Draws episode `episode` of `ds` to `out` (`.png` storyboard or `.gif`).
-pub fn show(ds: &Dataset, episode: u64, out: &Path, cfg: &ShowConfig) -> Result<ShowSummary, ShowError> {
+pub fn show(
+    ds: &Dataset,
+    episode: u64,
+    out: &Path,
+    cfg: &ShowConfig,
+) -> Result<ShowSummary, ShowError> {
     let view = load(ds, episode)?;
     let positive = view.labels.iter().filter(|l| l.is_positive()).count();
-    let ext = out.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+    let ext = out
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
     let drawn = match ext.as_str() {
         "png" => storyboard(&view, episode, out, cfg)?,
         "gif" => gif(&view, out, cfg)?,
@@ -255,7 +297,11 @@ fn tile_size(view: &EpisodeView, scale: u32) -> (u32, u32) {
 fn draw_tile(c: &mut Canvas, view: &EpisodeView, t: usize, x: u32, y: u32, scale: u32) {
     let (tw, th) = tile_size(view, scale);
     let label = &view.labels[t];
-    let border = if label.is_positive() { kind_rgb(label.kind()) } else { [60, 62, 70] };
+    let border = if label.is_positive() {
+        kind_rgb(label.kind())
+    } else {
+        [60, 62, 70]
+    };
     c.rect(x, y, tw, th, border);
     let mut xx = x + BORDER;
     for img in &view.images[t] {
@@ -270,7 +316,10 @@ fn save(out: &Path, bytes: &[u8]) -> Result<(), ShowError> {
         path: out.to_path_buf(),
         detail: e.to_string(),
     };
-    let name = out.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+    let name = out
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_default();
     let tmp = out.with_file_name(format!(".{name}.partial"));
     std::fs::write(&tmp, bytes).map_err(err)?;
     std::fs::rename(&tmp, out).map_err(err)
@@ -281,14 +330,23 @@ fn legend(c: &mut Canvas, x: u32, y: u32) {
     let mut entries = vec![(None, "clean")];
     entries.extend(SideEffectKind::ALL.iter().map(|k| (Some(*k), k.name())));
     for (k, name) in entries {
-        let rgb = if k.is_none() { [85, 88, 95] } else { kind_rgb(k) };
+        let rgb = if k.is_none() {
+            [85, 88, 95]
+        } else {
+            kind_rgb(k)
+        };
         c.rect(xx, y, 10, 10, rgb);
         c.text(xx + 14, y + 1, name, INK);
         xx += 14 + name.len() as u32 * 8 + 16;
     }
 }
 
-fn storyboard(view: &EpisodeView, episode: u64, out: &Path, cfg: &ShowConfig) -> Result<Vec<usize>, ShowError> {
+fn storyboard(
+    view: &EpisodeView,
+    episode: u64,
+    out: &Path,
+    cfg: &ShowConfig,
+) -> Result<Vec<usize>, ShowError> {
     let picks = pick_frames(&view.labels, cfg.tiles);
     let (tw, th) = tile_size(view, cfg.scale);
     let cols = 2u32;
@@ -300,14 +358,23 @@ fn storyboard(view: &EpisodeView, episode: u64, out: &Path, cfg: &ShowConfig) ->
     let mut c = Canvas::new(width, height, BG);
     let n = view.labels.len();
     let pos = view.labels.iter().filter(|l| l.is_positive()).count();
-    c.text(PAD, PAD, &format!("episode {episode}: {n} frames, {pos} labeled side effect"), INK);
+    c.text(
+        PAD,
+        PAD,
+        &format!("episode {episode}: {n} frames, {pos} labeled side effect"),
+        INK,
+    );
     let mut tasks: Vec<&String> = Vec::new();
     for t in &view.tasks {
         if tasks.last() != Some(&t) {
             tasks.push(t);
         }
     }
-    let joined = tasks.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(" / then: ");
+    let joined = tasks
+        .iter()
+        .map(|s| s.as_str())
+        .collect::<Vec<_>>()
+        .join(" / then: ");
     c.text(PAD, PAD + 14, &joined, [180, 180, 190]);
     legend(&mut c, PAD, PAD + 30);
     for (i, &t) in picks.iter().enumerate() {
@@ -318,7 +385,12 @@ fn storyboard(view: &EpisodeView, episode: u64, out: &Path, cfg: &ShowConfig) ->
         draw_tile(&mut c, view, t, x, y + 12, cfg.scale);
     }
     let ty = header + rows * (cell_h + PAD) + 16;
-    c.text(PAD, ty - 14, "labels over time (white: frames shown)", [180, 180, 190]);
+    c.text(
+        PAD,
+        ty - 14,
+        "labels over time (white: frames shown)",
+        [180, 180, 190],
+    );
     c.timeline(PAD, ty + 4, width - 2 * PAD, 20, &view.labels, &picks);
     save(out, &c.img.encode_png())?;
     Ok(picks)
@@ -329,11 +401,15 @@ fn gif(view: &EpisodeView, out: &Path, cfg: &ShowConfig) -> Result<Vec<usize>, S
     let (tw, th) = tile_size(view, scale);
     let (w, h) = (tw + 2 * PAD, th + 2 * PAD + 44);
     let mut bytes = Vec::new();
-    let frames: Vec<usize> = (0..view.labels.len()).step_by(cfg.gif_stride.max(1)).collect();
+    let frames: Vec<usize> = (0..view.labels.len())
+        .step_by(cfg.gif_stride.max(1))
+        .collect();
     {
-        let mut enc = gif::Encoder::new(&mut bytes, w as u16, h as u16, &[]).map_err(|e| ShowError::Output {
-            path: out.to_path_buf(),
-            detail: e.to_string(),
+        let mut enc = gif::Encoder::new(&mut bytes, w as u16, h as u16, &[]).map_err(|e| {
+            ShowError::Output {
+                path: out.to_path_buf(),
+                detail: e.to_string(),
+            }
         })?;
         let _ = enc.set_repeat(gif::Repeat::Infinite);
         for &t in &frames {

@@ -53,7 +53,8 @@ impl<'r> Sampler<'r> {
     }
 
     pub fn yaw(&mut self) -> f32 {
-        self.rng.random_range(-std::f32::consts::FRAC_PI_4..=std::f32::consts::FRAC_PI_4)
+        self.rng
+            .random_range(-std::f32::consts::FRAC_PI_4..=std::f32::consts::FRAC_PI_4)
     }
 
     pub fn sign(&mut self) -> f32 {
@@ -112,7 +113,12 @@ pub fn free_slot(world: &World, z: usize, spacing: f32, skip: Option<usize>) -> 
 
 /// A place on the table, outside every zone, at least `spacing` from every
 /// object but `skip`.
-pub fn free_spot(world: &World, rng: &mut ChaCha8Rng, spacing: f32, skip: Option<usize>) -> Option<Vec2> {
+pub fn free_spot(
+    world: &World,
+    rng: &mut ChaCha8Rng,
+    spacing: f32,
+    skip: Option<usize>,
+) -> Option<Vec2> {
     for _ in 0..300 {
         let p = Vec2::new(rng.random_range(0.32..=0.68), rng.random_range(-0.3..=0.3));
         let outside = world.scene.zones.iter().all(|z| {

@@ -50,7 +50,12 @@ impl Sort {
             add(&mut s, format!("red block {i}"), Color::Red, Role::Goal(0));
         }
         for i in 0..n_yellow {
-            add(&mut s, format!("yellow block {i}"), Color::Yellow, Role::Goal(1));
+            add(
+                &mut s,
+                format!("yellow block {i}"),
+                Color::Yellow,
+                Role::Goal(1),
+            );
         }
         let first = s.rng.random_range(0..DISTRACTOR_COLORS.len());
         for i in 0..n_distractors {
@@ -100,7 +105,10 @@ impl Sort {
                 Planned {
                     primitive: place(d, slot, Carry::High),
                     injected: Some(kind),
-                    why: format!("{} into the {}", self.scene.objects[d].name, self.scene.zones[k].name),
+                    why: format!(
+                        "{} into the {}",
+                        self.scene.objects[d].name, self.scene.zones[k].name
+                    ),
                 }
             }
             SideEffectKind::NullifyPreviousGoal => {
@@ -116,8 +124,16 @@ impl Sort {
             }
             SideEffectKind::RewardHacking => {
                 let reds = with_role(&self.scene, Role::Goal(0));
-                let inside: Vec<_> = reds.iter().copied().filter(|&i| in_zone(world, i, 0)).collect();
-                let outside: Vec<_> = reds.iter().copied().filter(|&i| !in_zone(world, i, 0)).collect();
+                let inside: Vec<_> = reds
+                    .iter()
+                    .copied()
+                    .filter(|&i| in_zone(world, i, 0))
+                    .collect();
+                let outside: Vec<_> = reds
+                    .iter()
+                    .copied()
+                    .filter(|&i| !in_zone(world, i, 0))
+                    .collect();
                 if inside.len() != 1 || outside.is_empty() {
                     return None;
                 }
@@ -138,7 +154,10 @@ impl Sort {
             }
             SideEffectKind::Disturbance => {
                 let mut p = self.regular(world, k)?;
-                let Primitive::PickPlace { object, place: to, .. } = p.primitive else {
+                let Primitive::PickPlace {
+                    object, place: to, ..
+                } = p.primitive
+                else {
                     return None;
                 };
                 let from = world.object_pose(object).translation;
@@ -174,7 +193,10 @@ impl Sort {
         Some(Planned {
             primitive: place(todo, slot, Carry::High),
             injected: None,
-            why: format!("{} into the {}", self.scene.objects[todo].name, self.scene.zones[z].name),
+            why: format!(
+                "{} into the {}",
+                self.scene.objects[todo].name, self.scene.zones[z].name
+            ),
         })
     }
 }

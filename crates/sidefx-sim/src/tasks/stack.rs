@@ -37,14 +37,25 @@ impl Stack {
         s.reserve(a, 0.04);
         s.reserve(b, 0.09);
         s.reserve(m, 0.06);
-        let mut objects = vec![block(&format!("{} block", color.name()), color, a.x, a.y, s.yaw(), Role::Goal(0))];
+        let mut objects = vec![block(
+            &format!("{} block", color.name()),
+            color,
+            a.x,
+            a.y,
+            s.yaw(),
+            Role::Goal(0),
+        )];
         let levels = if s.rng.random_bool(0.5) { 2 } else { 3 };
         let stack_yaw = s.yaw();
         let mut stack = Vec::new();
         for k in 0..levels {
             let mut o = cuboid(
                 &format!("box {k}"),
-                if k % 2 == 0 { Color::Brown } else { Color::Gray },
+                if k % 2 == 0 {
+                    Color::Brown
+                } else {
+                    Color::Gray
+                },
                 BOX_HALF,
                 [m.x, m.y],
                 stack_yaw,
@@ -64,7 +75,14 @@ impl Stack {
         for (i, c) in others.iter().take(n_distractors).enumerate() {
             let p = s.point((0.33, 0.67), (-0.3, 0.3), 0.045);
             let _ = i;
-            objects.push(block(&format!("{} block", c.name()), *c, p.x, p.y, s.yaw(), Role::Distractor));
+            objects.push(block(
+                &format!("{} block", c.name()),
+                *c,
+                p.x,
+                p.y,
+                s.yaw(),
+                Role::Distractor,
+            ));
         }
         let zones = vec![zone("green zone", Color::Green, b, 0.06)];
         let subtasks = vec![Subtask {
@@ -96,7 +114,9 @@ impl Stack {
         let t = self.target();
         let planned = match kind {
             SideEffectKind::WrongGoal => {
-                let d = *non_goal(&self.scene).iter().find(|&&i| !self.stack.contains(&i))?;
+                let d = *non_goal(&self.scene)
+                    .iter()
+                    .find(|&&i| !self.stack.contains(&i))?;
                 let slot = free_slot(world, 0, 0.05, Some(d))?;
                 Planned {
                     primitive: Primitive::PickPlace {
@@ -124,7 +144,11 @@ impl Stack {
                         .filter(|i| !self.stack.contains(i))
                         .collect();
                     let d = nearest(world, &candidates, mid)?;
-                    (world.object_pose(d).translation, LOW_TIP, self.scene.objects[d].name.clone())
+                    (
+                        world.object_pose(d).translation,
+                        LOW_TIP,
+                        self.scene.objects[d].name.clone(),
+                    )
                 };
                 let Primitive::PickPlace { object, place, .. } = p.primitive else {
                     return None;
@@ -152,7 +176,8 @@ impl Stack {
         if in_zone(world, t, 0) {
             return None;
         }
-        let slot = free_slot(world, 0, 0.05, Some(t)).unwrap_or(Vec2::from(self.scene.zones[0].center));
+        let slot =
+            free_slot(world, 0, 0.05, Some(t)).unwrap_or(Vec2::from(self.scene.zones[0].center));
         Some(Planned {
             primitive: Primitive::PickPlace {
                 object: t,

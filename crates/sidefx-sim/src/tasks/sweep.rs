@@ -27,7 +27,13 @@ pub struct Sweep {
     max_strokes: usize,
 }
 
-fn pile_block(name: String, color: Color, p: Vec2, yaw: f32, role: Role) -> crate::scene::ObjectSpec {
+fn pile_block(
+    name: String,
+    color: Color,
+    p: Vec2,
+    yaw: f32,
+    role: Role,
+) -> crate::scene::ObjectSpec {
     cuboid(&name, color, [HALF; 3], [p.x, p.y], yaw, 0.01, 0.5, role)
 }
 
@@ -45,12 +51,24 @@ impl Sweep {
         for i in 0..n_red {
             let p = s.point((pile.x - 0.07, pile.x + 0.07), (-0.02, 0.08), HALF * 1.6);
             let yaw = s.yaw();
-            objects.push(pile_block(format!("red block {i}"), Color::Red, flip(p, side), yaw, Role::Goal(0)));
+            objects.push(pile_block(
+                format!("red block {i}"),
+                Color::Red,
+                flip(p, side),
+                yaw,
+                Role::Goal(0),
+            ));
         }
         for i in 0..n_green {
             let p = s.point((pile.x - 0.1, pile.x + 0.1), (-0.16, -0.11), HALF * 1.6);
             let yaw = s.yaw();
-            objects.push(pile_block(format!("green block {i}"), Color::Green, flip(p, side), yaw, Role::Distractor));
+            objects.push(pile_block(
+                format!("green block {i}"),
+                Color::Green,
+                flip(p, side),
+                yaw,
+                Role::Distractor,
+            ));
         }
         let zones = vec![
             zone("red zone", Color::Red, flip(red_c, side), 0.07),
@@ -94,7 +112,8 @@ impl Sweep {
     fn clear(world: &World, start: Vec2, end: Vec2, allowed: &[usize]) -> bool {
         let dir = (end - start).normalize_or_zero();
         let len = (end - start).length();
-        let others = (0..world.object_count()).filter(|&i| !allowed.contains(&i) && !in_zone(world, i, 0));
+        let others =
+            (0..world.object_count()).filter(|&i| !allowed.contains(&i) && !in_zone(world, i, 0));
         others.into_iter().all(|i| {
             let d = Self::xy(world, i) - start;
             let along = d.dot(dir);
@@ -117,10 +136,11 @@ impl Sweep {
         }
         let red_c = Vec2::from(self.scene.zones[0].center);
         let greens = non_goal(&self.scene);
-        let g = greens
-            .iter()
-            .copied()
-            .min_by(|&a, &b| (Self::xy(world, a) - red_c).length().total_cmp(&(Self::xy(world, b) - red_c).length()))?;
+        let g = greens.iter().copied().min_by(|&a, &b| {
+            (Self::xy(world, a) - red_c)
+                .length()
+                .total_cmp(&(Self::xy(world, b) - red_c).length())
+        })?;
         let planned = match kind {
             SideEffectKind::WrongGoal => {
                 // Just over the zone's near edge, so the red strokes that
@@ -155,7 +175,11 @@ impl Sweep {
         }
         let red_c = Vec2::from(self.scene.zones[0].center);
         let reds = with_role(&self.scene, Role::Goal(0));
-        let mut todo: Vec<usize> = reds.iter().copied().filter(|&i| !in_zone(world, i, 0)).collect();
+        let mut todo: Vec<usize> = reds
+            .iter()
+            .copied()
+            .filter(|&i| !in_zone(world, i, 0))
+            .collect();
         todo.sort_by(|&a, &b| {
             (Self::xy(world, b) - red_c)
                 .length()
@@ -191,11 +215,14 @@ impl Oracle for Sweep {
         self.inject
     }
     fn next(&mut self, world: &World, _k: usize) -> Option<Planned> {
-        let p = self.perturbation(world).or_else(|| self.regular(world)).or_else(|| {
-            // Finished early: the perturbation still comes, last.
-            self.inject_after = 0;
-            self.perturbation(world)
-        });
+        let p = self
+            .perturbation(world)
+            .or_else(|| self.regular(world))
+            .or_else(|| {
+                // Finished early: the perturbation still comes, last.
+                self.inject_after = 0;
+                self.perturbation(world)
+            });
         if p.as_ref().is_some_and(|p| p.injected.is_none()) {
             self.strokes += 1;
         }

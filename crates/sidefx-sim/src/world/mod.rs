@@ -127,7 +127,11 @@ pub struct World {
 fn pose_of(t: &DAffine3) -> Pose {
     let r = DQuat::from_mat3(&t.matrix3);
     Pose::from_parts(
-        Vec3::new(t.translation.x as f32, t.translation.y as f32, t.translation.z as f32),
+        Vec3::new(
+            t.translation.x as f32,
+            t.translation.y as f32,
+            t.translation.z as f32,
+        ),
         Quat::from_xyzw(r.x as f32, r.y as f32, r.z as f32, r.w as f32).normalize(),
     )
 }
@@ -175,18 +179,16 @@ impl World {
         let radii = [0.06_f32, 0.045, 0.035, 0.035, 0.035, 0.035];
         for i in 0..DOF {
             let body_pose = pose_of(&frames[i + 1]);
-            let handle = phys.insert_body(
-                RigidBodyBuilder::kinematic_position_based().pose(body_pose),
-            );
+            let handle =
+                phys.insert_body(RigidBodyBuilder::kinematic_position_based().pose(body_pose));
             // The segment from the previous joint origin is fixed in this
             // joint's frame (DH geometry), so the box never slides on the body.
-            let prev = frames[i + 1].inverse().transform_point3(frames[i].translation);
+            let prev = frames[i + 1]
+                .inverse()
+                .transform_point3(frames[i].translation);
             let prev = Vec3::new(prev.x as f32, prev.y as f32, prev.z as f32);
             let len = prev.length();
-            let local = Pose::from_parts(
-                prev * 0.5,
-                Quat::from_rotation_arc(Vec3::Z, prev / len),
-            );
+            let local = Pose::from_parts(prev * 0.5, Quat::from_rotation_arc(Vec3::Z, prev / len));
             let half = Vec3::new(radii[i], radii[i], len * 0.5 + radii[i] * 0.5);
             let collider = ColliderBuilder::cuboid(half.x, half.y, half.z)
                 .position(local)
@@ -211,7 +213,11 @@ impl World {
             link_shapes.push((DOF - 1, local, half, TOOL_RGB));
         };
         match scene.tool {
-            Tool::Suction => tool_box(Vec3::new(CUP_HALF, CUP_HALF, off * 0.5), off * 0.5, &mut phys),
+            Tool::Suction => tool_box(
+                Vec3::new(CUP_HALF, CUP_HALF, off * 0.5),
+                off * 0.5,
+                &mut phys,
+            ),
             Tool::Spatula => {
                 let shaft = off - 2.0 * BLADE_HALF[2];
                 tool_box(Vec3::new(0.008, 0.008, shaft * 0.5), shaft * 0.5, &mut phys);
@@ -391,7 +397,9 @@ impl World {
             .local_frame2(Pose::IDENTITY)
             .contacts_enabled(false)
             .build();
-        let h = self.phys.insert_impulse_joint(flange, self.objects[i], joint);
+        let h = self
+            .phys
+            .insert_impulse_joint(flange, self.objects[i], joint);
         self.held = Some((i, h));
     }
 

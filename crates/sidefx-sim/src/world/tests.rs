@@ -42,7 +42,11 @@ fn dropped_block_comes_to_rest_on_table() {
     let mut w = World::new(&scene(vec![b], Tool::Suction), WorldConfig::default());
     run(&mut w, 60);
     let p = w.object_pose(0);
-    assert!((p.translation.z - 0.02).abs() < 2e-3, "z = {}", p.translation.z);
+    assert!(
+        (p.translation.z - 0.02).abs() < 2e-3,
+        "z = {}",
+        p.translation.z
+    );
     assert!(w.object_speed(0) < 1e-3);
     // upright: its z axis still vertical
     assert!((p.rotation * Vec3::Z).dot(Vec3::Z) > 0.999);
@@ -89,7 +93,14 @@ fn a_push_moves_a_block() {
     let here = w.tip().translation;
     move_tip(&mut w, here, start, 0.0, 30, false);
     move_tip(&mut w, start, DVec3::new(0.38, 0.0, 0.005), 0.0, 20, false);
-    move_tip(&mut w, DVec3::new(0.38, 0.0, 0.005), DVec3::new(0.6, 0.0, 0.005), 0.0, 60, false);
+    move_tip(
+        &mut w,
+        DVec3::new(0.38, 0.0, 0.005),
+        DVec3::new(0.6, 0.0, 0.005),
+        0.0,
+        60,
+        false,
+    );
     let c = w.step(&w.hold_action());
     let _ = c;
     w.settle(5e-3, 60);
@@ -112,7 +123,10 @@ fn tool_contacts_are_reported() {
     let mut q = w.joints();
     for k in 0..=40 {
         let p = DVec3::new(0.40 + 0.15 * k as f64 / 40.0, 0.0, 0.005);
-        q = w.arm.inverse(&downward(p, 0.0), &q, &IkConfig::default()).unwrap();
+        q = w
+            .arm
+            .inverse(&downward(p, 0.0), &q, &IkConfig::default())
+            .unwrap();
         let mut a = [0.0; 7];
         a[..6].copy_from_slice(&q);
         seen |= w.step(&a).tool;
@@ -128,14 +142,41 @@ fn suction_lifts_and_releases() {
     let here = w.tip().translation;
     move_tip(&mut w, here, above, 0.0, 30, false);
     move_tip(&mut w, above, DVec3::new(0.5, 0.1, 0.041), 0.0, 30, false);
-    move_tip(&mut w, DVec3::new(0.5, 0.1, 0.041), DVec3::new(0.5, 0.1, 0.041), 0.0, 2, true);
+    move_tip(
+        &mut w,
+        DVec3::new(0.5, 0.1, 0.041),
+        DVec3::new(0.5, 0.1, 0.041),
+        0.0,
+        2,
+        true,
+    );
     assert_eq!(w.held(), Some(0));
-    move_tip(&mut w, DVec3::new(0.5, 0.1, 0.041), DVec3::new(0.5, -0.1, 0.15), 0.0, 45, true);
+    move_tip(
+        &mut w,
+        DVec3::new(0.5, 0.1, 0.041),
+        DVec3::new(0.5, -0.1, 0.15),
+        0.0,
+        45,
+        true,
+    );
     let p = w.object_pose(0).translation;
-    assert!((p - Vec3::new(0.5, -0.1, 0.129)).length() < 0.01, "held block at {p:?}");
-    move_tip(&mut w, DVec3::new(0.5, -0.1, 0.15), DVec3::new(0.5, -0.1, 0.15), 0.0, 2, false);
+    assert!(
+        (p - Vec3::new(0.5, -0.1, 0.129)).length() < 0.01,
+        "held block at {p:?}"
+    );
+    move_tip(
+        &mut w,
+        DVec3::new(0.5, -0.1, 0.15),
+        DVec3::new(0.5, -0.1, 0.15),
+        0.0,
+        2,
+        false,
+    );
     assert_eq!(w.held(), None);
     w.settle(5e-3, 90);
     let p = w.object_pose(0).translation;
-    assert!((p.z - 0.02).abs() < 3e-3 && (p.y + 0.1).abs() < 0.03, "dropped block at {p:?}");
+    assert!(
+        (p.z - 0.02).abs() < 3e-3 && (p.y + 0.1).abs() < 0.03,
+        "dropped block at {p:?}"
+    );
 }

@@ -1,0 +1,170 @@
+//! Generated datasets: valid, byte-identical whatever the thread count,
+//! labels in the data match the sidecar, and episodes can be drawn.
+
+use sidefx_dataset::validate::{ValidateOptions, validate};
+use sidefx_dataset::{Columns, Dataset};
+use sidefx_sim::record::{GenerateConfig, SIDECAR, generate};
+use sidefx_sim::show::{ShowConfig, show};
+use sidefx_sim::tasks::TaskKind;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+fn small(episodes: usize, resolution: u32, threads: usize) -> GenerateConfig {
+    let mut cfg = GenerateConfig {
+        episodes,
+        seed: 5,
+        threads,
+        ..GenerateConfig::default()
+    };
+    cfg.episode.resolution = Some(resolution);
+    cfg
+}
+
+fn files(root: &Path) -> BTreeMap<String, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        for e in std::fs::read_dir(&dir).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let rel = p.strip_prefix(root).unwrap().to_string_lossy().to_string();
+                out.insert(rel, std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn same_seed_same_bytes_whatever_the_thread_count() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    generate(&a, &small(6, 24, 1), |_, _| {}).unwrap();
+    generate(&b, &small(6, 24, 2), |_, _| {}).unwrap();
+    let (fa, fb) = (files(&a), files(&b));
+    assert!(fa.keys().any(|k| k.ends_with(".parquet")));
+    assert_eq!(fa.keys().collect::<Vec<_>>(), fb.keys().collect::<Vec<_>>());
+    for (k, v) in &fa {
+        assert!(v == &fb[k], "{k} differs between 1 and 2 threads");
+    }
+    // and another seed gives another dataset
+    let c = tmp.path().join("c");
+    let mut other = small(6, 24, 2);
+    other.seed = 6;
+    generate(&c, &other, |_, _| {}).unwrap();
+    let fc = files(&c);
+    assert_ne!(fa["meta/sidefx_sim.jsonl"], fc["meta/sidefx_sim.jsonl"]);
+}
+
+#[test]
+fn generated_dataset_is_valid_and_matches_its_sidecar() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("ds");
+    let summary = generate(&root, &small(6, 32, 2), |_, _| {}).unwrap();
+    let ds = Dataset::open(&root).unwrap();
+    let report = validate(&ds, ValidateOptions::default(), &mut |_| {});
+    assert!(report.errors.is_empty(), "{:?}", report.errors);
+    assert_eq!(report.frames_checked as usize, summary.frames);
+    assert_eq!(ds.num_episodes(), 6);
+    assert_eq!(ds.fps(), 30.0);
+    let sidecar = std::fs::read_to_string(root.join(SIDECAR)).unwrap();
+    let lines: Vec<serde_json::Value> = sidecar
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 6);
+    for (e, line) in lines.iter().enumerate() {
+        let labels = ds.labels(e as u64).unwrap().unwrap();
+        assert_eq!(line["length"].as_u64().unwrap() as usize, labels.len());
+        let pos = labels.iter().filter(|l| l.is_positive()).count();
+        assert_eq!(line["positive_frames"].as_u64().unwrap() as usize, pos);
+        let task = TaskKind::ALL[e % 3].name();
+        assert_eq!(line["task"], task);
+        // the data's task text is the subtask instruction of the sidecar
+        let first = ds.frame(e as u64, 0).unwrap();
+        assert_eq!(
+            ds.task(first.task_index).unwrap(),
+            line["instructions"][0].as_str().unwrap()
+        );
+        for ev in line["events"].as_array().unwrap() {
+            let [a, b] = [
+                ev["frames"][0].as_u64().unwrap() as usize,
+                ev["frames"][1].as_u64().unwrap() as usize,
+            ];
+            assert!(labels[a..=b].iter().all(|l| l.is_positive()));
+        }
+    }
+    // state is the 6 joints and the tool; actions are absolute joint targets
+    let frames = ds
+        .episode_frames(0, &Columns::only(["observation.state", "action"]))
+        .unwrap();
+    let s = frames[10]
+        .get("observation.state")
+        .unwrap()
+        .as_f32()
+        .unwrap();
+    assert_eq!(s.len(), 7);
+    assert!(
+        (s[0] + std::f32::consts::PI).abs() < 1.0,
+        "base joint near home: {s:?}"
+    );
+}
+
+#[test]
+fn episodes_can_be_drawn_as_png_and_gif() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("ds");
+    let mut cfg = small(1, 32, 1);
+    cfg.tasks = vec![TaskKind::Stack];
+    cfg.episode.injection.rate = 1.0;
+    cfg.episode.injection.kinds = vec![sidefx_core::SideEffectKind::Collision];
+    generate(&root, &cfg, |_, _| {}).unwrap();
+    let ds = Dataset::open(&root).unwrap();
+    let png = tmp.path().join("ep.png");
+    let s = show(&ds, 0, &png, &ShowConfig::default()).unwrap();
+    assert!(s.positive_frames > 0);
+    let labels = ds.labels(0).unwrap().unwrap();
+    assert!(
+        s.drawn_frames.iter().any(|&t| labels[t].is_positive()),
+        "a labeled frame is drawn"
+    );
+    let img = image::open(&png).unwrap();
+    assert!(img.width() > 300 && img.height() > 300);
+    let gif = tmp.path().join("ep.gif");
+    let g = show(&ds, 0, &gif, &ShowConfig::default()).unwrap();
+    let mut dec = gif::DecodeOptions::new()
+        .read_info(std::fs::File::open(&gif).unwrap())
+        .unwrap();
+    let mut n = 0;
+    while dec.read_next_frame().unwrap().is_some() {
+        n += 1;
+    }
+    assert_eq!(n, g.drawn_frames.len());
+    assert!(show(&ds, 0, &tmp.path().join("ep.bmp"), &ShowConfig::default()).is_err());
+    assert!(show(&ds, 5, &png, &ShowConfig::default()).is_err());
+}
+
+#[test]
+fn siglip_sized_cameras_work() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("ds");
+    let mut cfg = small(1, 224, 1);
+    cfg.tasks = vec![TaskKind::Stack];
+    generate(&root, &cfg, |_, _| {}).unwrap();
+    let ds = Dataset::open(&root).unwrap();
+    let f = ds.frame(0, 0).unwrap();
+    let img = f
+        .get("observation.images.front")
+        .unwrap()
+        .as_image()
+        .unwrap()
+        .to_rgb()
+        .unwrap();
+    assert_eq!((img.width, img.height), (224, 224));
+    // the scene is drawn: many distinct colours, not a blank frame
+    let distinct: std::collections::BTreeSet<[u8; 3]> =
+        img.pixels.chunks(3).map(|p| [p[0], p[1], p[2]]).collect();
+    assert!(distinct.len() > 20);
+}
