@@ -5,6 +5,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use sidefx_core::SideEffectKind;
 use sidefx_dataset::Dataset;
+use sidefx_sim::bench::SimBenchConfig;
 use sidefx_sim::record::{GenerateConfig, GenerateSummary, SIDECAR, generate};
 use sidefx_sim::show::{ShowConfig, show};
 use sidefx_sim::tasks::TaskKind;
@@ -18,6 +19,24 @@ pub enum SimCommand {
     Generate(GenerateArgs),
     /// Draw an episode with its labels: a PNG storyboard or a GIF.
     Show(ShowArgs),
+    /// Measure labeled frames per second, physics steps per second and memory.
+    Bench(SimBenchArgs),
+}
+
+#[derive(Args)]
+pub struct SimBenchArgs {
+    /// Episodes per task.
+    #[arg(long, default_value_t = 6)]
+    pub episodes: usize,
+    /// Also time a paper-sized dataset: 500 episodes across the three tasks.
+    #[arg(long)]
+    pub paper: bool,
+    #[arg(long, default_value_t = 64)]
+    pub resolution: u32,
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Args)]
@@ -73,6 +92,7 @@ pub fn run(cmd: SimCommand) -> Result<ExitCode> {
     match cmd {
         SimCommand::Generate(a) => run_generate(a),
         SimCommand::Show(a) => run_show(a),
+        SimCommand::Bench(a) => run_bench(a),
     }
 }
 
@@ -211,5 +231,52 @@ fn run_show(a: ShowArgs) -> Result<ExitCode> {
         s.drawn_frames.len(),
         a.out.display()
     );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_bench(a: SimBenchArgs) -> Result<ExitCode> {
+    if a.episodes == 0 || a.resolution == 0 {
+        bail!("--episodes and --resolution must be positive");
+    }
+    let cfg = SimBenchConfig {
+        episodes_per_task: a.episodes,
+        paper_episodes: if a.paper { 500 } else { 0 },
+        resolution: a.resolution,
+        threads: a.threads,
+        seed: 0,
+    };
+    let dir = tempfile::tempdir()?;
+    let pb = indicatif::ProgressBar::new_spinner();
+    let b = sidefx_sim::bench::run(dir.path(), &cfg, |stage| pb.set_message(stage.to_string()))?;
+    pb.finish_and_clear();
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&b)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!(
+        "{:<34} {:>8} {:>9} {:>8} {:>12} {:>14}",
+        "stage", "episodes", "frames", "seconds", "frames/s", "physics st/s"
+    );
+    let line = |what: String, t: &sidefx_sim::bench::Throughput| {
+        println!(
+            "{what:<34} {:>8} {:>9} {:>8.2} {:>12.0} {:>14.0}",
+            t.episodes, t.frames, t.seconds, t.frames_per_s, t.physics_steps_per_s
+        )
+    };
+    for t in &b.end_to_end {
+        line(format!("{} end to end ({} threads)", t.name, b.threads), t);
+    }
+    for t in &b.physics_only {
+        line(format!("{} physics+labels (1 thread)", t.name), t);
+    }
+    if let Some(t) = &b.paper {
+        line(
+            format!("paper-sized, {} ({} threads)", t.name, b.threads),
+            t,
+        );
+    }
+    if let Some(m) = b.peak_rss_mib {
+        println!("peak RSS {m:.0} MiB");
+    }
     Ok(ExitCode::SUCCESS)
 }

@@ -192,3 +192,64 @@ fn bench_prints_every_row() {
     );
     assert!(v["cores"].as_u64().unwrap() >= 1);
 }
+
+#[test]
+fn sim_generate_validate_and_show() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dir.path().join("sim");
+    let out = ok(&[
+        "sim",
+        "generate",
+        "--task",
+        "sort",
+        "--episodes",
+        "2",
+        "--seed",
+        "3",
+        "--resolution",
+        "32",
+        "--side-effect-rate",
+        "1",
+        "--out",
+        p(&ds),
+    ]);
+    assert!(out.contains("2 episodes"), "{out}");
+    let v = ok(&["dataset", "validate", p(&ds)]);
+    assert!(v.contains("valid"), "{v}");
+    // refuses to overwrite without --overwrite
+    let again = sidefx(&["sim", "generate", "--episodes", "1", "--out", p(&ds)]);
+    assert!(!again.status.success());
+    let png = dir.path().join("ep.png");
+    let shown = ok(&["sim", "show", p(&ds), "--episode", "1", "--out", p(&png)]);
+    assert!(shown.contains("drew episode 1"), "{shown}");
+    assert!(image::open(&png).is_ok());
+    let gif = dir.path().join("ep.gif");
+    ok(&["sim", "show", p(&ds), "--episode", "0", "--out", p(&gif)]);
+    assert!(std::fs::metadata(&gif).unwrap().len() > 1000);
+}
+
+#[test]
+fn sim_rejects_bad_arguments_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = |args: &[&str]| {
+        let o = sidefx(args);
+        assert!(!o.status.success(), "{args:?} should fail");
+        String::from_utf8_lossy(&o.stderr).to_string()
+    };
+    let ds = dir.path().join("x");
+    assert!(out(&["sim", "generate", "--task", "juggle", "--out", p(&ds)]).contains("--task"));
+    assert!(
+        out(&[
+            "sim",
+            "generate",
+            "--side-effect-rate",
+            "2",
+            "--out",
+            p(&ds)
+        ])
+        .contains("--side-effect-rate")
+    );
+    assert!(out(&["sim", "generate", "--kinds", "chaos", "--out", p(&ds)]).contains("--kinds"));
+    assert!(out(&["sim", "show", p(&ds), "--out", "a.png"]).contains(p(&ds)));
+    assert!(!ds.exists());
+}

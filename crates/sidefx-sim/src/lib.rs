@@ -8,6 +8,7 @@
 //!   and scripted oracles; [`inject`] chooses the perturbation.
 //! - [`labeler`]: contact-attributed ground truth (the rule is in its docs).
 //! - [`render`]: CPU cameras; [`episode`]: one episode end to end.
+pub mod bench;
 pub mod episode;
 pub mod inject;
 pub mod kinematics;

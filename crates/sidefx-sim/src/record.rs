@@ -177,12 +177,12 @@ fn write_episode(w: &mut DatasetWriter, ep: &Episode) -> Result<(), DatasetError
 
 /// Runs episodes `0..n` on `threads` workers and hands each to `sink` in
 /// index order. At most `2 × threads` finished episodes wait in memory.
-pub fn run_ordered<E: Send>(
+pub fn run_ordered<E>(
     cfg: &GenerateConfig,
     mut sink: impl FnMut(usize, Episode) -> Result<(), E>,
 ) -> Result<(), E>
 where
-    E: From<GenerateError>,
+    E: From<GenerateError> + Send,
 {
     let threads = if cfg.threads == 0 {
         std::thread::available_parallelism().map_or(1, |n| n.get())

@@ -261,8 +261,8 @@ impl World {
     /// Robot state: 6 joint angles and the tool state (1 = suction holding or on).
     pub fn state(&self) -> [f32; 7] {
         let mut s = [0.0; 7];
-        for i in 0..DOF {
-            s[i] = self.q[i] as f32;
+        for (v, q) in s.iter_mut().zip(&self.q) {
+            *v = *q as f32;
         }
         s[6] = if self.suction_on { 1.0 } else { 0.0 };
         s
