@@ -1,10 +1,11 @@
 //! `sidefx demo`: the main job on built-in defaults.
 //!
-//! For now this covers the dataset stage of the pipeline: it writes a
-//! synthetic labeled dataset, validates it and prints its summary. Simulation,
-//! training and evaluation join it as they land.
+//! For now this covers the simulation and dataset stages: it simulates the
+//! three tasks with injected side effects into a labeled LeRobot dataset,
+//! validates it, prints its summary and draws a side-effect episode.
+//! Training and evaluation join it as they land.
 
-use crate::dataset::{SynthArgs, check, format_summary, synth};
+use crate::dataset::{check, format_summary};
 use crate::progress::bar;
 use anyhow::{Result, bail};
 use clap::Args;
@@ -12,6 +13,8 @@ use sidefx_core::WindowConfig;
 use sidefx_dataset::Dataset;
 use sidefx_dataset::summary::summarize;
 use sidefx_dataset::validate::ValidateOptions;
+use sidefx_sim::record::{GenerateConfig, generate};
+use sidefx_sim::show::{ShowConfig, show};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -20,7 +23,7 @@ pub struct DemoArgs {
     /// Output folder.
     #[arg(long, default_value = "sidefx-demo")]
     pub out: PathBuf,
-    /// Episodes of the synthetic dataset.
+    /// Simulated episodes (cycling through sweep, sort and stack).
     #[arg(long, default_value_t = 24)]
     pub episodes: usize,
     #[arg(long, default_value_t = 0)]
@@ -35,14 +38,21 @@ pub fn run(a: DemoArgs) -> Result<ExitCode> {
     // Reuse a finished dataset unless asked not to; a partial one never reads.
     if a.fresh || Dataset::open(&data).is_err() {
         std::fs::create_dir_all(&a.out)?;
-        synth(SynthArgs {
-            out: data.clone(),
+        let cfg = GenerateConfig {
             episodes: a.episodes,
             seed: a.seed,
-            resolution: 64,
-            side_effect_rate: 0.5,
             overwrite: true,
-        })?;
+            ..GenerateConfig::default()
+        };
+        let pb = bar(cfg.episodes as u64, "simulating");
+        let s = generate(&data, &cfg, |n, _| pb.set_position(n as u64))?;
+        pb.finish_and_clear();
+        println!(
+            "simulated {} episodes ({} frames) into {}",
+            s.episodes,
+            s.frames,
+            data.display()
+        );
     } else {
         println!("reusing {}", data.display());
     }
@@ -59,6 +69,14 @@ pub fn run(a: DemoArgs) -> Result<ExitCode> {
     let s = summarize(&ds, WindowConfig::default(), &mut |n| pb.set_position(n))?;
     pb.finish_and_clear();
     print!("\n{}", format_summary(&s));
+    // Draw the first episode with a labeled side effect.
+    let shown = (0..ds.num_episodes() as u64)
+        .find(|&e| matches!(ds.labels(e), Ok(Some(l)) if l.iter().any(|s| s.is_positive())));
+    if let Some(e) = shown {
+        let png = a.out.join(format!("episode-{e}.png"));
+        show(&ds, e, &png, &ShowConfig::default())?;
+        println!("\nepisode {e} drawn with its labels: {}", png.display());
+    }
     println!("\noutput in {}", a.out.display());
     Ok(ExitCode::SUCCESS)
 }

@@ -49,7 +49,7 @@ pub struct GenerateArgs {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Dataset folder to create.
-    #[arg(long, default_value = "sidefx-sim")]
+    #[arg(long, default_value = "sidefx-sim-data")]
     pub out: PathBuf,
     /// Camera image size in pixels (square); 0 records no images.
     #[arg(long, default_value_t = 64)]

@@ -160,7 +160,9 @@ fn demo_runs_and_reuses_its_dataset() {
     let out = dir.path().join("demo");
     let first = ok(&["demo", "--out", p(&out), "--episodes", "3"]);
     assert!(
-        first.contains("validated") && first.contains("side-effect labels"),
+        first.contains("simulated 3 episodes")
+            && first.contains("validated")
+            && first.contains("side-effect labels"),
         "{first}"
     );
     let before = std::fs::metadata(out.join("dataset/meta/info.json"))

@@ -200,8 +200,8 @@ fn load(ds: &Dataset, episode: u64) -> Result<EpisodeView, ShowError> {
     })
 }
 
-/// Frames for a storyboard: the first and last, and before and inside every
-/// labeled run, the rest spread evenly.
+/// Frames for a storyboard: the first and last; just before, at the start,
+/// in the middle and just after every labeled run; the rest spread evenly.
 pub fn pick_frames(labels: &[StepLabel], n: usize) -> Vec<usize> {
     let len = labels.len();
     if len == 0 {
@@ -216,14 +216,16 @@ pub fn pick_frames(labels: &[StepLabel], n: usize) -> Vec<usize> {
                 t += 1;
             }
             picks.push(start.saturating_sub(5));
+            picks.push(start);
             picks.push((start + t) / 2);
+            picks.push((t + 5).min(len - 1));
         }
         t += 1;
     }
     picks.sort_unstable();
     picks.dedup();
     if picks.len() > n {
-        // Keep the side-effect picks first: drop evenly from the rest.
+        // Too many runs to show each: thin them evenly.
         let step = picks.len() as f64 / n as f64;
         picks = (0..n).map(|i| picks[(i as f64 * step) as usize]).collect();
     }
