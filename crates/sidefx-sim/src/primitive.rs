@@ -82,13 +82,20 @@ impl Primitive {
                             )?;
                     }
                     Carry::Low { via, tip_height } => {
+                        // Low through `via` and a little past it, then up and
+                        // across, so what was hit is knocked aside rather than
+                        // dragged all the way to the place.
                         let low = tip_height.max(drop * 0.5);
+                        let (from, via) = (DVec2::new(px, py), DVec2::from(*via));
+                        let past = via + (via - from).normalize_or_zero() * 0.06;
                         t.line(DVec3::new(px, py, low), yaw, cfg.approach_speed)?
-                            .line(DVec3::new(via[0], via[1], low), yaw, cfg.approach_speed)?
+                            .line(DVec3::new(via.x, via.y, low), yaw, cfg.approach_speed)?
+                            .line(DVec3::new(past.x, past.y, low), yaw, cfg.approach_speed)?
+                            .line(DVec3::new(past.x, past.y, safe), yaw, cfg.approach_speed)?
                             .line(
-                                DVec3::new(place[0], place[1], low.max(place_tip.z)),
+                                DVec3::new(place[0], place[1], safe),
                                 yaw,
-                                cfg.approach_speed,
+                                cfg.transfer_speed,
                             )?;
                     }
                 }
