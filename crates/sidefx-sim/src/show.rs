@@ -224,10 +224,16 @@ pub fn pick_frames(labels: &[StepLabel], n: usize) -> Vec<usize> {
     }
     picks.sort_unstable();
     picks.dedup();
-    if picks.len() > n {
-        // Too many runs to show each: thin them evenly.
-        let step = picks.len() as f64 / n as f64;
-        picks = (0..n).map(|i| picks[(i as f64 * step) as usize]).collect();
+    if picks.len() > n && n >= 2 {
+        // Too many to show each: keep the first and last, thin the rest evenly.
+        let inner = &picks[1..picks.len() - 1];
+        let step = inner.len() as f64 / (n - 2) as f64;
+        let mut kept = vec![picks[0]];
+        kept.extend((0..n - 2).map(|i| inner[(i as f64 * step) as usize]));
+        kept.push(picks[picks.len() - 1]);
+        picks = kept;
+    } else if picks.len() > n {
+        picks.truncate(n);
     }
     let mut k = 1;
     while picks.len() < n.min(len) {
