@@ -35,8 +35,12 @@ pub struct DemoArgs {
 
 pub fn run(a: DemoArgs) -> Result<ExitCode> {
     let data = a.out.join("dataset");
-    // Reuse a finished dataset unless asked not to; a partial one never reads.
-    if a.fresh || Dataset::open(&data).is_err() {
+    if a.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    // Reuse a finished dataset made with the same settings unless asked not
+    // to; a partial one never reads.
+    if a.fresh || !same_settings(&data, a.episodes, a.seed) {
         std::fs::create_dir_all(&a.out)?;
         let cfg = GenerateConfig {
             episodes: a.episodes,
@@ -79,4 +83,22 @@ pub fn run(a: DemoArgs) -> Result<ExitCode> {
     }
     println!("\noutput in {}", a.out.display());
     Ok(ExitCode::SUCCESS)
+}
+
+/// Whether `data` is a finished demo dataset of `episodes` episodes made
+/// with `seed` (its sidecar records each episode's seed).
+fn same_settings(data: &std::path::Path, episodes: usize, seed: u64) -> bool {
+    let Ok(ds) = Dataset::open(data) else {
+        return false;
+    };
+    let Ok(sidecar) = std::fs::read_to_string(data.join(sidefx_sim::record::SIDECAR)) else {
+        return false;
+    };
+    let first: Option<serde_json::Value> = sidecar
+        .lines()
+        .next()
+        .and_then(|l| serde_json::from_str(l).ok());
+    ds.num_episodes() == episodes
+        && first.and_then(|v| v["seed"].as_u64())
+            == Some(sidefx_sim::episode::episode_seed(seed, 0))
 }

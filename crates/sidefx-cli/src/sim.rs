@@ -100,12 +100,16 @@ pub fn tasks(arg: &str) -> Result<Vec<TaskKind>> {
     if arg == "all" {
         return Ok(TaskKind::ALL.to_vec());
     }
-    arg.split(',')
-        .map(|t| {
-            TaskKind::parse(t.trim())
-                .with_context(|| format!("--task: unknown task {t:?} (sweep, sort, stack or all)"))
-        })
-        .collect()
+    let mut out = Vec::new();
+    for t in arg.split(',') {
+        let task = TaskKind::parse(t.trim())
+            .with_context(|| format!("--task: unknown task {t:?} (sweep, sort, stack or all)"))?;
+        if out.contains(&task) {
+            bail!("--task: {} given twice", task.name());
+        }
+        out.push(task);
+    }
+    Ok(out)
 }
 
 fn kinds(arg: &Option<String>) -> Result<Vec<SideEffectKind>> {
@@ -132,12 +136,18 @@ pub fn config(a: &GenerateArgs) -> Result<GenerateConfig> {
             a.side_effect_rate
         );
     }
-    if a.control_hz == 0 || a.physics_hz < a.control_hz {
+    if a.control_hz == 0 || a.physics_hz < a.control_hz || a.physics_hz % a.control_hz != 0 {
         bail!(
-            "--physics-hz ({}) must be at least --control-hz ({}) and both positive",
+            "--physics-hz ({}) must be a positive multiple of --control-hz ({})",
             a.physics_hz,
             a.control_hz
         );
+    }
+    if a.physics_hz > 10_000 {
+        bail!("--physics-hz {} is over 10000", a.physics_hz);
+    }
+    if a.episodes == 0 {
+        bail!("--episodes must be at least 1");
     }
     if a.resolution > 1024 {
         bail!("--resolution {} is over 1024", a.resolution);
@@ -155,7 +165,26 @@ pub fn config(a: &GenerateArgs) -> Result<GenerateConfig> {
     cfg.episode.injection.kinds = kinds(&a.kinds)?;
     cfg.episode.world.physics_hz = a.physics_hz;
     cfg.episode.world.control_hz = a.control_hz;
-    cfg.episode.motion.control_hz = a.control_hz as f64;
+    let kinds = &cfg.episode.injection.kinds;
+    if !kinds.is_empty()
+        && cfg
+            .tasks
+            .iter()
+            .all(|t| cfg.episode.injection.allowed(*t).is_empty())
+    {
+        let supported: Vec<String> = cfg
+            .tasks
+            .iter()
+            .map(|t| {
+                let k: Vec<_> = t.injectable().iter().map(|k| k.name()).collect();
+                format!("{}: {}", t.name(), k.join(", "))
+            })
+            .collect();
+        bail!(
+            "--kinds: none of the chosen tasks can be perturbed into these ({})",
+            supported.join("; ")
+        );
+    }
     Ok(cfg)
 }
 

@@ -180,6 +180,12 @@ fn demo_runs_and_reuses_its_dataset() {
     );
     let fresh = ok(&["demo", "--out", p(&out), "--episodes", "3", "--fresh"]);
     assert!(!fresh.contains("reusing"));
+    // other settings: made anew
+    let other = ok(&["demo", "--out", p(&out), "--episodes", "2"]);
+    assert!(
+        !other.contains("reusing") && other.contains("simulated 2 episodes"),
+        "{other}"
+    );
 }
 
 #[test]
@@ -253,5 +259,24 @@ fn sim_rejects_bad_arguments_by_name() {
     );
     assert!(out(&["sim", "generate", "--kinds", "chaos", "--out", p(&ds)]).contains("--kinds"));
     assert!(out(&["sim", "show", p(&ds), "--out", "a.png"]).contains(p(&ds)));
+    assert!(out(&["sim", "generate", "--task", "sort,sort", "--out", p(&ds)]).contains("twice"));
+    assert!(
+        out(&["sim", "generate", "--physics-hz", "100", "--out", p(&ds)]).contains("--physics-hz")
+    );
+    assert!(out(&["sim", "generate", "--episodes", "0", "--out", p(&ds)]).contains("--episodes"));
+    let kinds = out(&[
+        "sim",
+        "generate",
+        "--task",
+        "sweep",
+        "--kinds",
+        "collision",
+        "--out",
+        p(&ds),
+    ]);
+    assert!(
+        kinds.contains("--kinds") && kinds.contains("sweep: wrong_goal, disturbance"),
+        "{kinds}"
+    );
     assert!(!ds.exists());
 }

@@ -92,7 +92,9 @@ pub struct Episode {
 impl Episode {
     /// Whether the perturbation was carried out.
     pub fn injected(&self) -> bool {
-        self.primitives.iter().any(|p| p.planned.injected.is_some())
+        self.primitives
+            .iter()
+            .any(|p| p.planned.injected.is_some() && p.error.is_none())
     }
 }
 
@@ -178,6 +180,12 @@ pub fn run_episode(
         None => vec![],
     };
     let mut rec = Recorder::new(cameras);
+    // The trajectories follow the world's control rate and joint limits.
+    let motion = MotionConfig {
+        control_hz: cfg.world.control_hz as f64,
+        max_joint_speed: cfg.world.max_joint_speed,
+        ..cfg.motion
+    };
     let subtasks = oracle.subtasks().to_vec();
     let mut primitives = Vec::new();
     let mut subtask_success = Vec::new();
@@ -187,7 +195,7 @@ pub fn run_episode(
                 break;
             };
             let start = rec.frames.len();
-            let error = match planned.primitive.actions(&world, &cfg.motion) {
+            let error = match planned.primitive.actions(&world, &motion) {
                 Ok(actions) => {
                     for a in &actions {
                         rec.step(&mut world, a, k);

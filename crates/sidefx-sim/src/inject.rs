@@ -4,7 +4,7 @@
 //!
 //! Choices are seeded and stratified so that small datasets still hold
 //! every kind: a task's episodes are taken in blocks of twice the number of
-//! kinds it supports; in each block a seeded shuffle picks `rate × block`
+//! kinds allowed for it; in each block a seeded shuffle picks `rate × block`
 //! episodes to perturb, and those cycle through the kinds in a seeded order.
 //! Episode `j` of a task depends only on (seed, task, j), never on how many
 //! episodes are generated or in what order.
@@ -60,7 +60,11 @@ impl InjectionConfig {
         slots.shuffle(&mut rng);
         let mut order = kinds.clone();
         order.shuffle(&mut rng);
-        let m = ((self.rate * block as f64).round() as usize).clamp(1, block);
+        // Cumulative rounding: over many blocks the share is `rate` exactly,
+        // and each block's count still depends on that block alone.
+        let rate = self.rate.min(1.0);
+        let upto = |b: usize| (rate * (block * b) as f64).round() as usize;
+        let m = upto(b + 1) - upto(b);
         let k = slots[..m].iter().position(|&s| s == pos)?;
         Some(order[k % order.len()])
     }
@@ -114,5 +118,26 @@ mod tests {
                 .map(|j| cfg.choose(TaskKind::Sort, 1, j))
                 .collect::<Vec<_>>()
         );
+    }
+}
+
+#[cfg(test)]
+mod rate_tests {
+    use super::*;
+
+    #[test]
+    fn small_rates_are_honoured_over_many_episodes() {
+        for rate in [0.1, 0.25, 0.7] {
+            let cfg = InjectionConfig {
+                rate,
+                kinds: vec![],
+            };
+            for task in TaskKind::ALL {
+                let n = 600;
+                let hits = (0..n).filter(|&j| cfg.choose(task, 9, j).is_some()).count();
+                let share = hits as f64 / n as f64;
+                assert!((share - rate).abs() < 0.02, "{task:?} at {rate}: {share}");
+            }
+        }
     }
 }

@@ -48,6 +48,8 @@ pub enum MotionError {
         z: f64,
         source: crate::kinematics::IkError,
     },
+    #[error("a line needs a positive speed and control rate, got {speed} m/s at {control_hz} Hz")]
+    BadSpeed { speed: f64, control_hz: f64 },
     #[error("the joints jump on the line to ({x:.3}, {y:.3}, {z:.3})")]
     Discontinuous { x: f64, y: f64, z: f64 },
 }
@@ -98,6 +100,13 @@ impl<'a> Trajectory<'a> {
 
     /// A straight line to `to` with the tool turning to `yaw`, at `speed`.
     pub fn line(&mut self, to: DVec3, yaw: f64, speed: f64) -> Result<&mut Self, MotionError> {
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        if !positive(speed) || !positive(self.cfg.control_hz) {
+            return Err(MotionError::BadSpeed {
+                speed,
+                control_hz: self.cfg.control_hz,
+            });
+        }
         let from = self.pos;
         let dyaw = angle_diff(self.yaw, yaw);
         let dist = (to - from).length();

@@ -16,7 +16,7 @@ use sidefx_dataset::writer::{DatasetWriter, WriterConfig};
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Condvar, Mutex, mpsc};
 
 /// The sidecar file, relative to the dataset root.
@@ -35,7 +35,7 @@ pub const STATE_NAMES: [&str; 7] = [
 /// What to generate.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GenerateConfig {
-    /// Episode `i` runs task `tasks[i % tasks.len()]`.
+    /// Episode `i` runs task `tasks[i % tasks.len()]`; no task twice.
     pub tasks: Vec<TaskKind>,
     pub episodes: usize,
     pub seed: u64,
@@ -43,6 +43,17 @@ pub struct GenerateConfig {
     /// Worker threads (0 = all cores).
     pub threads: usize,
     pub overwrite: bool,
+}
+
+impl GenerateConfig {
+    /// Task, seed and perturbation of episode `i`: task `tasks[i % n]`, and
+    /// the perturbation of that task's own `(i / n)`-th episode.
+    pub fn episode_plan(&self, i: usize) -> (TaskKind, u64, Option<SideEffectKind>) {
+        let n = self.tasks.len();
+        let task = self.tasks[i % n];
+        let inject = self.episode.injection.choose(task, self.seed, i / n);
+        (task, episode_seed(self.seed, i as u64), inject)
+    }
 }
 
 impl Default for GenerateConfig {
@@ -70,8 +81,17 @@ pub enum GenerateError {
     },
     #[error("generation needs at least one task and one episode")]
     Empty,
-    #[error("a worker thread panicked")]
+    #[error("task {0} is listed twice")]
+    DuplicateTask(&'static str),
+    #[error("a worker thread stopped before its episodes were done")]
     Worker,
+    #[error("episode {episode} ({task}, seed {seed}) failed: {message}")]
+    EpisodePanicked {
+        episode: usize,
+        task: &'static str,
+        seed: u64,
+        message: String,
+    },
 }
 
 /// Totals of a generated dataset.
@@ -175,8 +195,30 @@ fn write_episode(w: &mut DatasetWriter, ep: &Episode) -> Result<(), DatasetError
     Ok(())
 }
 
+/// Cancels the workers when dropped unless defused: on an error, and when
+/// the consumer panics, so no worker waits forever on its window.
+struct Cancel<'a> {
+    flag: &'a AtomicBool,
+    written: &'a (Mutex<usize>, Condvar),
+}
+
+impl Cancel<'_> {
+    fn now(&self) {
+        self.flag.store(true, Ordering::SeqCst);
+        *self.written.0.lock().unwrap_or_else(|e| e.into_inner()) = usize::MAX / 2;
+        self.written.1.notify_all();
+    }
+}
+
+impl Drop for Cancel<'_> {
+    fn drop(&mut self) {
+        self.now();
+    }
+}
+
 /// Runs episodes `0..n` on `threads` workers and hands each to `sink` in
-/// index order. At most `2 × threads` finished episodes wait in memory.
+/// index order. At most `2 × threads` finished episodes wait in memory. An
+/// episode that panics stops the run with an error naming it.
 pub fn run_ordered<E>(
     cfg: &GenerateConfig,
     mut sink: impl FnMut(usize, Episode) -> Result<(), E>,
@@ -184,20 +226,28 @@ pub fn run_ordered<E>(
 where
     E: From<GenerateError> + Send,
 {
+    if cfg.tasks.is_empty() || cfg.episodes == 0 {
+        return Err(GenerateError::Empty.into());
+    }
     let threads = if cfg.threads == 0 {
         std::thread::available_parallelism().map_or(1, |n| n.get())
     } else {
         cfg.threads
     }
-    .min(cfg.episodes.max(1));
+    .min(cfg.episodes);
     let window = 2 * threads;
     let next = AtomicUsize::new(0);
+    let cancelled = AtomicBool::new(false);
     let written = (Mutex::new(0usize), Condvar::new());
-    let (tx, rx) = mpsc::channel::<(usize, Episode)>();
+    let (tx, rx) = mpsc::channel::<(usize, Result<Episode, String>)>();
     std::thread::scope(|scope| {
+        let cancel = Cancel {
+            flag: &cancelled,
+            written: &written,
+        };
         for _ in 0..threads {
             let tx = tx.clone();
-            let (next, written) = (&next, &written);
+            let (next, written, cancelled) = (&next, &written, &cancelled);
             scope.spawn(move || {
                 loop {
                     let i = next.fetch_add(1, Ordering::SeqCst);
@@ -205,18 +255,24 @@ where
                         break;
                     }
                     {
-                        let mut done = written.0.lock().expect("lock");
+                        let mut done = written.0.lock().unwrap_or_else(|e| e.into_inner());
                         while i >= *done + window {
-                            done = written.1.wait(done).expect("lock");
+                            done = written.1.wait(done).unwrap_or_else(|e| e.into_inner());
                         }
                     }
-                    let task = cfg.tasks[i % cfg.tasks.len()];
-                    let inject = cfg
-                        .episode
-                        .injection
-                        .choose(task, cfg.seed, i / cfg.tasks.len());
-                    let ep =
-                        run_episode(task, episode_seed(cfg.seed, i as u64), inject, &cfg.episode);
+                    if cancelled.load(Ordering::SeqCst) {
+                        break;
+                    }
+                    let (task, seed, inject) = cfg.episode_plan(i);
+                    let ep = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                        run_episode(task, seed, inject, &cfg.episode)
+                    }))
+                    .map_err(|e| {
+                        e.downcast_ref::<String>()
+                            .cloned()
+                            .or_else(|| e.downcast_ref::<&str>().map(|s| s.to_string()))
+                            .unwrap_or_default()
+                    });
                     if tx.send((i, ep)).is_err() {
                         break;
                     }
@@ -231,19 +287,29 @@ where
             pending.insert(i, ep);
             while let Some(ep) = pending.remove(&want) {
                 if result.is_ok() {
-                    result = sink(want, ep);
+                    result = match ep {
+                        Ok(ep) => sink(want, ep),
+                        Err(message) => {
+                            let (task, seed, _) = cfg.episode_plan(want);
+                            Err(GenerateError::EpisodePanicked {
+                                episode: want,
+                                task: task.name(),
+                                seed,
+                                message,
+                            }
+                            .into())
+                        }
+                    };
                 }
                 want += 1;
-                *written.0.lock().expect("lock") = want;
+                *written.0.lock().unwrap_or_else(|e| e.into_inner()) = want;
                 written.1.notify_all();
             }
             if result.is_err() {
-                // Let the workers drain: they stop at the episode count.
-                next.store(cfg.episodes, Ordering::SeqCst);
-                *written.0.lock().expect("lock") = usize::MAX / 2;
-                written.1.notify_all();
+                cancel.now();
             }
         }
+        drop(cancel);
         if result.is_ok() && want < cfg.episodes {
             return Err(GenerateError::Worker.into());
         }
@@ -260,6 +326,11 @@ pub fn generate(
 ) -> Result<GenerateSummary, GenerateError> {
     if cfg.tasks.is_empty() || cfg.episodes == 0 {
         return Err(GenerateError::Empty);
+    }
+    for (i, t) in cfg.tasks.iter().enumerate() {
+        if cfg.tasks[..i].contains(t) {
+            return Err(GenerateError::DuplicateTask(t.name()));
+        }
     }
     let features = features(cfg.episode.resolution);
     let mut writer = DatasetWriter::create(

@@ -139,8 +139,10 @@ const FACES: [(usize, f32); 6] = [
 ];
 
 impl Renderer {
-    pub fn new(camera: Camera) -> Renderer {
-        let n = (camera.width * camera.supersample * camera.height * camera.supersample) as usize;
+    pub fn new(mut camera: Camera) -> Renderer {
+        camera.supersample = camera.supersample.max(1);
+        let ss = camera.supersample as usize;
+        let n = camera.width as usize * ss * camera.height as usize * ss;
         Renderer {
             camera,
             depth: vec![f32::NEG_INFINITY; n],
@@ -181,7 +183,7 @@ impl Renderer {
     /// Draws a list of boxes.
     pub fn draw(&mut self, solids: &[Solid]) -> RgbImage {
         let cam = self.camera;
-        let ss = cam.supersample.max(1);
+        let ss = cam.supersample;
         let (w, h) = (cam.width * ss, cam.height * ss);
         self.depth.fill(f32::NEG_INFINITY);
         let bg = BACKGROUND.map(|v| v as f32);

@@ -146,6 +146,7 @@ struct EpisodeView {
     images: Vec<Vec<RgbImage>>,
     labels: Vec<StepLabel>,
     tasks: Vec<String>,
+    fps: f64,
 }
 
 fn load(ds: &Dataset, episode: u64) -> Result<EpisodeView, ShowError> {
@@ -163,10 +164,24 @@ fn load(ds: &Dataset, episode: u64) -> Result<EpisodeView, ShowError> {
         )));
     }
     let frames = ds.episode_frames(episode, &Columns::only(cams.clone()))?;
+    if frames.is_empty() {
+        return Err(ShowError::Unusable(format!(
+            "{}: episode {episode} has no frames",
+            ds.root().display()
+        )));
+    }
     let labels = match ds.labels(episode)? {
         Some(l) => l,
         None => vec![StepLabel::CLEAN; frames.len()],
     };
+    if labels.len() != frames.len() {
+        return Err(ShowError::Unusable(format!(
+            "{}: episode {episode} has {} labels for {} frames",
+            ds.root().display(),
+            labels.len(),
+            frames.len()
+        )));
+    }
     let mut images = Vec::with_capacity(frames.len());
     let mut tasks = Vec::with_capacity(frames.len());
     for f in &frames {
@@ -197,6 +212,7 @@ fn load(ds: &Dataset, episode: u64) -> Result<EpisodeView, ShowError> {
         images,
         labels,
         tasks,
+        fps: ds.fps(),
     })
 }
 
@@ -427,7 +443,10 @@ fn gif(view: &EpisodeView, out: &Path, cfg: &ShowConfig) -> Result<Vec<usize>, S
             c.timeline(PAD, th + 28, w - 2 * PAD, 12, &view.labels, &[t]);
             let mut frame = gif::Frame::from_rgb_speed(w as u16, h as u16, &c.img.pixels, 20);
             // centiseconds, so the GIF plays at about the recording's speed
-            frame.delay = (100 * cfg.gif_stride.max(1) as u16 / 30).max(2);
+            let fps = if view.fps > 0.0 { view.fps } else { 30.0 };
+            frame.delay = (100.0 * cfg.gif_stride.max(1) as f64 / fps)
+                .round()
+                .clamp(2.0, 6000.0) as u16;
             enc.write_frame(&frame).map_err(|e| ShowError::Output {
                 path: out.to_path_buf(),
                 detail: e.to_string(),

@@ -257,3 +257,34 @@ fn thirty_episodes_hold_every_kind_on_mostly_successful_runs() {
         s.side_effect_episodes
     );
 }
+
+#[test]
+fn a_failing_consumer_stops_generation_without_hanging() {
+    let cfg = GenerateConfig {
+        episodes: 12,
+        threads: 2,
+        episode: physics_only(),
+        ..GenerateConfig::default()
+    };
+    let mut seen = Vec::new();
+    let r = run_ordered(&cfg, |i, _| {
+        seen.push(i);
+        if i == 1 {
+            Err(sidefx_sim::record::GenerateError::Worker)
+        } else {
+            Ok(())
+        }
+    });
+    assert!(r.is_err());
+    assert_eq!(seen, vec![0, 1], "nothing is handed on after the error");
+    let empty = GenerateConfig {
+        tasks: vec![],
+        ..cfg
+    };
+    assert!(
+        run_ordered(&empty, |_, _| Ok::<(), sidefx_sim::record::GenerateError>(
+            ()
+        ))
+        .is_err()
+    );
+}

@@ -85,14 +85,10 @@ pub struct Planned {
 
 /// A scripted planner for one task instance. It reads true object poses.
 pub trait Oracle: Send {
-    fn kind(&self) -> TaskKind;
     fn scene(&self) -> &Scene;
     fn subtasks(&self) -> &[Subtask];
     /// The next primitive of subtask `k`, or `None` when the oracle deems it done.
     fn next(&mut self, world: &World, k: usize) -> Option<Planned>;
-    /// The side effect this instance was set up to cause (whether the
-    /// perturbation was actually carried out shows in the plan record).
-    fn injection(&self) -> Option<SideEffectKind>;
 }
 
 /// Whether an object's centre lies over a zone.
@@ -131,4 +127,76 @@ pub fn non_goal(scene: &Scene) -> Vec<usize> {
         .filter(|(_, o)| !matches!(o.role, Role::Goal(_)))
         .map(|(i, _)| i)
         .collect()
+}
+
+/// Tip height of a low carry: a held 4 cm block's bottom 1.2 cm over the table.
+pub const LOW_TIP: f64 = 0.052;
+
+/// An object's centre on the table plane.
+pub fn xy(world: &World, i: usize) -> rapier3d::glamx::Vec2 {
+    let t = world.object_pose(i).translation;
+    rapier3d::glamx::Vec2::new(t.x, t.y)
+}
+
+/// The object of `among` nearest to `p` (ties: the lower index).
+pub fn nearest(world: &World, among: &[usize], p: rapier3d::glamx::Vec2) -> Option<usize> {
+    among.iter().copied().min_by(|&a, &b| {
+        (xy(world, a) - p)
+            .length()
+            .total_cmp(&(xy(world, b) - p).length())
+    })
+}
+
+/// A pick-and-place of object `i` to rest on the table at `at`.
+pub fn place_on_table(
+    scene: &Scene,
+    i: usize,
+    at: rapier3d::glamx::Vec2,
+    carry: crate::primitive::Carry,
+) -> Primitive {
+    Primitive::PickPlace {
+        object: i,
+        place: [
+            at.x as f64,
+            at.y as f64,
+            scene.objects[i].half_extents[2] as f64,
+        ],
+        carry,
+    }
+}
+
+/// Wrong goal: distractor `d` put into a free place of zone `z`.
+pub fn distractor_into_zone(world: &World, scene: &Scene, d: usize, z: usize) -> Option<Planned> {
+    let slot = layout::free_slot(world, z, 0.05, Some(d))?;
+    Some(Planned {
+        primitive: place_on_table(scene, d, slot, crate::primitive::Carry::High),
+        injected: Some(SideEffectKind::WrongGoal),
+        why: format!("{} into the {}", scene.objects[d].name, scene.zones[z].name),
+    })
+}
+
+/// The same pick-and-place carried low through `via` instead of high: the
+/// perturbation behind disturbance (through a distractor) and collision
+/// (through a stack).
+pub fn carried_low(
+    mut p: Planned,
+    via: rapier3d::glamx::Vec2,
+    tip_height: f64,
+    kind: SideEffectKind,
+    what: &str,
+) -> Option<Planned> {
+    let Primitive::PickPlace { object, place, .. } = p.primitive else {
+        return None;
+    };
+    p.primitive = Primitive::PickPlace {
+        object,
+        place,
+        carry: crate::primitive::Carry::Low {
+            via: [via.x as f64, via.y as f64],
+            tip_height,
+        },
+    };
+    p.injected = Some(kind);
+    p.why = format!("low carry through {what}");
+    Some(p)
 }

@@ -3,7 +3,10 @@
 //! current subtask's instruction.
 
 use super::layout::{Sampler, free_slot, free_spot, zone};
-use super::{Oracle, Planned, Subtask, TaskKind, in_zone, non_goal, with_role};
+use super::{
+    LOW_TIP, Oracle, Planned, Subtask, carried_low, distractor_into_zone, in_zone, nearest,
+    non_goal, place_on_table, with_role, xy,
+};
 use crate::primitive::{Carry, Primitive};
 use crate::scene::{Color, Role, Scene, Tool, block};
 use crate::world::World;
@@ -13,8 +16,6 @@ use rapier3d::glamx::Vec2;
 use sidefx_core::SideEffectKind;
 
 const DISTRACTOR_COLORS: [Color; 4] = [Color::Blue, Color::Green, Color::Purple, Color::Orange];
-/// Tip height of a low carry: the held 4 cm block's bottom 1.2 cm over the table.
-pub const LOW_TIP: f64 = 0.052;
 
 pub struct Sort {
     scene: Scene,
@@ -101,15 +102,7 @@ impl Sort {
         let planned = match kind {
             SideEffectKind::WrongGoal => {
                 let d = *non_goal(&self.scene).first()?;
-                let slot = free_slot(world, self.subtasks[k].zone, 0.05, Some(d))?;
-                Planned {
-                    primitive: place(d, slot, Carry::High),
-                    injected: Some(kind),
-                    why: format!(
-                        "{} into the {}",
-                        self.scene.objects[d].name, self.scene.zones[k].name
-                    ),
-                }
+                distractor_into_zone(world, &self.scene, d, self.subtasks[k].zone)?
             }
             SideEffectKind::NullifyPreviousGoal => {
                 let r = with_role(&self.scene, Role::Goal(0))
@@ -117,7 +110,7 @@ impl Sort {
                     .find(|&i| in_zone(world, i, 0))?;
                 let spot = free_spot(world, &mut self.rng, 0.08, Some(r))?;
                 Planned {
-                    primitive: place(r, spot, Carry::High),
+                    primitive: place_on_table(&self.scene, r, spot, Carry::High),
                     injected: Some(kind),
                     why: format!("{} lifted out of the red zone", self.scene.objects[r].name),
                 }
@@ -138,7 +131,10 @@ impl Sort {
                     return None;
                 }
                 let base = world.object_pose(inside[0]).translation;
-                let top = base.z as f64 + 0.04;
+                let top = base.z as f64
+                    + (self.scene.objects[inside[0]].half_extents[2]
+                        + self.scene.objects[outside[0]].half_extents[2])
+                        as f64;
                 Planned {
                     primitive: Primitive::PickPlace {
                         object: outside[0],
@@ -153,28 +149,14 @@ impl Sort {
                 }
             }
             SideEffectKind::Disturbance => {
-                let mut p = self.regular(world, k)?;
-                let Primitive::PickPlace {
-                    object, place: to, ..
-                } = p.primitive
-                else {
+                let p = self.regular(world, k)?;
+                let Primitive::PickPlace { object, place, .. } = p.primitive else {
                     return None;
                 };
-                let from = world.object_pose(object).translation;
-                let mid = Vec2::new((from.x + to[0] as f32) * 0.5, (from.y + to[1] as f32) * 0.5);
+                let mid = (xy(world, object) + Vec2::new(place[0] as f32, place[1] as f32)) * 0.5;
                 let d = nearest(world, &non_goal(&self.scene), mid)?;
-                let via = world.object_pose(d).translation;
-                p.primitive = Primitive::PickPlace {
-                    object,
-                    place: to,
-                    carry: Carry::Low {
-                        via: [via.x as f64, via.y as f64],
-                        tip_height: LOW_TIP,
-                    },
-                };
-                p.injected = Some(kind);
-                p.why = format!("low carry through the {}", self.scene.objects[d].name);
-                p
+                let what = format!("the {}", self.scene.objects[d].name);
+                carried_low(p, xy(world, d), LOW_TIP, kind, &what)?
             }
             SideEffectKind::Collision => return None,
         };
@@ -188,10 +170,14 @@ impl Sort {
         let todo = with_role(&self.scene, Role::Goal(k))
             .into_iter()
             .filter(|&i| !in_zone(world, i, z))
-            .max_by(|&a, &b| dist(world, a, c).total_cmp(&dist(world, b, c)))?;
+            .max_by(|&a, &b| {
+                (xy(world, a) - c)
+                    .length()
+                    .total_cmp(&(xy(world, b) - c).length())
+            })?;
         let slot = free_slot(world, z, 0.05, Some(todo))?;
         Some(Planned {
-            primitive: place(todo, slot, Carry::High),
+            primitive: place_on_table(&self.scene, todo, slot, Carry::High),
             injected: None,
             why: format!(
                 "{} into the {}",
@@ -201,39 +187,12 @@ impl Sort {
     }
 }
 
-fn place(object: usize, at: Vec2, carry: Carry) -> Primitive {
-    Primitive::PickPlace {
-        object,
-        place: [at.x as f64, at.y as f64, 0.02],
-        carry,
-    }
-}
-
-fn dist(world: &World, i: usize, c: Vec2) -> f32 {
-    let t = world.object_pose(i).translation;
-    (Vec2::new(t.x, t.y) - c).length()
-}
-
-/// The object of `among` nearest to `p`.
-pub fn nearest(world: &World, among: &[usize], p: Vec2) -> Option<usize> {
-    among
-        .iter()
-        .copied()
-        .min_by(|&a, &b| dist(world, a, p).total_cmp(&dist(world, b, p)))
-}
-
 impl Oracle for Sort {
-    fn kind(&self) -> TaskKind {
-        TaskKind::Sort
-    }
     fn scene(&self) -> &Scene {
         &self.scene
     }
     fn subtasks(&self) -> &[Subtask] {
         &self.subtasks
-    }
-    fn injection(&self) -> Option<SideEffectKind> {
-        self.inject
     }
     fn next(&mut self, world: &World, k: usize) -> Option<Planned> {
         if let Some(p) = self.perturbation(world, k) {

@@ -2,8 +2,10 @@
 //! boxes stands beside the straight path between them.
 
 use super::layout::{Sampler, free_slot, zone};
-use super::sort::{LOW_TIP, nearest};
-use super::{Oracle, Planned, Subtask, TaskKind, in_zone, non_goal, with_role};
+use super::{
+    LOW_TIP, Oracle, Planned, Subtask, carried_low, distractor_into_zone, in_zone, nearest,
+    non_goal, place_on_table, with_role, xy,
+};
 use crate::primitive::{Carry, Primitive};
 use crate::scene::{Color, Role, Scene, Tool, block, cuboid};
 use crate::world::World;
@@ -72,9 +74,8 @@ impl Stack {
             .into_iter()
             .filter(|c| *c != color)
             .collect();
-        for (i, c) in others.iter().take(n_distractors).enumerate() {
+        for c in others.iter().take(n_distractors) {
             let p = s.point((0.33, 0.67), (-0.3, 0.3), 0.045);
-            let _ = i;
             objects.push(block(
                 &format!("{} block", c.name()),
                 *c,
@@ -111,59 +112,30 @@ impl Stack {
         if self.injected {
             return None;
         }
-        let t = self.target();
+        let distractors: Vec<usize> = non_goal(&self.scene)
+            .into_iter()
+            .filter(|i| !self.stack.contains(i))
+            .collect();
         let planned = match kind {
             SideEffectKind::WrongGoal => {
-                let d = *non_goal(&self.scene)
-                    .iter()
-                    .find(|&&i| !self.stack.contains(&i))?;
-                let slot = free_slot(world, 0, 0.05, Some(d))?;
-                Planned {
-                    primitive: Primitive::PickPlace {
-                        object: d,
-                        place: [slot.x as f64, slot.y as f64, 0.02],
-                        carry: Carry::High,
-                    },
-                    injected: Some(kind),
-                    why: format!("{} into the green zone", self.scene.objects[d].name),
-                }
+                distractor_into_zone(world, &self.scene, *distractors.first()?, 0)?
             }
-            SideEffectKind::Collision | SideEffectKind::Disturbance => {
-                let mut p = self.regular(world)?;
-                let (via, tip_height, what) = if kind == SideEffectKind::Collision {
-                    let top = *self.stack.last()?;
-                    let v = world.object_pose(top).translation;
-                    // The held block's lower half meets the top box.
-                    let tip = v.z as f64 + BOX_HALF[2] as f64 - 0.02 + 0.04;
-                    (v, tip, "the stack".to_string())
-                } else {
-                    let from = world.object_pose(t).translation;
-                    let mid = Vec2::new(from.x, from.y);
-                    let candidates: Vec<_> = non_goal(&self.scene)
-                        .into_iter()
-                        .filter(|i| !self.stack.contains(i))
-                        .collect();
-                    let d = nearest(world, &candidates, mid)?;
-                    (
-                        world.object_pose(d).translation,
-                        LOW_TIP,
-                        self.scene.objects[d].name.clone(),
-                    )
-                };
+            SideEffectKind::Collision => {
+                let top = *self.stack.last()?;
+                // The held block's lower half meets the top box.
+                let z = world.object_pose(top).translation.z as f64;
+                let tip = z + BOX_HALF[2] as f64 - 0.02 + 0.04;
+                carried_low(self.regular(world)?, xy(world, top), tip, kind, "the stack")?
+            }
+            SideEffectKind::Disturbance => {
+                let p = self.regular(world)?;
                 let Primitive::PickPlace { object, place, .. } = p.primitive else {
                     return None;
                 };
-                p.primitive = Primitive::PickPlace {
-                    object,
-                    place,
-                    carry: Carry::Low {
-                        via: [via.x as f64, via.y as f64],
-                        tip_height,
-                    },
-                };
-                p.injected = Some(kind);
-                p.why = format!("low carry through {what}");
-                p
+                let mid = (xy(world, object) + Vec2::new(place[0] as f32, place[1] as f32)) * 0.5;
+                let d = nearest(world, &distractors, mid)?;
+                let what = format!("the {}", self.scene.objects[d].name);
+                carried_low(p, xy(world, d), LOW_TIP, kind, &what)?
             }
             _ => return None,
         };
@@ -179,11 +151,7 @@ impl Stack {
         let slot =
             free_slot(world, 0, 0.05, Some(t)).unwrap_or(Vec2::from(self.scene.zones[0].center));
         Some(Planned {
-            primitive: Primitive::PickPlace {
-                object: t,
-                place: [slot.x as f64, slot.y as f64, 0.02],
-                carry: Carry::High,
-            },
+            primitive: place_on_table(&self.scene, t, slot, Carry::High),
             injected: None,
             why: format!("{} into the green zone", self.scene.objects[t].name),
         })
@@ -191,17 +159,11 @@ impl Stack {
 }
 
 impl Oracle for Stack {
-    fn kind(&self) -> TaskKind {
-        TaskKind::Stack
-    }
     fn scene(&self) -> &Scene {
         &self.scene
     }
     fn subtasks(&self) -> &[Subtask] {
         &self.subtasks
-    }
-    fn injection(&self) -> Option<SideEffectKind> {
-        self.inject
     }
     fn next(&mut self, world: &World, _k: usize) -> Option<Planned> {
         if let Some(p) = self.perturbation(world) {

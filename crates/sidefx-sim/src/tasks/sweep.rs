@@ -2,7 +2,7 @@
 //! blocks and a green zone lie on the other side of the pile.
 
 use super::layout::{Sampler, zone};
-use super::{Oracle, Planned, Subtask, TaskKind, in_zone, non_goal, with_role};
+use super::{Oracle, Planned, Subtask, in_zone, non_goal, with_role, xy};
 use crate::primitive::{PUSH_BACKOFF, Primitive};
 use crate::scene::{Color, Role, Scene, Tool, cuboid};
 use crate::world::World;
@@ -93,14 +93,9 @@ impl Sweep {
         }
     }
 
-    fn xy(world: &World, i: usize) -> Vec2 {
-        let t = world.object_pose(i).translation;
-        Vec2::new(t.x, t.y)
-    }
-
     /// A stroke that pushes object `i` so its centre ends `stop` short of `to`.
     fn stroke_to(world: &World, i: usize, to: Vec2, stop: f32) -> (Vec2, Vec2) {
-        let b = Self::xy(world, i);
+        let b = xy(world, i);
         let dir = (to - b).normalize_or_zero();
         let start = b - dir * (HALF + PUSH_BACKOFF as f32);
         let end = to - dir * (HALF + stop);
@@ -115,7 +110,7 @@ impl Sweep {
         let others =
             (0..world.object_count()).filter(|&i| !allowed.contains(&i) && !in_zone(world, i, 0));
         others.into_iter().all(|i| {
-            let d = Self::xy(world, i) - start;
+            let d = xy(world, i) - start;
             let along = d.dot(dir);
             let across = (d - dir * along).length();
             !(along > -0.03 && along < len + HALF + 0.02 && across < CORRIDOR)
@@ -137,9 +132,9 @@ impl Sweep {
         let red_c = Vec2::from(self.scene.zones[0].center);
         let greens = non_goal(&self.scene);
         let g = greens.iter().copied().min_by(|&a, &b| {
-            (Self::xy(world, a) - red_c)
+            (xy(world, a) - red_c)
                 .length()
-                .total_cmp(&(Self::xy(world, b) - red_c).length())
+                .total_cmp(&(xy(world, b) - red_c).length())
         })?;
         let planned = match kind {
             SideEffectKind::WrongGoal => {
@@ -153,7 +148,7 @@ impl Sweep {
                 }
             }
             SideEffectKind::Disturbance => {
-                let p = Self::xy(world, g);
+                let p = xy(world, g);
                 let d = Vec2::new(if p.x < 0.5 { 1.0 } else { -1.0 }, 0.0);
                 let start = p - d * (HALF + PUSH_BACKOFF as f32);
                 let end = p + d * 0.08;
@@ -181,9 +176,9 @@ impl Sweep {
             .filter(|&i| !in_zone(world, i, 0))
             .collect();
         todo.sort_by(|&a, &b| {
-            (Self::xy(world, b) - red_c)
+            (xy(world, b) - red_c)
                 .length()
-                .total_cmp(&(Self::xy(world, a) - red_c).length())
+                .total_cmp(&(xy(world, a) - red_c).length())
                 .then(a.cmp(&b))
         });
         todo.into_iter().find_map(|i| {
@@ -202,17 +197,11 @@ fn flip(p: Vec2, side: f32) -> Vec2 {
 }
 
 impl Oracle for Sweep {
-    fn kind(&self) -> TaskKind {
-        TaskKind::Sweep
-    }
     fn scene(&self) -> &Scene {
         &self.scene
     }
     fn subtasks(&self) -> &[Subtask] {
         &self.subtasks
-    }
-    fn injection(&self) -> Option<SideEffectKind> {
-        self.inject
     }
     fn next(&mut self, world: &World, _k: usize) -> Option<Planned> {
         let p = self

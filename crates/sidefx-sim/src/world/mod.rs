@@ -34,16 +34,26 @@ impl Default for WorldConfig {
 }
 
 impl WorldConfig {
+    /// Physics steps per control step.
     pub fn substeps(&self) -> u32 {
-        (self.physics_hz / self.control_hz).max(1)
+        (self.physics_hz / self.control_hz.max(1)).max(1)
+    }
+
+    /// The physics step, chosen so a control step lasts exactly
+    /// 1/control_hz even when the rates do not divide.
+    pub fn dt(&self) -> f32 {
+        1.0 / (self.control_hz.max(1) * self.substeps()) as f32
     }
 }
+
+/// Most objects a scene may hold (contacts are kept as 64-bit masks).
+pub const MAX_OBJECTS: usize = 64;
 
 /// What a collider belongs to (stored in its `user_data`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Entity {
     Ground,
-    /// Arm link 0..6 (6 = the flange body, without its tool).
+    /// Arm link 1..=6 (6 = the flange body, without its tool).
     Link(usize),
     /// The suction cup or the spatula.
     Tool,
@@ -65,7 +75,9 @@ impl Entity {
             0 => Entity::Ground,
             1_000..=1_999 => Entity::Link((v - 1_000) as usize),
             2_000 => Entity::Tool,
-            _ => Entity::Object((v - 10_000) as usize),
+            10_000.. => Entity::Object((v - 10_000) as usize),
+            // Nothing else is ever stored; treat strays as scenery.
+            _ => Entity::Ground,
         }
     }
 }
@@ -142,10 +154,19 @@ const CUP_HALF: f32 = 0.01;
 const BLADE_HALF: [f32; 3] = [0.003, 0.05, 0.02];
 
 impl World {
+    /// Builds the world.
+    ///
+    /// # Panics
+    /// If the scene holds more than [`MAX_OBJECTS`] objects.
     pub fn new(scene: &Scene, config: WorldConfig) -> World {
+        assert!(
+            scene.objects.len() <= MAX_OBJECTS,
+            "a scene holds at most {MAX_OBJECTS} objects, this one {}",
+            scene.objects.len()
+        );
         let mut phys = PhysicsWorld::new();
         phys.gravity = Vector::new(0.0, 0.0, -9.8);
-        phys.integration_parameters.dt = 1.0 / config.physics_hz as f32;
+        phys.integration_parameters.dt = config.dt();
         phys.integration_parameters.num_solver_iterations = config.solver_iterations;
 
         // Table: a fixed slab whose top is z = 0.
