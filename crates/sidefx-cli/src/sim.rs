@@ -136,7 +136,10 @@ pub fn config(a: &GenerateArgs) -> Result<GenerateConfig> {
             a.side_effect_rate
         );
     }
-    if a.control_hz == 0 || a.physics_hz < a.control_hz || a.physics_hz % a.control_hz != 0 {
+    if a.control_hz == 0
+        || a.physics_hz < a.control_hz
+        || !a.physics_hz.is_multiple_of(a.control_hz)
+    {
         bail!(
             "--physics-hz ({}) must be a positive multiple of --control-hz ({})",
             a.physics_hz,
