@@ -336,14 +336,14 @@ mod tests {
         }
     }
 
+    fn start_poses(s: &Scene) -> Vec<(Vec3, Quat)> {
+        s.objects.iter().map(|o| (o.position(), Quat::IDENTITY)).collect()
+    }
+
     #[test]
     fn a_touched_distractor_that_moves_is_a_disturbance_only_while_touched() {
         let s = scene();
-        let p0: Vec<_> = s
-            .objects
-            .iter()
-            .map(|o| (o.position(), Quat::IDENTITY))
-            .collect();
+        let p0 = start_poses(&s);
         let mut traces = Vec::new();
         for t in 0..60 {
             let mut p = p0.clone();
@@ -364,11 +364,7 @@ mod tests {
     #[test]
     fn untagged_motion_and_small_nudges_are_not_labeled() {
         let s = scene();
-        let p0: Vec<_> = s
-            .objects
-            .iter()
-            .map(|o| (o.position(), Quat::IDENTITY))
-            .collect();
+        let p0 = start_poses(&s);
         let mut traces = Vec::new();
         for t in 0..40 {
             let mut p = p0.clone();
