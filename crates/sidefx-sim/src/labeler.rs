@@ -337,7 +337,10 @@ mod tests {
     }
 
     fn start_poses(s: &Scene) -> Vec<(Vec3, Quat)> {
-        s.objects.iter().map(|o| (o.position(), Quat::IDENTITY)).collect()
+        s.objects
+            .iter()
+            .map(|o| (o.position(), Quat::IDENTITY))
+            .collect()
     }
 
     #[test]
