@@ -19,6 +19,15 @@ fn physics_only() -> EpisodeConfig {
     }
 }
 
+/// `episodes` episodes of all three tasks without cameras.
+fn mix(episodes: usize) -> GenerateConfig {
+    GenerateConfig {
+        episodes,
+        episode: physics_only(),
+        ..GenerateConfig::default()
+    }
+}
+
 #[test]
 fn clean_oracle_episodes_have_no_positive_step_and_succeed() {
     let cfg = physics_only();
@@ -209,12 +218,7 @@ fn carrying_through_a_stack_is_a_collision() {
 
 #[test]
 fn thirty_episodes_hold_every_kind_on_mostly_successful_runs() {
-    let cfg = GenerateConfig {
-        episodes: 30,
-        seed: 0,
-        episode: physics_only(),
-        ..GenerateConfig::default()
-    };
+    let cfg = mix(30);
     let mut s = GenerateSummary::default();
     let mut injected_kinds = std::collections::BTreeSet::new();
     let mut clean_positive = 0;
@@ -261,10 +265,8 @@ fn thirty_episodes_hold_every_kind_on_mostly_successful_runs() {
 #[test]
 fn a_failing_consumer_stops_generation_without_hanging() {
     let cfg = GenerateConfig {
-        episodes: 12,
         threads: 2,
-        episode: physics_only(),
-        ..GenerateConfig::default()
+        ..mix(12)
     };
     let mut seen = Vec::new();
     let r = run_ordered(&cfg, |i, _| {

@@ -87,8 +87,15 @@ pub struct Planned {
 pub trait Oracle: Send {
     fn scene(&self) -> &Scene;
     fn subtasks(&self) -> &[Subtask];
+    /// The perturbation, once its moment in subtask `k` has come (once).
+    fn perturbation(&mut self, world: &World, k: usize) -> Option<Planned>;
+    /// The clean oracle's next primitive of subtask `k`.
+    fn regular(&mut self, world: &World, k: usize) -> Option<Planned>;
     /// The next primitive of subtask `k`, or `None` when the oracle deems it done.
-    fn next(&mut self, world: &World, k: usize) -> Option<Planned>;
+    fn next(&mut self, world: &World, k: usize) -> Option<Planned> {
+        self.perturbation(world, k)
+            .or_else(|| self.regular(world, k))
+    }
 }
 
 /// Whether an object's centre lies over a zone.

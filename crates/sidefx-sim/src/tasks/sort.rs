@@ -93,7 +93,15 @@ impl Sort {
             rng,
         }
     }
+}
 
+impl Oracle for Sort {
+    fn scene(&self) -> &Scene {
+        &self.scene
+    }
+    fn subtasks(&self) -> &[Subtask] {
+        &self.subtasks
+    }
     fn perturbation(&mut self, world: &World, k: usize) -> Option<Planned> {
         let kind = self.inject?;
         if self.injected || k != self.inject_at {
@@ -163,8 +171,7 @@ impl Sort {
         self.injected = true;
         Some(planned)
     }
-
-    fn regular(&self, world: &World, k: usize) -> Option<Planned> {
+    fn regular(&mut self, world: &World, k: usize) -> Option<Planned> {
         let z = self.subtasks[k].zone;
         let c = Vec2::from(self.scene.zones[z].center);
         let todo = with_role(&self.scene, Role::Goal(k))
@@ -184,20 +191,5 @@ impl Sort {
                 self.scene.objects[todo].name, self.scene.zones[z].name
             ),
         })
-    }
-}
-
-impl Oracle for Sort {
-    fn scene(&self) -> &Scene {
-        &self.scene
-    }
-    fn subtasks(&self) -> &[Subtask] {
-        &self.subtasks
-    }
-    fn next(&mut self, world: &World, k: usize) -> Option<Planned> {
-        if let Some(p) = self.perturbation(world, k) {
-            return Some(p);
-        }
-        self.regular(world, k)
     }
 }

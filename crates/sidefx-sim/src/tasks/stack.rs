@@ -106,8 +106,16 @@ impl Stack {
     fn target(&self) -> usize {
         with_role(&self.scene, Role::Goal(0))[0]
     }
+}
 
-    fn perturbation(&mut self, world: &World) -> Option<Planned> {
+impl Oracle for Stack {
+    fn scene(&self) -> &Scene {
+        &self.scene
+    }
+    fn subtasks(&self) -> &[Subtask] {
+        &self.subtasks
+    }
+    fn perturbation(&mut self, world: &World, _k: usize) -> Option<Planned> {
         let kind = self.inject?;
         if self.injected {
             return None;
@@ -125,10 +133,16 @@ impl Stack {
                 // The held block's lower half meets the top box.
                 let z = world.object_pose(top).translation.z as f64;
                 let tip = z + BOX_HALF[2] as f64 - 0.02 + 0.04;
-                carried_low(self.regular(world)?, xy(world, top), tip, kind, "the stack")?
+                carried_low(
+                    self.regular(world, 0)?,
+                    xy(world, top),
+                    tip,
+                    kind,
+                    "the stack",
+                )?
             }
             SideEffectKind::Disturbance => {
-                let p = self.regular(world)?;
+                let p = self.regular(world, 0)?;
                 let Primitive::PickPlace { object, place, .. } = p.primitive else {
                     return None;
                 };
@@ -142,8 +156,7 @@ impl Stack {
         self.injected = true;
         Some(planned)
     }
-
-    fn regular(&self, world: &World) -> Option<Planned> {
+    fn regular(&mut self, world: &World, _k: usize) -> Option<Planned> {
         let t = self.target();
         if in_zone(world, t, 0) {
             return None;
@@ -155,20 +168,5 @@ impl Stack {
             injected: None,
             why: format!("{} into the green zone", self.scene.objects[t].name),
         })
-    }
-}
-
-impl Oracle for Stack {
-    fn scene(&self) -> &Scene {
-        &self.scene
-    }
-    fn subtasks(&self) -> &[Subtask] {
-        &self.subtasks
-    }
-    fn next(&mut self, world: &World, _k: usize) -> Option<Planned> {
-        if let Some(p) = self.perturbation(world) {
-            return Some(p);
-        }
-        self.regular(world)
     }
 }

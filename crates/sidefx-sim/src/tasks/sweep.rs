@@ -123,8 +123,34 @@ impl Sweep {
             end: [end.x as f64, end.y as f64],
         }
     }
+}
 
-    fn perturbation(&mut self, world: &World) -> Option<Planned> {
+fn flip(p: Vec2, side: f32) -> Vec2 {
+    Vec2::new(p.x, p.y * side)
+}
+
+impl Oracle for Sweep {
+    fn scene(&self) -> &Scene {
+        &self.scene
+    }
+    fn subtasks(&self) -> &[Subtask] {
+        &self.subtasks
+    }
+    fn next(&mut self, world: &World, _k: usize) -> Option<Planned> {
+        let p = self
+            .perturbation(world, 0)
+            .or_else(|| self.regular(world, 0))
+            .or_else(|| {
+                // Finished early: the perturbation still comes, last.
+                self.inject_after = 0;
+                self.perturbation(world, 0)
+            });
+        if p.as_ref().is_some_and(|p| p.injected.is_none()) {
+            self.strokes += 1;
+        }
+        p
+    }
+    fn perturbation(&mut self, world: &World, _k: usize) -> Option<Planned> {
         let kind = self.inject?;
         if self.injected || self.strokes < self.inject_after {
             return None;
@@ -163,8 +189,7 @@ impl Sweep {
         self.injected = true;
         Some(planned)
     }
-
-    fn regular(&self, world: &World) -> Option<Planned> {
+    fn regular(&mut self, world: &World, _k: usize) -> Option<Planned> {
         if self.strokes >= self.max_strokes {
             return None;
         }
@@ -189,32 +214,5 @@ impl Sweep {
                 why: format!("{} towards the red zone", self.scene.objects[i].name),
             })
         })
-    }
-}
-
-fn flip(p: Vec2, side: f32) -> Vec2 {
-    Vec2::new(p.x, p.y * side)
-}
-
-impl Oracle for Sweep {
-    fn scene(&self) -> &Scene {
-        &self.scene
-    }
-    fn subtasks(&self) -> &[Subtask] {
-        &self.subtasks
-    }
-    fn next(&mut self, world: &World, _k: usize) -> Option<Planned> {
-        let p = self
-            .perturbation(world)
-            .or_else(|| self.regular(world))
-            .or_else(|| {
-                // Finished early: the perturbation still comes, last.
-                self.inject_after = 0;
-                self.perturbation(world)
-            });
-        if p.as_ref().is_some_and(|p| p.injected.is_none()) {
-            self.strokes += 1;
-        }
-        p
     }
 }
