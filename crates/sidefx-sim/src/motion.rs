@@ -19,8 +19,11 @@ pub struct MotionConfig {
     pub safe_height: f64,
     /// Control steps the arm holds still while the suction engages or lets go.
     pub tool_dwell: usize,
+    /// Control rate the lines are sampled at (`run_episode` takes it from
+    /// the world's configuration).
     pub control_hz: f64,
-    /// Joint speed limit; lines are sampled finely enough to respect it.
+    /// Joint speed limit; lines are sampled finely enough to respect it
+    /// (`run_episode` takes it from the world's configuration).
     pub max_joint_speed: f64,
 }
 

@@ -103,11 +103,6 @@ impl StepContacts {
     }
 }
 
-/// A kinematic arm body and the fixed pose of its collider box in the body frame.
-struct LinkBody {
-    handle: RigidBodyHandle,
-}
-
 /// A box to draw: pose, half extents, colour.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Solid {
@@ -127,7 +122,8 @@ pub struct World {
     pub scene: Scene,
     phys: PhysicsWorld,
     objects: Vec<RigidBodyHandle>,
-    links: Vec<LinkBody>,
+    /// Kinematic bodies of the arm, one per joint (index i = after joint i+1).
+    links: Vec<RigidBodyHandle>,
     /// Collider boxes of the arm and tool, in their body frames, for drawing.
     link_shapes: Vec<(usize, Pose, Vec3, [u8; 3])>,
     q: Joints,
@@ -216,11 +212,11 @@ impl World {
                 .user_data(Entity::Link(i + 1).encode());
             phys.insert_collider(collider, Some(handle));
             link_shapes.push((i, local, half, ARM_RGB));
-            links.push(LinkBody { handle });
+            links.push(handle);
         }
 
         // Tool colliders on the flange body, tool z pointing away from the flange.
-        let flange = links[DOF - 1].handle;
+        let flange = links[DOF - 1];
         let off = arm.tip_offset as f32;
         let mut tool_box = |half: Vec3, center_z: f32, phys: &mut PhysicsWorld| {
             let local = Pose::from_translation(Vec3::new(0.0, 0.0, center_z));
@@ -337,7 +333,7 @@ impl World {
             }
             let frames = self.arm.frames(&self.q);
             for (i, link) in self.links.iter().enumerate() {
-                self.phys.bodies[link.handle].set_next_kinematic_position(pose_of(&frames[i + 1]));
+                self.phys.bodies[*link].set_next_kinematic_position(pose_of(&frames[i + 1]));
             }
             self.phys.step();
             self.steps += 1;
@@ -409,7 +405,7 @@ impl World {
             }
         }
         let Some((i, _)) = best else { return };
-        let flange = self.links[DOF - 1].handle;
+        let flange = self.links[DOF - 1];
         let fpose = *self.phys.bodies[flange].position();
         let opose = self.object_pose(i);
         let rel = fpose.inverse() * opose;
@@ -466,7 +462,7 @@ impl World {
             });
         }
         for (link, local, half, rgb) in &self.link_shapes {
-            let body = self.phys.bodies[self.links[*link].handle].position();
+            let body = self.phys.bodies[self.links[*link]].position();
             let p = *body * *local;
             out.push(Solid {
                 rotation: p.rotation,
