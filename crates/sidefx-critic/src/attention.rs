@@ -1,0 +1,146 @@
+//! Gemma-style grouped-query attention with rotary positions, a boolean
+//! mask, and a key/value cache so a prefix is encoded once and reused by
+//! every suffix pass (the flow head's ten integration steps, or K candidate
+//! chunks).
+
+use burn::config::Config;
+use burn::module::Module;
+use burn::nn::{Linear, LinearConfig, RotaryEncoding, RotaryEncodingConfig};
+use burn::tensor::activation::softmax;
+use burn::tensor::{Bool, Device, Tensor};
+
+/// Shape of one attention layer.
+#[derive(Config, Debug)]
+pub struct AttentionConfig {
+    pub d_model: usize,
+    pub n_heads: usize,
+    /// Key/value heads; each serves `n_heads / n_kv_heads` query heads.
+    pub n_kv_heads: usize,
+    pub head_dim: usize,
+    /// Longest sequence (prefix + suffix) the rotary table covers.
+    pub max_len: usize,
+    #[config(default = 10000.0)]
+    pub rope_theta: f32,
+}
+
+impl AttentionConfig {
+    pub fn init(&self, device: &Device) -> Attention {
+        assert!(
+            self.n_kv_heads > 0 && self.n_heads.is_multiple_of(self.n_kv_heads),
+            "n_heads ({}) must be a multiple of n_kv_heads ({})",
+            self.n_heads,
+            self.n_kv_heads
+        );
+        let lin = |i, o| LinearConfig::new(i, o).with_bias(false).init(device);
+        Attention {
+            q: lin(self.d_model, self.n_heads * self.head_dim),
+            k: lin(self.d_model, self.n_kv_heads * self.head_dim),
+            v: lin(self.d_model, self.n_kv_heads * self.head_dim),
+            o: lin(self.n_heads * self.head_dim, self.d_model),
+            rope: RotaryEncodingConfig::new(self.max_len, self.head_dim)
+                .with_theta(self.rope_theta)
+                .init(device),
+            n_heads: self.n_heads,
+            n_kv_heads: self.n_kv_heads,
+            head_dim: self.head_dim,
+        }
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct Attention {
+    pub q: Linear,
+    pub k: Linear,
+    pub v: Linear,
+    pub o: Linear,
+    rope: RotaryEncoding,
+    n_heads: usize,
+    n_kv_heads: usize,
+    head_dim: usize,
+}
+
+/// Keys and values of earlier tokens, `[batch, kv_heads, len, head_dim]`,
+/// already rotated to their positions.
+#[derive(Debug, Clone)]
+pub struct KvCache {
+    pub k: Tensor<4>,
+    pub v: Tensor<4>,
+}
+
+impl KvCache {
+    pub fn len(&self) -> usize {
+        self.k.dims()[2]
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The cache repeated `times` along the batch, so one encoded prefix
+    /// serves several suffixes (candidate chunks) at once.
+    pub fn repeat_batch(&self, times: usize) -> KvCache {
+        KvCache {
+            k: self.k.clone().repeat_dim(0, times),
+            v: self.v.clone().repeat_dim(0, times),
+        }
+    }
+}
+
+impl Attention {
+    /// Attends from `x` (`[batch, len, d_model]`, positions `start..`) to the
+    /// cached tokens, if any, followed by `x` itself. `blocked`
+    /// (`[batch, len, past + len]`, true = may not attend) masks pairs.
+    /// Returns the output and this call's keys and values (to cache).
+    pub fn forward(
+        &self,
+        x: Tensor<3>,
+        start: usize,
+        past: Option<&KvCache>,
+        blocked: Option<Tensor<3, Bool>>,
+    ) -> (Tensor<3>, KvCache) {
+        let [b, len, _] = x.dims();
+        let split =
+            |t: Tensor<3>, heads: usize| t.reshape([b, len, heads, self.head_dim]).swap_dims(1, 2);
+        let q = self
+            .rope
+            .apply(split(self.q.forward(x.clone()), self.n_heads), start);
+        let k = self
+            .rope
+            .apply(split(self.k.forward(x.clone()), self.n_kv_heads), start);
+        let v = split(self.v.forward(x), self.n_kv_heads);
+        let own = KvCache { k, v };
+        let (k, v) = match past {
+            Some(p) => (
+                Tensor::cat(vec![p.k.clone(), own.k.clone()], 2),
+                Tensor::cat(vec![p.v.clone(), own.v.clone()], 2),
+            ),
+            None => (own.k.clone(), own.v.clone()),
+        };
+        let (k, v) = (self.expand_kv(k), self.expand_kv(v));
+        let scale = (self.head_dim as f64).powf(-0.5);
+        let mut scores = q.matmul(k.swap_dims(2, 3)) * scale;
+        if let Some(m) = blocked {
+            let m: Tensor<4, Bool> = m.unsqueeze_dim::<4>(1).expand::<4, _>(scores.shape());
+            scores = scores.mask_fill(m, -1e9);
+        }
+        let out = softmax(scores, 3).matmul(v).swap_dims(1, 2).reshape([
+            b,
+            len,
+            self.n_heads * self.head_dim,
+        ]);
+        (self.o.forward(out), own)
+    }
+
+    /// `[b, kv, s, hd]` → `[b, heads, s, hd]`: query head `h` reads key/value
+    /// head `h / (heads / kv)`.
+    fn expand_kv(&self, t: Tensor<4>) -> Tensor<4> {
+        let rep = self.n_heads / self.n_kv_heads;
+        if rep == 1 {
+            return t;
+        }
+        let [b, kv, s, hd] = t.dims();
+        t.unsqueeze_dim::<5>(2)
+            .repeat_dim(2, rep)
+            .reshape([b, kv * rep, s, hd])
+    }
+}

@@ -1,0 +1,69 @@
+//! One Gemma-style transformer block: pre-RMSNorm attention and a
+//! gated-GELU MLP, each on a residual path.
+
+use crate::attention::{Attention, AttentionConfig, KvCache};
+use burn::config::Config;
+use burn::module::Module;
+use burn::nn::{Linear, LinearConfig, RmsNorm, RmsNormConfig};
+use burn::tensor::activation::gelu;
+use burn::tensor::{Bool, Device, Tensor};
+
+#[derive(Config, Debug)]
+pub struct BlockConfig {
+    pub attention: AttentionConfig,
+    /// Width of the MLP's hidden layer.
+    pub d_ff: usize,
+    #[config(default = 1e-6)]
+    pub norm_eps: f64,
+}
+
+impl BlockConfig {
+    pub fn init(&self, device: &Device) -> Block {
+        let d = self.attention.d_model;
+        let lin = |i, o| LinearConfig::new(i, o).with_bias(false).init(device);
+        let norm = || {
+            RmsNormConfig::new(d)
+                .with_epsilon(self.norm_eps)
+                .init(device)
+        };
+        Block {
+            attn_norm: norm(),
+            attention: self.attention.init(device),
+            mlp_norm: norm(),
+            gate: lin(d, self.d_ff),
+            up: lin(d, self.d_ff),
+            down: lin(self.d_ff, d),
+        }
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct Block {
+    pub attn_norm: RmsNorm,
+    pub attention: Attention,
+    pub mlp_norm: RmsNorm,
+    pub gate: Linear,
+    pub up: Linear,
+    pub down: Linear,
+}
+
+impl Block {
+    /// See [`Attention::forward`]; returns the output and this call's keys/values.
+    pub fn forward(
+        &self,
+        x: Tensor<3>,
+        start: usize,
+        past: Option<&KvCache>,
+        blocked: Option<Tensor<3, Bool>>,
+    ) -> (Tensor<3>, KvCache) {
+        let (a, kv) =
+            self.attention
+                .forward(self.attn_norm.forward(x.clone()), start, past, blocked);
+        let x = x + a;
+        let h = self.mlp_norm.forward(x.clone());
+        let m = self
+            .down
+            .forward(gelu(self.gate.forward(h.clone())) * self.up.forward(h));
+        (x + m, kv)
+    }
+}

@@ -1,0 +1,17 @@
+//! sidefx-critic: the side effect critic `f(images, state, instruction,
+//! action chunk) -> per-action scores` on burn.
+//!
+//! Building blocks so far: Gemma-style grouped-query attention with rotary
+//! positions and a key/value cache ([`attention`]), transformer blocks with
+//! RMSNorm and a gated-GELU MLP ([`block`]), a backbone whose prefix is
+//! encoded once and reused ([`backbone`]), and the prefix/suffix mask
+//! ([`mask`]).
+pub use burn;
+
+pub mod attention;
+pub mod backbone;
+pub mod block;
+pub mod mask;
+
+#[cfg(test)]
+mod tests;
