@@ -12,6 +12,9 @@ pub mod attention;
 pub mod backbone;
 pub mod block;
 pub mod mask;
+pub mod model;
 
+#[cfg(test)]
+mod model_tests;
 #[cfg(test)]
 mod tests;

@@ -1,0 +1,339 @@
+//! The critic: prefix tokens (camera patches, instruction bytes, robot
+//! state, and — with action conditioning — one token per candidate action)
+//! through the backbone once; a suffix of one token per action that either
+//! carries the flow-matching state (the paper's default head) or a learned
+//! query (the BCE head).
+
+use crate::backbone::{Backbone, BackboneConfig, PrefixCache};
+use burn::config::Config;
+use burn::module::{Module, Param};
+use burn::nn::{Embedding, EmbeddingConfig, Initializer, Linear, LinearConfig};
+use burn::tensor::activation::sigmoid;
+use burn::tensor::{Device, Int, Tensor};
+
+/// Which head scores the actions.
+#[derive(Config, Debug, Copy, PartialEq, Eq)]
+pub enum HeadKind {
+    /// Flow matching over per-action scores, integrated with Euler steps.
+    Flow,
+    /// Per-action logits trained with binary cross-entropy.
+    Bce,
+}
+
+/// Shape of the critic and its inputs.
+#[derive(Config, Debug)]
+pub struct CriticConfig {
+    pub backbone: BackboneConfig,
+    pub cameras: usize,
+    /// Square image side in pixels.
+    pub image_size: usize,
+    pub patch: usize,
+    /// Instruction bytes kept (longer text is cut, shorter padded).
+    pub text_len: usize,
+    pub state_dim: usize,
+    pub action_dim: usize,
+    /// Actions per chunk (H).
+    pub horizon: usize,
+    pub head: HeadKind,
+    /// Off = a scene-only critic that never sees the candidate actions.
+    #[config(default = true)]
+    pub action_conditioning: bool,
+    /// Euler steps of the flow sampler (the paper's default is 10).
+    #[config(default = 10)]
+    pub flow_steps: usize,
+}
+
+/// Byte id of padding; bytes are shifted by one.
+pub const PAD: i64 = 0;
+
+impl CriticConfig {
+    /// A preset: `d` wide, `layers` deep, on `image`-pixel cameras.
+    #[allow(clippy::too_many_arguments)]
+    fn preset(
+        head: HeadKind,
+        d: usize,
+        heads: usize,
+        kv: usize,
+        layers: usize,
+        image: usize,
+        patch: usize,
+        text: usize,
+    ) -> Self {
+        let (cameras, horizon) = (2, sidefx_core::DEFAULT_HORIZON);
+        let max_len = cameras * (image / patch).pow(2) + text + 1 + 2 * horizon;
+        let attention = crate::attention::AttentionConfig::new(d, heads, kv, d / heads, max_len);
+        let block = crate::block::BlockConfig::new(attention, 4 * d);
+        CriticConfig::new(
+            BackboneConfig::new(block, layers),
+            cameras,
+            image,
+            patch,
+            text,
+            7,
+            7,
+            horizon,
+            head,
+        )
+    }
+
+    /// For tests: trains in seconds.
+    pub fn tiny(head: HeadKind) -> Self {
+        Self::preset(head, 32, 4, 2, 2, 16, 8, 16)
+    }
+
+    /// The CPU default: 64×64 cameras in 8×8 patches.
+    pub fn small(head: HeadKind) -> Self {
+        Self::preset(head, 128, 4, 1, 4, 64, 8, 48)
+    }
+
+    pub fn d_model(&self) -> usize {
+        self.backbone.block.attention.d_model
+    }
+
+    pub fn patches_per_camera(&self) -> usize {
+        (self.image_size / self.patch).pow(2)
+    }
+
+    /// Prefix length in tokens.
+    pub fn prefix_len(&self) -> usize {
+        self.cameras * self.patches_per_camera()
+            + self.text_len
+            + 1
+            + if self.action_conditioning {
+                self.horizon
+            } else {
+                0
+            }
+    }
+
+    pub fn init(&self, device: &Device) -> Critic {
+        assert!(
+            self.image_size.is_multiple_of(self.patch),
+            "image size {} is not a multiple of the patch {}",
+            self.image_size,
+            self.patch
+        );
+        let d = self.d_model();
+        let lin = |i, o| LinearConfig::new(i, o).init(device);
+        let table = |n: usize| {
+            Initializer::Normal {
+                mean: 0.0,
+                std: 0.02,
+            }
+            .init([n, d], device)
+        };
+        Critic {
+            patch: lin(3 * self.patch * self.patch, d),
+            camera: table(self.cameras),
+            patch_pos: table(self.patches_per_camera()),
+            text: EmbeddingConfig::new(257, d).init(device),
+            state: lin(self.state_dim, d),
+            action: lin(self.action_dim, d),
+            action_pos: table(self.horizon),
+            suffix_pos: table(self.horizon),
+            score_in: lin(1, d),
+            time_in: lin(d, d),
+            out: lin(d, 1),
+            backbone: self.backbone.init(device),
+            cameras: self.cameras,
+            patch_size: self.patch,
+            horizon: self.horizon,
+            head: self.head,
+            action_conditioning: self.action_conditioning,
+            flow_steps: self.flow_steps,
+        }
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct Critic {
+    pub patch: Linear,
+    pub camera: Param<Tensor<2>>,
+    pub patch_pos: Param<Tensor<2>>,
+    pub text: Embedding,
+    pub state: Linear,
+    pub action: Linear,
+    pub action_pos: Param<Tensor<2>>,
+    pub suffix_pos: Param<Tensor<2>>,
+    /// Flow head: projects the noised score of each action into the model.
+    pub score_in: Linear,
+    /// Flow head: projects the sinusoidal flow-time features.
+    pub time_in: Linear,
+    /// Velocity (flow) or logit (BCE) per action.
+    pub out: Linear,
+    pub backbone: Backbone,
+    cameras: usize,
+    patch_size: usize,
+    horizon: usize,
+    #[module(skip)]
+    head: HeadKind,
+    action_conditioning: bool,
+    flow_steps: usize,
+}
+
+/// A batch of observations and candidate chunks, already normalised.
+#[derive(Debug, Clone)]
+pub struct CriticInput {
+    /// `[batch, cameras, 3, size, size]`, values in [0, 1].
+    pub images: Tensor<5>,
+    /// `[batch, text_len]` byte ids (byte + 1; 0 = padding).
+    pub text: Tensor<2, Int>,
+    /// `[batch, state_dim]`.
+    pub state: Tensor<2>,
+    /// `[batch, horizon, action_dim]`.
+    pub actions: Tensor<3>,
+}
+
+/// Instruction bytes as ids, cut or padded to `len`.
+pub fn text_ids(instruction: &str, len: usize) -> Vec<i64> {
+    let mut ids: Vec<i64> = instruction
+        .bytes()
+        .take(len)
+        .map(|b| b as i64 + 1)
+        .collect();
+    ids.resize(len, PAD);
+    ids
+}
+
+impl Critic {
+    pub fn head(&self) -> HeadKind {
+        self.head
+    }
+
+    /// Prefix token embeddings `[batch, prefix_len, d]`.
+    pub fn prefix_tokens(&self, x: &CriticInput) -> Tensor<3> {
+        let [b, cams, c, h, w] = x.images.dims();
+        let p = self.patch_size;
+        let (gh, gw) = (h / p, w / p);
+        let d = self.camera.val().dims()[1];
+        let patches = x
+            .images
+            .clone()
+            .reshape([b * cams, c, gh, p, gw, p])
+            .permute([0, 2, 4, 1, 3, 5])
+            .reshape([b, cams, gh * gw, c * p * p]);
+        let img = self.patch.forward(patches)
+            + self.patch_pos.val().unsqueeze_dims::<4>(&[0, 1])
+            + self.camera.val().unsqueeze_dims::<4>(&[0, 2]);
+        let mut parts = vec![
+            img.reshape([b, cams * gh * gw, d]),
+            self.text.forward(x.text.clone()),
+            self.state.forward(x.state.clone()).unsqueeze_dim::<3>(1),
+        ];
+        if self.action_conditioning {
+            parts.push(
+                self.action.forward(x.actions.clone())
+                    + self.action_pos.val().unsqueeze_dim::<3>(0),
+            );
+        }
+        Tensor::cat(parts, 1)
+    }
+
+    /// Encodes the prefix once.
+    pub fn encode(&self, x: &CriticInput) -> PrefixCache {
+        self.backbone.encode_prefix(self.prefix_tokens(x)).1
+    }
+
+    /// Flow head: the velocity of every action's score at noised scores
+    /// `x_t` (`[batch, H]`) and flow times `t` (`[batch]`).
+    pub fn velocity(&self, prefix: &PrefixCache, x_t: Tensor<2>, t: Tensor<1>) -> Tensor<2> {
+        let [b, h] = x_t.dims();
+        let d = self.suffix_pos.val().dims()[1];
+        let time = self
+            .time_in
+            .forward(time_features(t, d))
+            .unsqueeze_dim::<3>(1);
+        let tokens = self.score_in.forward(x_t.unsqueeze_dim::<3>(2))
+            + time
+            + self.suffix_pos.val().unsqueeze_dim::<3>(0);
+        let y = self.backbone.suffix(tokens, prefix);
+        self.out.forward(y).reshape([b, h])
+    }
+
+    /// BCE head: per-action logits `[batch, H]`.
+    pub fn logits(&self, prefix: &PrefixCache, batch: usize) -> Tensor<2> {
+        let q = self
+            .suffix_pos
+            .val()
+            .unsqueeze_dim::<3>(0)
+            .repeat_dim(0, batch);
+        let y = self.backbone.suffix(q, prefix);
+        self.out.forward(y).reshape([batch, self.horizon])
+    }
+
+    /// Per-action scores in [0, 1]. The flow head integrates
+    /// `flow_steps` Euler steps from `noise` (`[batch, H]`, standard normal)
+    /// at t = 1 down to t = 0, reusing the prefix at every step.
+    pub fn scores(&self, x: &CriticInput, noise: Tensor<2>) -> Tensor<2> {
+        let prefix = self.encode(x);
+        let [b, _] = noise.dims();
+        match self.head {
+            HeadKind::Bce => sigmoid(self.logits(&prefix, b)),
+            HeadKind::Flow => {
+                let n = self.flow_steps.max(1);
+                let dt = 1.0 / n as f64;
+                let device = noise.device();
+                let mut x_t = noise;
+                for i in 0..n {
+                    let t = Tensor::<1>::full([b], 1.0 - i as f64 * dt, &device);
+                    x_t = x_t.clone() - self.velocity(&prefix, x_t, t) * dt;
+                }
+                x_t.clamp(0.0, 1.0)
+            }
+        }
+    }
+
+    /// Training loss on labels `y` (`[batch, H]`, 0/1) where `mask` is 1.
+    /// Flow: π0.5's convention, `x_t = t·noise + (1 − t)·y`, target
+    /// `noise − y`, mean squared error; `t` (`[batch]`) and `noise` come from
+    /// the caller so training is reproducible. BCE: stable BCE with logits,
+    /// positives weighted by `pos_weight`.
+    pub fn loss(
+        &self,
+        x: &CriticInput,
+        y: Tensor<2>,
+        mask: Tensor<2>,
+        noise: Tensor<2>,
+        t: Tensor<1>,
+        pos_weight: f64,
+    ) -> Tensor<1> {
+        let prefix = self.encode(x);
+        let count = mask.clone().sum().clamp_min(1.0);
+        match self.head {
+            HeadKind::Flow => {
+                let tt = t.clone().unsqueeze_dim::<2>(1);
+                let x_t = tt.clone() * noise.clone() + (tt.neg() + 1.0) * y.clone();
+                let v = self.velocity(&prefix, x_t, t);
+                let err = (v - (noise - y)).powf_scalar(2.0) * mask;
+                err.sum() / count
+            }
+            HeadKind::Bce => {
+                let [b, _] = y.dims();
+                let z = self.logits(&prefix, b);
+                // −[w·y·log σ(z) + (1−y)·log(1−σ(z))], with log σ(z) = −softplus(−z)
+                let softplus = |v: Tensor<2>| burn::tensor::activation::softplus(v, 1.0);
+                let pos = softplus(z.clone().neg()) * y.clone() * pos_weight;
+                let neg = softplus(z) * (y.neg() + 1.0);
+                ((pos + neg) * mask).sum() / count
+            }
+        }
+    }
+}
+
+/// Sinusoidal features of the flow time, `[batch, d]` (π0.5 uses the
+/// same kind of embedding for its flow time).
+fn time_features(t: Tensor<1>, d: usize) -> Tensor<2> {
+    let half = d / 2;
+    let device = t.device();
+    let freqs: Vec<f32> = (0..half)
+        .map(|i| (-(i as f32) / half as f32 * (1000f32).ln()).exp() * std::f32::consts::TAU)
+        .collect();
+    let f = Tensor::<1>::from_floats(freqs.as_slice(), &device).unsqueeze_dim::<2>(0);
+    let arg = t.unsqueeze_dim::<2>(1) * f;
+    let mut parts = vec![arg.clone().sin(), arg.cos()];
+    if d % 2 == 1 {
+        let [b, _] = parts[0].dims();
+        parts.push(Tensor::zeros([b, 1], &device));
+    }
+    Tensor::cat(parts, 1)
+}

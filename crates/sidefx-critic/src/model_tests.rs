@@ -1,0 +1,164 @@
+use crate::model::{CriticConfig, CriticInput, HeadKind, text_ids};
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use rand::{RngExt, SeedableRng};
+
+fn rand_vec(n: usize, seed: u64, lo: f32, hi: f32) -> Vec<f32> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..n).map(|_| rng.random_range(lo..hi)).collect()
+}
+
+fn batch(cfg: &CriticConfig, b: usize, seed: u64, device: &Device) -> CriticInput {
+    let s = cfg.image_size;
+    let text: Vec<i64> = (0..b)
+        .flat_map(|i| text_ids(&format!("put block {i} in the zone"), cfg.text_len))
+        .collect();
+    CriticInput {
+        images: Tensor::from_data(
+            TensorData::new(rand_vec(b * 2 * 3 * s * s, seed, 0.0, 1.0), [b, 2, 3, s, s]),
+            device,
+        ),
+        text: Tensor::<2, Int>::from_data(TensorData::new(text, [b, cfg.text_len]), device),
+        state: Tensor::from_data(
+            TensorData::new(rand_vec(b * 7, seed + 1, -1.0, 1.0), [b, 7]),
+            device,
+        ),
+        actions: Tensor::from_data(
+            TensorData::new(
+                rand_vec(b * cfg.horizon * 7, seed + 2, -1.0, 1.0),
+                [b, cfg.horizon, 7],
+            ),
+            device,
+        ),
+    }
+}
+
+fn noise(b: usize, h: usize, seed: u64, device: &Device) -> Tensor<2> {
+    Tensor::from_data(
+        TensorData::new(rand_vec(b * h, seed, -2.0, 2.0), [b, h]),
+        device,
+    )
+}
+
+fn vals(t: Tensor<2>) -> Vec<f32> {
+    t.into_data().try_to_vec::<f32>().unwrap()
+}
+
+#[test]
+fn scores_have_one_value_per_action_in_unit_range() {
+    let device = Device::flex();
+    for head in [HeadKind::Flow, HeadKind::Bce] {
+        let cfg = CriticConfig::tiny(head);
+        let critic = cfg.init(&device);
+        let x = batch(&cfg, 3, 1, &device);
+        let s = critic.scores(&x, noise(3, cfg.horizon, 9, &device));
+        assert_eq!(s.dims(), [3, cfg.horizon]);
+        assert!(vals(s).iter().all(|v| (0.0..=1.0).contains(v)));
+    }
+}
+
+#[test]
+fn the_flow_sampler_is_deterministic_under_fixed_noise() {
+    let device = Device::flex();
+    let cfg = CriticConfig::tiny(HeadKind::Flow);
+    let critic = cfg.init(&device);
+    let x = batch(&cfg, 2, 2, &device);
+    let a = vals(critic.scores(&x, noise(2, cfg.horizon, 5, &device)));
+    let b = vals(critic.scores(&x, noise(2, cfg.horizon, 5, &device)));
+    assert_eq!(a, b);
+    // the velocity field is not zero: other noise, other raw trajectory
+    let prefix = critic.encode(&x);
+    let t = Tensor::<1>::full([2], 0.5, &device);
+    let v1 = vals(critic.velocity(&prefix, noise(2, cfg.horizon, 5, &device), t.clone()));
+    let v2 = vals(critic.velocity(&prefix, noise(2, cfg.horizon, 6, &device), t));
+    assert_ne!(v1, v2);
+}
+
+#[test]
+fn a_scene_only_critic_ignores_the_actions_and_the_full_one_does_not() {
+    let device = Device::flex();
+    for conditioned in [false, true] {
+        let cfg = CriticConfig::tiny(HeadKind::Bce).with_action_conditioning(conditioned);
+        let critic = cfg.init(&device);
+        let x = batch(&cfg, 1, 3, &device);
+        let mut y = x.clone();
+        y.actions = y.actions.clone() * 0.0 + 0.7;
+        let n = noise(1, cfg.horizon, 1, &device);
+        let same = vals(critic.scores(&x, n.clone())) == vals(critic.scores(&y, n));
+        assert_eq!(same, !conditioned, "action_conditioning = {conditioned}");
+    }
+}
+
+struct Missing<'a> {
+    grads: &'a burn::tensor::Gradients,
+    total: usize,
+    missing: usize,
+}
+
+impl ModuleVisitor for Missing<'_> {
+    fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+        self.total += 1;
+        let ok = p.val().grad(self.grads).is_some_and(|g| {
+            g.into_data()
+                .try_to_vec::<f32>()
+                .unwrap()
+                .iter()
+                .any(|v| *v != 0.0)
+        });
+        self.missing += !ok as usize;
+    }
+}
+
+#[test]
+fn every_critic_parameter_receives_a_gradient_from_the_flow_loss() {
+    let device = Device::flex().autodiff();
+    let cfg = CriticConfig::tiny(HeadKind::Flow);
+    let critic = cfg.init(&device);
+    let x = batch(&cfg, 2, 4, &device);
+    let h = cfg.horizon;
+    let y = Tensor::<2>::from_data(
+        TensorData::new(
+            (0..2 * h)
+                .map(|i| (i % 3 == 0) as i32 as f32)
+                .collect::<Vec<_>>(),
+            [2, h],
+        ),
+        &device,
+    );
+    let mask = y.ones_like();
+    let t = Tensor::<1>::from_floats([0.3, 0.8], &device);
+    let loss = critic.loss(&x, y, mask, noise(2, h, 8, &device), t, 1.0);
+    let grads = loss.backward();
+    let mut m = Missing {
+        grads: &grads,
+        total: 0,
+        missing: 0,
+    };
+    critic.visit(&mut m);
+    assert!(m.total > 20);
+    assert_eq!(
+        m.missing, 0,
+        "{} of {} parameters got no gradient",
+        m.missing, m.total
+    );
+}
+
+#[test]
+fn the_bce_loss_is_stable_and_weighs_positives() {
+    let device = Device::flex();
+    let cfg = CriticConfig::tiny(HeadKind::Bce);
+    let critic = cfg.init(&device);
+    let x = batch(&cfg, 1, 5, &device);
+    let h = cfg.horizon;
+    let ones = Tensor::<2>::ones([1, h], &device);
+    let n = noise(1, h, 1, &device);
+    let t = Tensor::<1>::zeros([1], &device);
+    let l1 = critic
+        .loss(&x, ones.clone(), ones.clone(), n.clone(), t.clone(), 1.0)
+        .into_scalar::<f32>();
+    let l3 = critic
+        .loss(&x, ones.clone(), ones.clone(), n, t, 3.0)
+        .into_scalar::<f32>();
+    assert!(l1.is_finite() && l1 > 0.0);
+    assert!((l3 - 3.0 * l1).abs() < 1e-4 * l3.max(1.0), "{l1} {l3}");
+}
