@@ -4,8 +4,9 @@
 //! Building blocks so far: Gemma-style grouped-query attention with rotary
 //! positions and a key/value cache ([`attention`]), transformer blocks with
 //! RMSNorm and a gated-GELU MLP ([`block`]), a backbone whose prefix is
-//! encoded once and reused ([`backbone`]), and the prefix/suffix mask
-//! ([`mask`]).
+//! encoded once and reused ([`backbone`]), the prefix/suffix mask
+//! ([`mask`]), the critic with its flow-matching and BCE heads ([`model`]),
+//! and the optimisation step ([`optim`]).
 pub use burn;
 
 pub mod attention;
@@ -13,8 +14,11 @@ pub mod backbone;
 pub mod block;
 pub mod mask;
 pub mod model;
+pub mod optim;
 
 #[cfg(test)]
 mod model_tests;
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod train_tests;

@@ -1,0 +1,99 @@
+//! One optimisation step of the critic: AdamW with decoupled weight decay,
+//! gradient clipping by global norm, and a linear warm-up followed by a
+//! cosine decay of the learning rate.
+
+use crate::model::{Critic, CriticInput};
+use burn::config::Config;
+use burn::optim::grad_clipping::GradientClippingConfig;
+use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::Tensor;
+
+#[derive(Config, Debug)]
+pub struct OptimConfig {
+    #[config(default = 3e-4)]
+    pub lr: f64,
+    /// Steps of linear warm-up from 0.
+    #[config(default = 100)]
+    pub warmup_steps: usize,
+    /// Step at which the cosine reaches `min_lr_ratio × lr`.
+    #[config(default = 10_000)]
+    pub total_steps: usize,
+    #[config(default = 0.1)]
+    pub min_lr_ratio: f64,
+    #[config(default = 1e-4)]
+    pub weight_decay: f32,
+    #[config(default = 1.0)]
+    pub clip_norm: f32,
+}
+
+impl OptimConfig {
+    /// The learning rate at `step` (0-based).
+    pub fn lr_at(&self, step: usize) -> f64 {
+        if step < self.warmup_steps {
+            return self.lr * (step + 1) as f64 / self.warmup_steps as f64;
+        }
+        let span = self.total_steps.saturating_sub(self.warmup_steps).max(1);
+        let p = ((step - self.warmup_steps) as f64 / span as f64).min(1.0);
+        let floor = self.lr * self.min_lr_ratio;
+        floor + (self.lr - floor) * 0.5 * (1.0 + (std::f64::consts::PI * p).cos())
+    }
+}
+
+/// What one step trains on: inputs, labels `[b, H]`, the mask of real
+/// (not padded) actions, and the flow noise and times drawn by the caller.
+#[derive(Debug, Clone)]
+pub struct TrainBatch {
+    pub input: CriticInput,
+    pub labels: Tensor<2>,
+    pub mask: Tensor<2>,
+    pub noise: Tensor<2>,
+    pub t: Tensor<1>,
+    pub pos_weight: f64,
+}
+
+/// Flow times from uniform draws `u ∈ [0, 1)`: Beta(1.5, 1) by inverting
+/// its CDF `t^1.5` (π0.5's time distribution).
+pub fn flow_time(u: f64) -> f64 {
+    u.powf(1.0 / 1.5)
+}
+
+pub struct Trainer {
+    pub config: OptimConfig,
+    optim: ModuleOptimizer,
+    step: usize,
+}
+
+impl Trainer {
+    pub fn new(config: OptimConfig) -> Trainer {
+        let optim = AdamWConfig::new()
+            .with_weight_decay(config.weight_decay)
+            .with_grad_clipping(Some(GradientClippingConfig::Norm(config.clip_norm)))
+            .init();
+        Trainer {
+            config,
+            optim,
+            step: 0,
+        }
+    }
+
+    pub fn steps(&self) -> usize {
+        self.step
+    }
+
+    /// One step; returns the updated critic and the batch loss.
+    pub fn step(&mut self, critic: Critic, batch: &TrainBatch) -> (Critic, f32) {
+        let loss = critic.loss(
+            &batch.input,
+            batch.labels.clone(),
+            batch.mask.clone(),
+            batch.noise.clone(),
+            batch.t.clone(),
+            batch.pos_weight,
+        );
+        let value = loss.clone().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(loss.backward(), &critic);
+        let lr = self.config.lr_at(self.step);
+        self.step += 1;
+        (self.optim.step(lr, critic, grads), value)
+    }
+}
