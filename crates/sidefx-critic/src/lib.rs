@@ -12,6 +12,7 @@ pub use burn;
 pub mod attention;
 pub mod backbone;
 pub mod block;
+pub mod input;
 pub mod mask;
 pub mod model;
 pub mod optim;

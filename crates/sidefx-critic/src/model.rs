@@ -265,22 +265,7 @@ impl Critic {
     /// `flow_steps` Euler steps from `noise` (`[batch, H]`, standard normal)
     /// at t = 1 down to t = 0, reusing the prefix at every step.
     pub fn scores(&self, x: &CriticInput, noise: Tensor<2>) -> Tensor<2> {
-        let prefix = self.encode(x);
-        let [b, _] = noise.dims();
-        match self.head {
-            HeadKind::Bce => sigmoid(self.logits(&prefix, b)),
-            HeadKind::Flow => {
-                let n = self.flow_steps.max(1);
-                let dt = 1.0 / n as f64;
-                let device = noise.device();
-                let mut x_t = noise;
-                for i in 0..n {
-                    let t = Tensor::<1>::full([b], 1.0 - i as f64 * dt, &device);
-                    x_t = x_t.clone() - self.velocity(&prefix, x_t, t) * dt;
-                }
-                x_t.clamp(0.0, 1.0)
-            }
-        }
+        self.scores_from(&self.encode(x), noise)
     }
 
     /// Training loss on labels `y` (`[batch, H]`, 0/1) where `mask` is 1.
@@ -336,4 +321,51 @@ fn time_features(t: Tensor<1>, d: usize) -> Tensor<2> {
         parts.push(Tensor::zeros([b, 1], &device));
     }
     Tensor::cat(parts, 1)
+}
+
+impl Critic {
+    /// Scores K candidate chunks (`[K, H, action_dim]`) for one observation
+    /// (`obs` with batch 1; its `actions` are ignored), `noise` `[K, H]`.
+    /// A scene-only critic encodes the prefix once for all K; an
+    /// action-conditioned one encodes the K prefixes as one batch. Either
+    /// way each prefix is encoded once and reused by every flow step.
+    pub fn score_candidates(
+        &self,
+        obs: &CriticInput,
+        candidates: Tensor<3>,
+        noise: Tensor<2>,
+    ) -> Tensor<2> {
+        let [k, _, _] = candidates.dims();
+        let prefix = if self.action_conditioning {
+            let x = CriticInput {
+                images: obs.images.clone().repeat_dim(0, k),
+                text: obs.text.clone().repeat_dim(0, k),
+                state: obs.state.clone().repeat_dim(0, k),
+                actions: candidates,
+            };
+            self.encode(&x)
+        } else {
+            self.encode(obs).repeat_batch(k)
+        };
+        self.scores_from(&prefix, noise)
+    }
+
+    /// Scores from an encoded prefix (see [`Critic::scores`]).
+    pub fn scores_from(&self, prefix: &PrefixCache, noise: Tensor<2>) -> Tensor<2> {
+        let [b, _] = noise.dims();
+        match self.head {
+            HeadKind::Bce => sigmoid(self.logits(prefix, b)),
+            HeadKind::Flow => {
+                let n = self.flow_steps.max(1);
+                let dt = 1.0 / n as f64;
+                let device = noise.device();
+                let mut x_t = noise;
+                for i in 0..n {
+                    let t = Tensor::<1>::full([b], 1.0 - i as f64 * dt, &device);
+                    x_t = x_t.clone() - self.velocity(prefix, x_t, t) * dt;
+                }
+                x_t.clamp(0.0, 1.0)
+            }
+        }
+    }
 }

@@ -162,3 +162,91 @@ fn the_bce_loss_is_stable_and_weighs_positives() {
     assert!(l1.is_finite() && l1 > 0.0);
     assert!((l3 - 3.0 * l1).abs() < 1e-4 * l3.max(1.0), "{l1} {l3}");
 }
+
+#[test]
+fn candidates_share_the_observation_and_match_one_by_one_scoring() {
+    let device = Device::flex();
+    for conditioned in [true, false] {
+        let cfg = CriticConfig::tiny(HeadKind::Flow).with_action_conditioning(conditioned);
+        let critic = cfg.init(&device);
+        let obs = batch(&cfg, 1, 7, &device);
+        let k = 3;
+        let cands = batch(&cfg, k, 8, &device).actions;
+        let n = noise(k, cfg.horizon, 2, &device);
+        let all = vals(critic.score_candidates(&obs, cands.clone(), n.clone()));
+        for i in 0..k {
+            let mut one = obs.clone();
+            one.actions = cands.clone().narrow(0, i, 1);
+            let s = vals(critic.scores(&one, n.clone().narrow(0, i, 1)));
+            let h = cfg.horizon;
+            let worst = s
+                .iter()
+                .zip(&all[i * h..(i + 1) * h])
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            assert!(
+                worst < 1e-5,
+                "candidate {i} (conditioned {conditioned}): {worst}"
+            );
+        }
+    }
+}
+
+#[test]
+fn bad_inputs_are_named() {
+    use crate::input::InputError;
+    let device = Device::flex();
+    let cfg = CriticConfig::tiny(HeadKind::Flow);
+    let good = batch(&cfg, 2, 1, &device);
+    assert_eq!(cfg.check(&good), Ok(()));
+    let mut short = good.clone();
+    short.actions = short.actions.narrow(1, 0, cfg.horizon - 1);
+    assert!(matches!(
+        cfg.check(&short),
+        Err(InputError::Shape {
+            field: "actions",
+            ..
+        })
+    ));
+    let mut small = good.clone();
+    small.images = small.images.narrow(3, 0, cfg.image_size - 1);
+    assert!(matches!(
+        cfg.check(&small),
+        Err(InputError::Shape {
+            field: "images",
+            ..
+        })
+    ));
+    let mut one_cam = good.clone();
+    one_cam.images = one_cam.images.narrow(1, 0, 1);
+    assert!(matches!(
+        cfg.check(&one_cam),
+        Err(InputError::Shape {
+            field: "images",
+            ..
+        })
+    ));
+    let mut nan = good.clone();
+    let mut s = nan.state.to_data().try_to_vec::<f32>().unwrap();
+    s[9] = f32::NAN;
+    nan.state = Tensor::from_data(TensorData::new(s, [2, 7]), &device);
+    let e = cfg.check(&nan).unwrap_err();
+    assert!(matches!(
+        e,
+        InputError::NotFinite {
+            field: "state",
+            index: 9,
+            ..
+        }
+    ));
+    assert!(e.to_string().contains("state"));
+    let mut nan_a = good;
+    nan_a.actions = nan_a.actions.clone() / 0.0;
+    assert!(matches!(
+        cfg.check(&nan_a),
+        Err(InputError::NotFinite {
+            field: "actions",
+            ..
+        })
+    ));
+}
