@@ -6,7 +6,7 @@
 //! RMSNorm and a gated-GELU MLP ([`block`]), a backbone whose prefix is
 //! encoded once and reused ([`backbone`]), the prefix/suffix mask
 //! ([`mask`]), the critic with its flow-matching and BCE heads ([`model`]),
-//! and the optimisation step ([`optim`]).
+//! and the optimisation step ([`optim`]) and quantile normalisation ([`normalize`]).
 pub use burn;
 
 pub mod attention;
@@ -15,6 +15,7 @@ pub mod block;
 pub mod input;
 pub mod mask;
 pub mod model;
+pub mod normalize;
 pub mod optim;
 
 #[cfg(test)]
