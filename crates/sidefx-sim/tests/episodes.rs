@@ -70,15 +70,18 @@ fn carry_scene() -> (Scene, Vec<Subtask>) {
     (scene, sub)
 }
 
-fn carry(
-    carry: Carry,
-) -> (
-    Recorder,
-    Scene,
-    Vec<Subtask>,
-    Vec<(rapier3d::glamx::Vec3, rapier3d::glamx::Quat)>,
-) {
+type Poses = Vec<(rapier3d::glamx::Vec3, rapier3d::glamx::Quat)>;
+
+/// Carries the red block of `carry_scene` to its zone.
+fn carry(carry: Carry) -> (Recorder, Scene, Vec<Subtask>, Poses) {
     let (scene, sub) = carry_scene();
+    let (rec, initial) = carry_in(&scene, carry, 30);
+    (rec, scene, sub, initial)
+}
+
+/// Picks object 0 of `scene`, carries it to (0.45, 0.2) and then holds
+/// still for `hold_steps`, recording every step.
+fn carry_in(scene: &Scene, carry: Carry, hold_steps: usize) -> (Recorder, Poses) {
     let mut world = World::new(&scene, WorldConfig::default());
     world.settle(5e-3, 10);
     let initial = Recorder::poses(&world);
@@ -95,10 +98,10 @@ fn carry(
         rec.step(&mut world, a, 0);
     }
     let hold = world.hold_action();
-    for _ in 0..30 {
+    for _ in 0..hold_steps {
         rec.step(&mut world, &hold, 0);
     }
-    (rec, scene, sub, initial)
+    (rec, initial)
 }
 
 #[test]
@@ -177,25 +180,11 @@ fn carrying_through_a_stack_is_a_collision() {
         b.position[2] = 0.025 + 0.05 * k as f32;
         scene.objects.push(b);
     }
-    let mut world = World::new(&scene, WorldConfig::default());
-    world.settle(5e-3, 10);
-    let initial = Recorder::poses(&world);
-    let p = Primitive::PickPlace {
-        object: 0,
-        place: [0.45, 0.2, 0.02],
-        carry: Carry::Low {
-            via: [0.45, 0.0],
-            tip_height: 0.14,
-        },
+    let low = Carry::Low {
+        via: [0.45, 0.0],
+        tip_height: 0.14,
     };
-    let mut rec = Recorder::new(vec![]);
-    for a in &p.actions(&world, &MotionConfig::default()).unwrap() {
-        rec.step(&mut world, a, 0);
-    }
-    let hold = world.hold_action();
-    for _ in 0..40 {
-        rec.step(&mut world, &hold, 0);
-    }
+    let (rec, initial) = carry_in(&scene, low, 40);
     let l = label(
         &scene,
         &sub,
