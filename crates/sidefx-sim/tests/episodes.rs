@@ -82,7 +82,7 @@ fn carry(carry: Carry) -> (Recorder, Scene, Vec<Subtask>, Poses) {
 /// Picks object 0 of `scene`, carries it to (0.45, 0.2) and then holds
 /// still for `hold_steps`, recording every step.
 fn carry_in(scene: &Scene, carry: Carry, hold_steps: usize) -> (Recorder, Poses) {
-    let mut world = World::new(&scene, WorldConfig::default());
+    let mut world = World::new(scene, WorldConfig::default());
     world.settle(5e-3, 10);
     let initial = Recorder::poses(&world);
     let p = Primitive::PickPlace {
