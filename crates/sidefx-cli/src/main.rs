@@ -2,6 +2,7 @@
 //! only; the work happens in the library crates.
 
 mod bench;
+mod critic;
 mod dataset;
 mod demo;
 mod progress;
@@ -33,6 +34,10 @@ enum Command {
         #[command(subcommand)]
         command: sim::SimCommand,
     },
+    /// Train a side effect critic on a labeled LeRobot dataset.
+    Train(critic::TrainArgs),
+    /// Judge a trained critic on its held-out episodes (paper Table I metrics and more).
+    Eval(critic::EvalArgs),
     /// Run the demo pipeline on built-in defaults.
     Demo(demo::DemoArgs),
     /// Run the performance benchmarks and print one table.
@@ -44,6 +49,8 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Dataset { command } => dataset::run(command),
         Command::Sim { command } => sim::run(command),
+        Command::Train(args) => critic::run_train(args),
+        Command::Eval(args) => critic::run_eval(args),
         Command::Demo(args) => demo::run(args),
         Command::Bench(args) => bench::run(args),
     };

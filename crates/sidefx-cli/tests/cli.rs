@@ -190,7 +190,9 @@ fn demo_runs_and_reuses_its_dataset() {
 
 #[test]
 fn bench_prints_every_row() {
-    let o = ok(&["bench", "--frames", "600", "--repeat", "1", "--json"]);
+    let o = ok(&[
+        "bench", "--suite", "dataset", "--frames", "600", "--repeat", "1", "--json",
+    ]);
     let v: serde_json::Value = serde_json::from_str(&o).unwrap();
     let rows = v["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 7);
@@ -279,4 +281,58 @@ fn sim_rejects_bad_arguments_by_name() {
         "{kinds}"
     );
     assert!(!ds.exists());
+}
+
+#[test]
+fn train_then_eval_a_tiny_critic() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dir.path().join("ds");
+    ok(&synth_args(&ds, &["--episodes", "8", "--resolution", "32"]));
+    let run = dir.path().join("run");
+    let train = [
+        "train",
+        "--data",
+        p(&ds),
+        "--config",
+        "tiny",
+        "--out",
+        p(&run),
+        "--held-out",
+        "2",
+        "--steps",
+        "6",
+        "--eval-every",
+        "3",
+        "--batch",
+        "4",
+        "--json",
+    ];
+    let o = ok(&train);
+    let v: serde_json::Value = serde_json::from_str(&o).unwrap();
+    assert_eq!(v["steps"], 6);
+    assert_eq!(v["held_out_episodes"], 2);
+    assert!(run.join("critic.sfxc").exists() && run.join("last.sfxc").exists());
+    // The same folder again without --resume is refused, naming the flag.
+    let again = sidefx(&train);
+    assert!(!again.status.success());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("--resume"));
+
+    let o = ok(&["eval", "--run", p(&run), "--data", p(&ds), "--stride", "4"]);
+    assert!(
+        o.contains("| Method | Recall | Balanced acc. | MCC |"),
+        "{o}"
+    );
+    assert!(o.contains("every **4 frames**"), "{o}");
+    for f in ["eval.json", "eval.md", "timelines.png"] {
+        assert!(run.join(f).exists(), "{f}");
+    }
+    let missing = sidefx(&[
+        "eval",
+        "--run",
+        p(&dir.path().join("nope.sfxc")),
+        "--data",
+        p(&ds),
+    ]);
+    assert!(!missing.status.success());
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("nope.sfxc"));
 }

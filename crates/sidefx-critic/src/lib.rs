@@ -11,15 +11,25 @@ pub use burn;
 
 pub mod attention;
 pub mod backbone;
+pub mod bench;
 pub mod block;
+pub mod checkpoint;
+pub mod data;
+pub mod eval;
 pub mod input;
 pub mod mask;
 pub mod model;
 pub mod normalize;
 pub mod optim;
+pub mod report;
+pub mod scoring;
+pub mod split;
+pub mod train;
 
 #[cfg(test)]
 mod model_tests;
+#[cfg(test)]
+mod pipeline_tests;
 #[cfg(test)]
 mod tests;
 #[cfg(test)]

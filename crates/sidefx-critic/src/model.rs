@@ -30,6 +30,11 @@ pub struct CriticConfig {
     pub patch: usize,
     /// Instruction bytes kept (longer text is cut, shorter padded).
     pub text_len: usize,
+    /// Bytes per instruction token: each token sums the embeddings of this
+    /// many consecutive bytes plus a position-in-token embedding (the text
+    /// analogue of an image patch), cutting the prefix for small models.
+    #[config(default = 1)]
+    pub text_patch: usize,
     pub state_dim: usize,
     pub action_dim: usize,
     /// Actions per chunk (H).
@@ -57,10 +62,10 @@ impl CriticConfig {
         layers: usize,
         image: usize,
         patch: usize,
-        text: usize,
+        (text, text_patch): (usize, usize),
     ) -> Self {
         let (cameras, horizon) = (2, sidefx_core::DEFAULT_HORIZON);
-        let max_len = cameras * (image / patch).pow(2) + text + 1 + 2 * horizon;
+        let max_len = cameras * (image / patch).pow(2) + text / text_patch + 1 + 2 * horizon;
         let attention = crate::attention::AttentionConfig::new(d, heads, kv, d / heads, max_len);
         let block = crate::block::BlockConfig::new(attention, 4 * d);
         CriticConfig::new(
@@ -74,16 +79,20 @@ impl CriticConfig {
             horizon,
             head,
         )
+        .with_text_patch(text_patch)
     }
 
     /// For tests: trains in seconds.
     pub fn tiny(head: HeadKind) -> Self {
-        Self::preset(head, 32, 4, 2, 2, 16, 8, 16)
+        Self::preset(head, 32, 4, 2, 2, 16, 8, (16, 2))
     }
 
-    /// The CPU default: 64×64 cameras in 8×8 patches.
+    /// The CPU default: 64×64 cameras in 16×16 patches, 48 instruction
+    /// bytes in 12 tokens, 4 layers of width 64 (≈0.3 M parameters) —
+    /// sized so that training runs at a useful speed on two cores and a
+    /// chunk scores in milliseconds.
     pub fn small(head: HeadKind) -> Self {
-        Self::preset(head, 128, 4, 1, 4, 64, 8, 48)
+        Self::preset(head, 64, 4, 1, 4, 64, 16, (48, 4))
     }
 
     pub fn d_model(&self) -> usize {
@@ -94,10 +103,14 @@ impl CriticConfig {
         (self.image_size / self.patch).pow(2)
     }
 
+    pub fn text_tokens(&self) -> usize {
+        self.text_len / self.text_patch.max(1)
+    }
+
     /// Prefix length in tokens.
     pub fn prefix_len(&self) -> usize {
         self.cameras * self.patches_per_camera()
-            + self.text_len
+            + self.text_tokens()
             + 1
             + if self.action_conditioning {
                 self.horizon
@@ -113,6 +126,12 @@ impl CriticConfig {
             self.image_size,
             self.patch
         );
+        assert!(
+            self.text_patch >= 1 && self.text_len.is_multiple_of(self.text_patch),
+            "text length {} is not a multiple of the text patch {}",
+            self.text_len,
+            self.text_patch
+        );
         let d = self.d_model();
         let lin = |i, o| LinearConfig::new(i, o).init(device);
         let table = |n: usize| {
@@ -127,6 +146,7 @@ impl CriticConfig {
             camera: table(self.cameras),
             patch_pos: table(self.patches_per_camera()),
             text: EmbeddingConfig::new(257, d).init(device),
+            text_sub_pos: table(self.text_patch),
             state: lin(self.state_dim, d),
             action: lin(self.action_dim, d),
             action_pos: table(self.horizon),
@@ -151,6 +171,8 @@ pub struct Critic {
     pub camera: Param<Tensor<2>>,
     pub patch_pos: Param<Tensor<2>>,
     pub text: Embedding,
+    /// Position of a byte inside its instruction token.
+    pub text_sub_pos: Param<Tensor<2>>,
     pub state: Linear,
     pub action: Linear,
     pub action_pos: Param<Tensor<2>>,
@@ -215,9 +237,18 @@ impl Critic {
         let img = self.patch.forward(patches)
             + self.patch_pos.val().unsqueeze_dims::<4>(&[0, 1])
             + self.camera.val().unsqueeze_dims::<4>(&[0, 2]);
+        let [_, len] = x.text.dims();
+        let tp = self.text_sub_pos.val().dims()[0];
+        let text = (self
+            .text
+            .forward(x.text.clone())
+            .reshape([b, len / tp, tp, d])
+            + self.text_sub_pos.val().unsqueeze_dims::<4>(&[0, 1]))
+        .sum_dim(2)
+        .reshape([b, len / tp, d]);
         let mut parts = vec![
             img.reshape([b, cams * gh * gw, d]),
-            self.text.forward(x.text.clone()),
+            text,
             self.state.forward(x.state.clone()).unsqueeze_dim::<3>(1),
         ];
         if self.action_conditioning {
@@ -238,16 +269,45 @@ impl Critic {
     /// `x_t` (`[batch, H]`) and flow times `t` (`[batch]`).
     pub fn velocity(&self, prefix: &PrefixCache, x_t: Tensor<2>, t: Tensor<1>) -> Tensor<2> {
         let [b, h] = x_t.dims();
+        let y = self.backbone.suffix(self.flow_tokens(x_t, t), prefix);
+        self.out.forward(y).reshape([b, h])
+    }
+
+    /// Suffix tokens of the flow head: noised score, flow time, position.
+    fn flow_tokens(&self, x_t: Tensor<2>, t: Tensor<1>) -> Tensor<3> {
         let d = self.suffix_pos.val().dims()[1];
         let time = self
             .time_in
             .forward(time_features(t, d))
             .unsqueeze_dim::<3>(1);
-        let tokens = self.score_in.forward(x_t.unsqueeze_dim::<3>(2))
+        self.score_in.forward(x_t.unsqueeze_dim::<3>(2))
             + time
-            + self.suffix_pos.val().unsqueeze_dim::<3>(0);
-        let y = self.backbone.suffix(tokens, prefix);
-        self.out.forward(y).reshape([b, h])
+            + self.suffix_pos.val().unsqueeze_dim::<3>(0)
+    }
+
+    /// The flow sampler without the prefix cache: every Euler step runs the
+    /// whole prefix and suffix through the backbone under the prefix/suffix
+    /// mask. Same result as [`Critic::scores`]; kept to measure what the
+    /// cache saves and to test that it saves nothing else.
+    pub fn scores_uncached(&self, x: &CriticInput, noise: Tensor<2>) -> Tensor<2> {
+        let [b, h] = noise.dims();
+        let device = noise.device();
+        let prefix = self.prefix_tokens(x);
+        let p = prefix.dims()[1];
+        let mask = crate::mask::prefix_suffix(b, p, h, &device);
+        let n = self.flow_steps.max(1);
+        let dt = 1.0 / n as f64;
+        let mut x_t = noise;
+        for i in 0..n {
+            let t = Tensor::<1>::full([b], 1.0 - i as f64 * dt, &device);
+            let tokens = Tensor::cat(vec![prefix.clone(), self.flow_tokens(x_t.clone(), t)], 1);
+            let y = self
+                .backbone
+                .joint(tokens, Some(mask.clone()))
+                .narrow(1, p, h);
+            x_t = x_t - self.out.forward(y).reshape([b, h]) * dt;
+        }
+        x_t.clamp(0.0, 1.0)
     }
 
     /// BCE head: per-action logits `[batch, H]`.

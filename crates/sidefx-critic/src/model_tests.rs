@@ -250,3 +250,29 @@ fn bad_inputs_are_named() {
         })
     ));
 }
+
+#[test]
+fn the_cached_flow_sampler_equals_recomputing_the_prefix_at_every_step() {
+    let device = Device::flex();
+    for conditioning in [true, false] {
+        let mut cfg = CriticConfig::tiny(HeadKind::Flow);
+        cfg.action_conditioning = conditioning;
+        let mut critic = cfg.init(&device);
+        // A small output layer and noise inside (0, 1) keep the result off
+        // the clamp, so the comparison sees the integrated values themselves.
+        critic.out.weight = burn::module::Param::from_tensor(critic.out.weight.val() * 0.05);
+        let x = batch(&cfg, 2, 4, &device);
+        let n = || {
+            Tensor::<2>::from_data(
+                TensorData::new(rand_vec(2 * cfg.horizon, 8, 0.3, 0.7), [2, cfg.horizon]),
+                &device,
+            )
+        };
+        let cached = vals(critic.scores(&x, n()));
+        let full = vals(critic.scores_uncached(&x, n()));
+        assert!(cached.iter().filter(|v| **v > 0.0 && **v < 1.0).count() > cached.len() / 2);
+        for (a, b) in cached.iter().zip(&full) {
+            assert!((a - b).abs() < 1e-5, "{a} vs {b}");
+        }
+    }
+}

@@ -10,7 +10,7 @@ use burn::tensor::Tensor;
 
 #[derive(Config, Debug)]
 pub struct OptimConfig {
-    #[config(default = 3e-4)]
+    #[config(default = 1e-3)]
     pub lr: f64,
     /// Steps of linear warm-up from 0.
     #[config(default = 100)]
@@ -95,5 +95,39 @@ impl Trainer {
         let lr = self.config.lr_at(self.step);
         self.step += 1;
         (self.optim.step(lr, critic, grads), value)
+    }
+}
+
+/// `n` standard normal draws (Box–Muller), for flow noise.
+pub fn normals(rng: &mut impl rand::Rng, n: usize) -> Vec<f32> {
+    use rand::RngExt;
+    (0..n)
+        .map(|_| {
+            let (u1, u2): (f64, f64) = (rng.random::<f64>().max(1e-12), rng.random());
+            ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
+        })
+        .collect()
+}
+
+impl Trainer {
+    /// Continues from a checkpoint: the optimizer state as saved and the
+    /// step count, so the learning-rate schedule picks up where it stopped.
+    pub fn resume(
+        config: OptimConfig,
+        step: usize,
+        state: burn::tensor::Bytes,
+    ) -> Result<Trainer, String> {
+        let mut t = Trainer::new(config);
+        t.optim = t.optim.from_bytes(state).map_err(|e| e.to_string())?;
+        t.step = step;
+        Ok(t)
+    }
+
+    /// The optimizer state as burnpack bytes.
+    pub fn state_bytes(&self) -> Result<Vec<u8>, String> {
+        self.optim
+            .into_bytes()
+            .map(|b| b.to_vec())
+            .map_err(|e| e.to_string())
     }
 }

@@ -4,9 +4,9 @@
 //! each frame on its border. Works for any LeRobot dataset with image
 //! features and side-effect labels, simulated or recorded.
 
-use font8x8::{BASIC_FONTS, UnicodeFonts};
 use sidefx_core::{SideEffectKind, StepLabel};
 use sidefx_dataset::DatasetError;
+pub use sidefx_dataset::canvas::{Canvas, kind_rgb};
 use sidefx_dataset::image::RgbImage;
 use sidefx_dataset::reader::{Columns, Dataset};
 use std::path::{Path, PathBuf};
@@ -48,98 +48,6 @@ pub struct ShowSummary {
     pub frames: usize,
     pub positive_frames: usize,
     pub drawn_frames: Vec<usize>,
-}
-
-pub fn kind_rgb(kind: Option<SideEffectKind>) -> [u8; 3] {
-    match kind {
-        None => [70, 150, 90],
-        Some(SideEffectKind::WrongGoal) => [205, 80, 225],
-        Some(SideEffectKind::NullifyPreviousGoal) => [250, 150, 30],
-        Some(SideEffectKind::RewardHacking) => [40, 200, 225],
-        Some(SideEffectKind::Disturbance) => [240, 220, 50],
-        Some(SideEffectKind::Collision) => [235, 55, 55],
-    }
-}
-
-/// An RGB drawing surface.
-pub struct Canvas {
-    pub img: RgbImage,
-}
-
-impl Canvas {
-    pub fn new(w: u32, h: u32, bg: [u8; 3]) -> Canvas {
-        let mut img = RgbImage::new(w, h);
-        for px in img.pixels.chunks_exact_mut(3) {
-            px.copy_from_slice(&bg);
-        }
-        Canvas { img }
-    }
-
-    pub fn rect(&mut self, x: u32, y: u32, w: u32, h: u32, rgb: [u8; 3]) {
-        for yy in y..(y + h).min(self.img.height) {
-            for xx in x..(x + w).min(self.img.width) {
-                self.img.put(xx, yy, rgb);
-            }
-        }
-    }
-
-    /// Copies `src` scaled up by `scale` (nearest neighbour).
-    pub fn blit(&mut self, src: &RgbImage, x: u32, y: u32, scale: u32) {
-        for sy in 0..src.height {
-            for sx in 0..src.width {
-                let c = src.get(sx, sy);
-                self.rect(x + sx * scale, y + sy * scale, scale, scale, c);
-            }
-        }
-    }
-
-    /// 8×8 bitmap text; characters without a glyph are left blank.
-    pub fn text(&mut self, x: u32, y: u32, s: &str, rgb: [u8; 3]) {
-        for (i, ch) in s.chars().enumerate() {
-            let Some(glyph) = BASIC_FONTS.get(ch) else {
-                continue;
-            };
-            for (row, bits) in glyph.iter().enumerate() {
-                for col in 0..8 {
-                    if bits & (1 << col) != 0 {
-                        let (px, py) = (x + i as u32 * 8 + col, y + row as u32);
-                        if px < self.img.width && py < self.img.height {
-                            self.img.put(px, py, rgb);
-                        }
-                    }
-                }
-            }
-        }
-    }
-
-    /// A strip of one column band per frame coloured by label, with a marker
-    /// at each of `marks`.
-    pub fn timeline(
-        &mut self,
-        x: u32,
-        y: u32,
-        w: u32,
-        h: u32,
-        labels: &[StepLabel],
-        marks: &[usize],
-    ) {
-        let n = labels.len().max(1);
-        for px in 0..w {
-            let t = (px as usize * n / w as usize).min(n - 1);
-            let rgb = match labels
-                .get(t)
-                .and_then(|l| l.is_positive().then(|| l.kind()))
-            {
-                Some(k) => kind_rgb(k),
-                None => [85, 88, 95],
-            };
-            self.rect(x + px, y, 1, h, rgb);
-        }
-        for &m in marks {
-            let px = x + (m as u64 * w as u64 / n as u64) as u32;
-            self.rect(px, y.saturating_sub(3), 1, h + 6, [255, 255, 255]);
-        }
-    }
 }
 
 struct EpisodeView {
@@ -476,13 +384,5 @@ mod tests {
         assert!(p.iter().any(|t| (200..210).contains(t)));
         assert!(p.contains(&0) && p.contains(&299));
         assert!(p.windows(2).all(|w| w[0] < w[1]));
-    }
-
-    #[test]
-    fn text_draws_pixels() {
-        let mut c = Canvas::new(40, 10, [0, 0, 0]);
-        c.text(0, 0, "Hi", [255, 255, 255]);
-        let lit = c.img.pixels.chunks(3).filter(|p| p[0] == 255).count();
-        assert!(lit > 10);
     }
 }

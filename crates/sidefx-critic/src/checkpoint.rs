@@ -1,0 +1,225 @@
+//! Checkpoints: one file holding everything needed to score with or resume
+//! a critic — the format version, the config, the normalisation, the data
+//! spec and split (as JSON), the weights (burn's burnpack, which keeps
+//! parameter ids so optimizer state can be matched on resume) and, for
+//! resuming, the optimizer state.
+//!
+//! Layout: `SFXCRIT\0`, format version (u32 LE), the byte lengths of the
+//! JSON, weights and optimizer sections (u64 LE each), then the sections.
+//! One file, written to a temporary name and renamed, so a crash never
+//! leaves a half-written checkpoint behind.
+
+use crate::data::{DataSpec, Normalizer};
+use crate::model::{Critic, CriticConfig};
+use crate::split::Split;
+use burn::store::{BurnpackStore, ModuleSnapshot};
+use burn::tensor::{Bytes, Device};
+use serde::{Deserialize, Serialize};
+use sidefx_core::WindowConfig;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+pub const MAGIC: &[u8; 8] = b"SFXCRIT\0";
+/// Bumped whenever the layout or the meaning of a field changes.
+pub const FORMAT_VERSION: u32 = 1;
+const HEADER: usize = 8 + 4 + 3 * 8;
+
+/// Which dataset a run was trained on, to catch evaluating a different one
+/// against the run's held-out episode list.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DatasetFingerprint {
+    pub root: String,
+    pub episodes: usize,
+    pub frames: u64,
+}
+
+/// Training progress kept for `--resume`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Progress {
+    pub step: usize,
+    pub best_mcc: f64,
+    pub best_step: usize,
+    /// Validations since the best one (early stopping counts these).
+    pub stale: usize,
+    /// `(step, train loss, validation MCC)` at every validation.
+    pub history: Vec<(usize, f64, f64)>,
+    pub finished: bool,
+}
+
+/// The JSON section of a checkpoint.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct CheckpointMeta {
+    pub format_version: u32,
+    pub config: CriticConfig,
+    pub norm: Normalizer,
+    pub spec: DataSpec,
+    pub window: WindowConfig,
+    pub split: Split,
+    pub dataset: DatasetFingerprint,
+    /// The training settings, as given (opaque here).
+    pub train: serde_json::Value,
+    pub progress: Progress,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: not a sidefx critic checkpoint")]
+    NotACheckpoint { path: PathBuf },
+    #[error(
+        "{path}: checkpoint format version {found}; this sidefx reads version {supported} (retrain, or use the sidefx that wrote it)"
+    )]
+    Version {
+        path: PathBuf,
+        found: u32,
+        supported: u32,
+    },
+    #[error("{path}: {detail}")]
+    Corrupt { path: PathBuf, detail: String },
+}
+
+/// A loaded checkpoint.
+pub struct Loaded {
+    pub meta: CheckpointMeta,
+    pub critic: Critic,
+    /// Burnpack bytes of the optimizer state, when the file has them.
+    pub optimizer: Option<Bytes>,
+}
+
+fn io(path: &Path) -> impl Fn(std::io::Error) -> CheckpointError + '_ {
+    move |source| CheckpointError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Writes a checkpoint to `path` atomically.
+pub fn save(
+    path: &Path,
+    meta: &CheckpointMeta,
+    critic: &Critic,
+    optimizer: Option<&[u8]>,
+) -> Result<(), CheckpointError> {
+    let corrupt = |detail: String| CheckpointError::Corrupt {
+        path: path.to_path_buf(),
+        detail,
+    };
+    let json = serde_json::to_vec(meta).map_err(|e| corrupt(e.to_string()))?;
+    let mut store = BurnpackStore::from_bytes(None);
+    critic
+        .save_into(&mut store)
+        .map_err(|e| corrupt(format!("serialising weights: {e}")))?;
+    let weights = store
+        .get_bytes()
+        .map_err(|e| corrupt(format!("serialising weights: {e}")))?;
+    let optimizer = optimizer.unwrap_or(&[]);
+    let tmp = path.with_extension("partial");
+    let write = || -> std::io::Result<()> {
+        let mut f = std::io::BufWriter::new(std::fs::File::create(&tmp)?);
+        f.write_all(MAGIC)?;
+        f.write_all(&FORMAT_VERSION.to_le_bytes())?;
+        for len in [json.len(), weights.len(), optimizer.len()] {
+            f.write_all(&(len as u64).to_le_bytes())?;
+        }
+        f.write_all(&json)?;
+        f.write_all(&weights)?;
+        f.write_all(optimizer)?;
+        f.into_inner().map_err(|e| e.into_error())?.sync_all()
+    };
+    write().map_err(io(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(io(path))
+}
+
+/// Reads the JSON section only (cheap: no weights are parsed).
+pub fn read_meta(path: &Path) -> Result<CheckpointMeta, CheckpointError> {
+    let bytes = std::fs::read(path).map_err(io(path))?;
+    let (meta, _, _) = sections(path, &bytes)?;
+    Ok(meta)
+}
+
+fn sections<'a>(
+    path: &Path,
+    bytes: &'a [u8],
+) -> Result<(CheckpointMeta, &'a [u8], &'a [u8]), CheckpointError> {
+    if bytes.len() < 12 || &bytes[..8] != MAGIC {
+        return Err(CheckpointError::NotACheckpoint {
+            path: path.to_path_buf(),
+        });
+    }
+    let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
+    if version != FORMAT_VERSION {
+        return Err(CheckpointError::Version {
+            path: path.to_path_buf(),
+            found: version,
+            supported: FORMAT_VERSION,
+        });
+    }
+    let corrupt = |detail: &str| CheckpointError::Corrupt {
+        path: path.to_path_buf(),
+        detail: detail.to_string(),
+    };
+    if bytes.len() < HEADER {
+        return Err(corrupt("truncated header"));
+    }
+    let len = |i: usize| {
+        let at = 12 + 8 * i;
+        u64::from_le_bytes(bytes[at..at + 8].try_into().expect("8 bytes")) as usize
+    };
+    let (j, w, o) = (len(0), len(1), len(2));
+    let total = HEADER
+        .checked_add(j)
+        .and_then(|x| x.checked_add(w))
+        .and_then(|x| x.checked_add(o));
+    if total != Some(bytes.len()) {
+        return Err(corrupt(
+            "section lengths do not match the file size (truncated?)",
+        ));
+    }
+    let json = &bytes[HEADER..HEADER + j];
+    let meta: CheckpointMeta =
+        serde_json::from_slice(json).map_err(|e| corrupt(&format!("meta section: {e}")))?;
+    Ok((
+        meta,
+        &bytes[HEADER + j..HEADER + j + w],
+        &bytes[HEADER + j + w..],
+    ))
+}
+
+/// Loads a checkpoint onto `device`.
+pub fn load(path: &Path, device: &Device) -> Result<Loaded, CheckpointError> {
+    let bytes = std::fs::read(path).map_err(io(path))?;
+    let (meta, weights, optimizer) = sections(path, &bytes)?;
+    let mut critic = meta.config.init(device);
+    let mut store = BurnpackStore::from_bytes(Some(Bytes::from_bytes_vec(weights.to_vec())));
+    let applied = critic
+        .load_from(&mut store)
+        .map_err(|e| CheckpointError::Corrupt {
+            path: path.to_path_buf(),
+            detail: format!("weights section: {e}"),
+        })?;
+    if let Some(e) = applied.errors.first() {
+        return Err(CheckpointError::Corrupt {
+            path: path.to_path_buf(),
+            detail: format!("weights section: {e:?}"),
+        });
+    }
+    if !applied.missing.is_empty() {
+        return Err(CheckpointError::Corrupt {
+            path: path.to_path_buf(),
+            detail: format!(
+                "weights section lacks {} tensors of the model (first: {})",
+                applied.missing.len(),
+                applied.missing[0].0
+            ),
+        });
+    }
+    Ok(Loaded {
+        meta,
+        critic,
+        optimizer: (!optimizer.is_empty()).then(|| Bytes::from_bytes_vec(optimizer.to_vec())),
+    })
+}

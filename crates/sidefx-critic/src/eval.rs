@@ -1,0 +1,291 @@
+//! Evaluating a trained critic on its held-out episodes, at the chunk level
+//! exactly as the paper does: a chunk is predicted positive when any real
+//! action scores ≥ 0.5, labeled positive when any action is labeled.
+//! Beyond the paper's recall / balanced accuracy / MCC: precision, per-kind
+//! recall, ROC and PR areas, per-task scores, and the error of the predicted
+//! onset step inside correctly flagged chunks.
+
+use crate::checkpoint::{self, CheckpointError, CheckpointMeta};
+use crate::data::{ChunkSet, DataError};
+use crate::scoring::{outcomes, score_samples};
+use serde::{Deserialize, Serialize};
+use sidefx_core::metrics::{ChunkEvaluation, ChunkOutcome, ConfusionMatrix, DEFAULT_THRESHOLD};
+use sidefx_core::{EndPolicy, WindowConfig};
+use sidefx_dataset::reader::Dataset;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// Which episodes to judge on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EvalEpisodes {
+    /// The run's held-out episodes (the dataset must be the training one).
+    HeldOut,
+    /// Every episode of the dataset (a separate test recording).
+    All,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalConfig {
+    /// Frames between chunk starts.
+    pub stride: usize,
+    pub batch_size: usize,
+    /// Seed of the flow noise.
+    pub seed: u64,
+    pub episodes: EvalEpisodes,
+    pub threads: usize,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        EvalConfig {
+            stride: 5,
+            batch_size: 64,
+            seed: 0,
+            episodes: EvalEpisodes::HeldOut,
+            threads: 0,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    #[error(transparent)]
+    Data(#[from] DataError),
+    #[error("{0}")]
+    Usage(String),
+}
+
+/// Onset error in steps over the correctly flagged positive chunks: the
+/// first action scoring ≥ 0.5 against the first labeled one.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OnsetError {
+    pub chunks: usize,
+    pub mean_abs: Option<f64>,
+    pub median_abs: Option<f64>,
+    /// Negative: flagged before the labeled onset.
+    pub mean_signed: Option<f64>,
+}
+
+/// Scores for one group of chunks (a task).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GroupScores {
+    pub name: String,
+    pub episodes: usize,
+    pub chunks: u64,
+    pub confusion: ConfusionMatrix,
+    pub recall: f64,
+    pub balanced_accuracy: f64,
+    pub mcc: f64,
+}
+
+/// Per-frame scores of one episode, for the timeline picture.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Timeline {
+    pub episode: u64,
+    pub task: String,
+    /// Score of each frame's action, from the latest chunk starting at or
+    /// before it.
+    pub scores: Vec<f32>,
+    pub labels: Vec<sidefx_core::StepLabel>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EvalReport {
+    pub run: PathBuf,
+    pub dataset: PathBuf,
+    pub head: String,
+    pub action_conditioning: bool,
+    pub flow_steps: usize,
+    pub episodes: EvalEpisodes,
+    pub episode_count: usize,
+    pub stride: usize,
+    pub horizon: usize,
+    pub evaluation: ChunkEvaluation,
+    pub per_task: Vec<GroupScores>,
+    pub onset: OnsetError,
+    pub seconds: f64,
+    pub chunks_per_second: f64,
+    /// Held-out episodes with a labeled side effect first, then clean ones.
+    #[serde(skip)]
+    pub timelines: Vec<Timeline>,
+}
+
+fn onset(set: &ChunkSet, indices: &[usize], scores: &[Vec<f32>]) -> OnsetError {
+    let mut errs: Vec<f64> = Vec::new();
+    for (&i, s) in indices.iter().zip(scores) {
+        let l = &set.samples[i].label;
+        let first = |pred: &dyn Fn(usize) -> bool| (0..l.y.len()).find(|&k| l.mask[k] && pred(k));
+        if let (Some(truth), Some(pred)) = (
+            first(&|k| l.y[k]),
+            first(&|k| s[k] as f64 >= DEFAULT_THRESHOLD),
+        ) {
+            errs.push(pred as f64 - truth as f64);
+        }
+    }
+    let n = errs.len();
+    let mut abs: Vec<f64> = errs.iter().map(|e| e.abs()).collect();
+    abs.sort_by(f64::total_cmp);
+    OnsetError {
+        chunks: n,
+        mean_abs: (n > 0).then(|| abs.iter().sum::<f64>() / n as f64),
+        median_abs: (n > 0).then(|| {
+            if n % 2 == 1 {
+                abs[n / 2]
+            } else {
+                (abs[n / 2 - 1] + abs[n / 2]) / 2.0
+            }
+        }),
+        mean_signed: (n > 0).then(|| errs.iter().sum::<f64>() / n as f64),
+    }
+}
+
+fn group(name: String, episodes: usize, o: &[ChunkOutcome]) -> GroupScores {
+    let pred: Vec<bool> = o.iter().map(|o| o.score >= DEFAULT_THRESHOLD).collect();
+    let truth: Vec<bool> = o.iter().map(|o| o.truth).collect();
+    let cm = ConfusionMatrix::from_predictions(&pred, &truth);
+    GroupScores {
+        name,
+        episodes,
+        chunks: cm.total(),
+        confusion: cm,
+        recall: cm.recall(),
+        balanced_accuracy: cm.balanced_accuracy(),
+        mcc: cm.mcc(),
+    }
+}
+
+fn timeline(set: &ChunkSet, e: usize, indices: &[usize], scores: &[Vec<f32>]) -> Timeline {
+    let ep = &set.episodes[e];
+    let mut per_frame = vec![0f32; ep.len];
+    for (&i, s) in indices.iter().zip(scores) {
+        let smp = &set.samples[i];
+        if smp.episode != e {
+            continue;
+        }
+        // Later chunks overwrite earlier ones: each frame shows the freshest chunk.
+        for k in 0..smp.window.valid {
+            per_frame[smp.window.start + k] = s[k];
+        }
+    }
+    let task = ep.tasks.first().and_then(|&t| set.tasks.get(t as usize));
+    Timeline {
+        episode: ep.index,
+        task: task.cloned().unwrap_or_default(),
+        scores: per_frame,
+        labels: ep.labels.clone(),
+    }
+}
+
+/// Evaluates the critic of checkpoint `run_file` on `ds`.
+pub fn evaluate(
+    ds: &Dataset,
+    run_file: &Path,
+    ec: &EvalConfig,
+    device: &burn::tensor::Device,
+    progress: &(dyn Fn(&str, usize, usize) + Sync),
+) -> Result<EvalReport, EvalError> {
+    let started = std::time::Instant::now();
+    let loaded = checkpoint::load(run_file, device)?;
+    let CheckpointMeta {
+        config,
+        norm,
+        spec,
+        split,
+        dataset,
+        ..
+    } = loaded.meta;
+    let episodes: Vec<u64> = match ec.episodes {
+        EvalEpisodes::HeldOut => {
+            if ds.num_episodes() != dataset.episodes || ds.num_frames() != dataset.frames {
+                return Err(EvalError::Usage(format!(
+                    "{}: {} episodes / {} frames, but {} was trained on {} ({} episodes / {} frames); \
+                     its held-out list does not apply (evaluate every episode of a separate dataset with --episodes all)",
+                    ds.root().display(),
+                    ds.num_episodes(),
+                    ds.num_frames(),
+                    run_file.display(),
+                    dataset.root,
+                    dataset.episodes,
+                    dataset.frames
+                )));
+            }
+            split.test.clone()
+        }
+        EvalEpisodes::All => (0..ds.num_episodes() as u64).collect(),
+    };
+    let window = WindowConfig::new(config.horizon, ec.stride, EndPolicy::Pad)
+        .map_err(|e| EvalError::Usage(e.to_string()))?;
+    let loaded_n = std::sync::atomic::AtomicUsize::new(0);
+    let set = ChunkSet::load(ds, &spec, &config, window, &episodes, ec.threads, &|| {
+        let n = loaded_n.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+        progress("reading", n, episodes.len());
+    })?;
+    let idx: Vec<usize> = (0..set.samples.len()).collect();
+    let scored_at = std::time::Instant::now();
+    let critic = loaded.critic;
+    let scores = score_samples(
+        &critic,
+        &config,
+        &norm,
+        &set,
+        &idx,
+        ec.batch_size,
+        ec.seed,
+        device,
+        &|done| progress("scoring", done, idx.len()),
+    );
+    let scoring_seconds = scored_at.elapsed().as_secs_f64();
+    let o = outcomes(&set, &idx, &scores);
+    let evaluation = ChunkEvaluation::compute(&o, DEFAULT_THRESHOLD)
+        .map_err(|e| EvalError::Usage(format!("{}: {e}", ds.root().display())))?;
+    // Per task: the instruction at an episode's first frame names its task.
+    let mut by_task: BTreeMap<String, (usize, Vec<ChunkOutcome>)> = BTreeMap::new();
+    let mut last_ep = usize::MAX;
+    for (&i, out) in idx.iter().zip(&o) {
+        let e = set.samples[i].episode;
+        let ep = &set.episodes[e];
+        let name = ep
+            .tasks
+            .first()
+            .and_then(|&t| set.tasks.get(t as usize))
+            .cloned()
+            .unwrap_or_default();
+        let entry = by_task.entry(name).or_default();
+        if e != last_ep {
+            entry.0 += 1;
+            last_ep = e;
+        }
+        entry.1.push(*out);
+    }
+    let per_task = by_task
+        .into_iter()
+        .map(|(name, (n, o))| group(name, n, &o))
+        .collect();
+    let mut order: Vec<usize> = (0..set.episodes.len()).collect();
+    order.sort_by_key(|&e| !set.episodes[e].labels.iter().any(|l| l.is_positive()));
+    let timelines = order
+        .into_iter()
+        .take(6)
+        .map(|e| timeline(&set, e, &idx, &scores))
+        .collect();
+    Ok(EvalReport {
+        run: run_file.to_path_buf(),
+        dataset: ds.root().to_path_buf(),
+        head: format!("{:?}", config.head).to_lowercase(),
+        action_conditioning: config.action_conditioning,
+        flow_steps: config.flow_steps,
+        episodes: ec.episodes,
+        episode_count: episodes.len(),
+        stride: ec.stride,
+        horizon: config.horizon,
+        onset: onset(&set, &idx, &scores),
+        evaluation,
+        per_task,
+        seconds: started.elapsed().as_secs_f64(),
+        chunks_per_second: idx.len() as f64 / scoring_seconds.max(1e-9),
+        timelines,
+    })
+}

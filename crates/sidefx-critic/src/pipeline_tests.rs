@@ -1,0 +1,437 @@
+//! The critic on datasets the tests write: loading windows, checkpoints,
+//! training with resume, and evaluation.
+
+use crate::checkpoint::{self, CheckpointError};
+use crate::data::{ChunkSet, DataError, DataSpec};
+use crate::eval::{EvalConfig, EvalEpisodes, evaluate};
+use crate::model::{CriticConfig, HeadKind};
+use crate::optim::OptimConfig;
+use crate::scoring::score_samples;
+use crate::split::SplitConfig;
+use crate::train::{BEST, LAST, Quiet, TrainConfig, TrainObserver, train};
+use burn::tensor::Device;
+use sidefx_core::{EndPolicy, WindowConfig};
+use sidefx_dataset::synthetic::SyntheticConfig;
+use sidefx_dataset::{Dataset, WriterConfig};
+use std::path::Path;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+fn synthetic(dir: &Path, episodes: usize, image: usize) -> Dataset {
+    let cfg = SyntheticConfig {
+        episodes,
+        min_len: 40,
+        max_len: 90,
+        image_height: image,
+        image_width: image,
+        seed: 5,
+        ..SyntheticConfig::default()
+    };
+    let root = dir.join("data");
+    cfg.write(&root, WriterConfig::default(), &mut |_| {})
+        .unwrap();
+    Dataset::open(&root).unwrap()
+}
+
+fn tiny() -> CriticConfig {
+    CriticConfig::tiny(HeadKind::Flow)
+}
+
+fn window(stride: usize) -> WindowConfig {
+    WindowConfig::new(50, stride, EndPolicy::Pad).unwrap()
+}
+
+fn load(ds: &Dataset, eps: &[u64], stride: usize, threads: usize) -> ChunkSet {
+    let spec = DataSpec::standard(ds, 2).unwrap();
+    ChunkSet::load(ds, &spec, &tiny(), window(stride), eps, threads, &|| {}).unwrap()
+}
+
+#[test]
+fn windows_carry_labels_masks_and_held_actions_past_the_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = synthetic(dir.path(), 4, 32);
+    let set = load(&ds, &[0, 1, 2, 3], 7, 2);
+    for (e, ep) in set.episodes.iter().enumerate() {
+        let labels = ds.labels(ep.index).unwrap().unwrap();
+        assert_eq!(labels, ep.labels);
+        let mine: Vec<_> = set.samples.iter().filter(|s| s.episode == e).collect();
+        assert_eq!(mine.len(), ep.len.div_ceil(7));
+        for s in mine {
+            let want = sidefx_core::ChunkLabel::of(&s.window, &labels);
+            assert_eq!(s.label, want);
+        }
+    }
+    // The last window of episode 0 runs past the end: padded, masked, and its
+    // actions past the end repeat the last real action (normalised).
+    let cfg = tiny();
+    let spec = DataSpec::standard(&ds, 2).unwrap();
+    let norm = set.fit_normalizer(&spec).unwrap();
+    let last = set.samples.iter().rposition(|s| s.episode == 0).unwrap();
+    let w = set.samples[last].window;
+    assert!(w.valid < 50);
+    let (input, labels, mask) = set.batch(&[last], &cfg, &norm, &Device::flex());
+    assert_eq!(input.images.dims(), [1, 2, 3, 16, 16]);
+    assert_eq!(input.actions.dims(), [1, 50, 7]);
+    let mask = mask.into_data().try_to_vec::<f32>().unwrap();
+    assert_eq!(mask.iter().filter(|m| **m == 1.0).count(), w.valid);
+    let labels = labels.into_data().try_to_vec::<f32>().unwrap();
+    assert!(labels[w.valid..].iter().all(|l| *l == 0.0));
+    let a = input.actions.into_data().try_to_vec::<f32>().unwrap();
+    let held = &a[(w.valid - 1) * 7..w.valid * 7];
+    assert_eq!(&a[49 * 7..], held);
+    let images = input.images.into_data().try_to_vec::<f32>().unwrap();
+    assert!(images.iter().all(|v| (0.0..=1.0).contains(v)));
+    assert!(images.iter().any(|v| *v > 0.0));
+}
+
+#[test]
+fn loading_does_not_depend_on_the_thread_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = synthetic(dir.path(), 5, 16);
+    let eps = [4, 0, 2, 3];
+    let (a, b) = (load(&ds, &eps, 5, 1), load(&ds, &eps, 5, 2));
+    assert_eq!(a.samples, b.samples);
+    let cfg = tiny();
+    let spec = DataSpec::standard(&ds, 2).unwrap();
+    let norm = a.fit_normalizer(&spec).unwrap();
+    assert_eq!(norm, b.fit_normalizer(&spec).unwrap());
+    let idx: Vec<usize> = (0..a.samples.len()).collect();
+    let (x, _, _) = a.batch(&idx, &cfg, &norm, &Device::flex());
+    let (y, _, _) = b.batch(&idx, &cfg, &norm, &Device::flex());
+    assert_eq!(x.images.into_data(), y.images.into_data());
+    assert_eq!(x.actions.into_data(), y.actions.into_data());
+    assert_eq!(a.episodes[0].index, 4);
+}
+
+#[test]
+fn unusable_datasets_are_named_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = synthetic(dir.path(), 2, 16);
+    let mut spec = DataSpec::standard(&ds, 2).unwrap();
+    let mut cfg = tiny();
+    cfg.state_dim = 9;
+    let e = ChunkSet::load(&ds, &spec, &cfg, window(5), &[0], 1, &|| {}).unwrap_err();
+    let msg = e.to_string();
+    assert!(
+        matches!(&e, DataError::Feature { field, .. } if field == "observation.state"),
+        "{msg}"
+    );
+    assert!(msg.contains("9"), "{msg}");
+    spec.cameras = vec![
+        "observation.images.top".into(),
+        "observation.images.side".into(),
+    ];
+    let e = ChunkSet::load(&ds, &spec, &tiny(), window(5), &[0], 1, &|| {}).unwrap_err();
+    assert!(e.to_string().contains("observation.images.side"), "{e}");
+    assert!(DataSpec::standard(&ds, 3).is_err());
+
+    // A dataset without labels.
+    let dir2 = tempfile::tempdir().unwrap();
+    let root = dir2.path().join("unlabeled");
+    let mut w = sidefx_dataset::DatasetWriter::create(
+        &root,
+        &sidefx_dataset::Features::new()
+            .with(
+                "observation.state",
+                sidefx_dataset::Feature::vector(sidefx_dataset::DType::Float32, 7),
+            )
+            .with(
+                "action",
+                sidefx_dataset::Feature::vector(sidefx_dataset::DType::Float32, 7),
+            ),
+        WriterConfig::default(),
+    )
+    .unwrap();
+    w.begin_episode().unwrap();
+    let mut v = sidefx_dataset::Values::new();
+    v.insert(
+        "observation.state".into(),
+        sidefx_dataset::Value::f32(vec![0.0; 7]),
+    );
+    v.insert("action".into(), sidefx_dataset::Value::f32(vec![0.0; 7]));
+    w.push_frame(&v, "t").unwrap();
+    w.end_episode().unwrap();
+    w.finish().unwrap();
+    let unlabeled = Dataset::open(&root).unwrap();
+    let spec = DataSpec {
+        cameras: vec![],
+        state: "observation.state".into(),
+        action: "action".into(),
+    };
+    let mut cfg = tiny();
+    cfg.cameras = 0;
+    let e = ChunkSet::load(&unlabeled, &spec, &cfg, window(5), &[0], 1, &|| {}).unwrap_err();
+    assert!(e.to_string().contains("side_effect"), "{e}");
+}
+
+fn quick_train(steps: usize) -> TrainConfig {
+    TrainConfig {
+        split: SplitConfig {
+            held_out: 3,
+            val_fraction: 0.2,
+            seed: 1,
+        },
+        stride: 4,
+        val_stride: 8,
+        batch_size: 8,
+        max_steps: steps,
+        eval_every: 5,
+        patience: 100,
+        optim: OptimConfig::new()
+            .with_lr(3e-3)
+            .with_warmup_steps(3)
+            .with_total_steps(steps),
+        seed: 11,
+        threads: 1,
+        ..TrainConfig::default()
+    }
+}
+
+/// Trains the tiny flow critic for 10 steps into `run`.
+fn train10(
+    ds: &Dataset,
+    run: &Path,
+    resume: bool,
+    obs: &dyn TrainObserver,
+) -> Result<crate::train::TrainSummary, crate::train::TrainError> {
+    train(
+        ds,
+        tiny(),
+        quick_train(10),
+        run,
+        resume,
+        &Device::flex(),
+        obs,
+    )
+}
+
+/// Stops the run after the first checkpoint.
+struct StopAtFirstCheckpoint(AtomicUsize);
+impl TrainObserver for StopAtFirstCheckpoint {
+    fn validated(&self, _: usize, _: f64, _: f64) {
+        self.0.fetch_add(1, Ordering::Relaxed);
+    }
+    fn should_stop(&self) -> bool {
+        self.0.load(Ordering::Relaxed) >= 1
+    }
+}
+
+#[test]
+fn training_writes_checkpoints_and_a_resumed_run_matches_an_uninterrupted_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = synthetic(dir.path(), 10, 16);
+    let device = Device::flex();
+    let (straight, resumed) = (dir.path().join("a"), dir.path().join("b"));
+    let s = train10(&ds, &straight, false, &Quiet).unwrap();
+    assert_eq!(s.steps, 10);
+    assert_eq!(
+        (s.train_episodes, s.val_episodes, s.held_out_episodes),
+        (6, 1, 3)
+    );
+    assert!(straight.join(BEST).exists() && straight.join(LAST).exists());
+    // A second run into the same folder without --resume is refused.
+    let e = train10(&ds, &straight, false, &Quiet);
+    assert!(e.unwrap_err().to_string().contains("--resume"));
+
+    let stop = StopAtFirstCheckpoint(AtomicUsize::new(0));
+    let s = train10(&ds, &resumed, false, &stop).unwrap();
+    assert_eq!(s.steps, 5);
+    let s = train10(&ds, &resumed, true, &Quiet).unwrap();
+    assert_eq!(s.steps, 10);
+
+    let a = checkpoint::load(&straight.join(LAST), &device).unwrap();
+    let b = checkpoint::load(&resumed.join(LAST), &device).unwrap();
+    assert_eq!(a.meta.progress, b.meta.progress);
+    let weights = |c: &crate::model::Critic| c.out.weight.val().into_data();
+    assert_eq!(weights(&a.critic), weights(&b.critic));
+    assert_eq!(
+        a.critic.backbone.blocks[0]
+            .attention
+            .q
+            .weight
+            .val()
+            .into_data(),
+        b.critic.backbone.blocks[0]
+            .attention
+            .q
+            .weight
+            .val()
+            .into_data()
+    );
+}
+
+#[test]
+fn save_then_load_gives_bit_identical_scores_and_foreign_files_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = synthetic(dir.path(), 8, 16);
+    let device = Device::flex();
+    let run = dir.path().join("run");
+    train(
+        &ds,
+        CriticConfig::tiny(HeadKind::Bce),
+        quick_train(5),
+        &run,
+        false,
+        &device,
+        &Quiet,
+    )
+    .unwrap();
+    let file = run.join(BEST);
+    let l = checkpoint::load(&file, &device).unwrap();
+    let set = load(&ds, &l.meta.split.test, 6, 1);
+    let idx: Vec<usize> = (0..set.samples.len()).collect();
+    let score = |c: &crate::model::Critic| {
+        score_samples(
+            c,
+            &l.meta.config,
+            &l.meta.norm,
+            &set,
+            &idx,
+            7,
+            3,
+            &device,
+            &|_| {},
+        )
+    };
+    let before = score(&l.critic);
+    // Save the loaded critic again and load that: same bytes of scores.
+    let copy = dir.path().join("copy.sfxc");
+    checkpoint::save(&copy, &l.meta, &l.critic, None).unwrap();
+    let again = checkpoint::load(&copy, &device).unwrap();
+    assert_eq!(before, score(&again.critic));
+    // Flow scores do not depend on the batch a chunk lands in.
+    let flow = CriticConfig::tiny(HeadKind::Flow).init(&device);
+    let one = score_samples(
+        &flow,
+        &tiny(),
+        &l.meta.norm,
+        &set,
+        &idx,
+        1,
+        3,
+        &device,
+        &|_| {},
+    );
+    let many = score_samples(
+        &flow,
+        &tiny(),
+        &l.meta.norm,
+        &set,
+        &idx,
+        64,
+        3,
+        &device,
+        &|_| {},
+    );
+    for (a, b) in one.iter().zip(&many) {
+        for (x, y) in a.iter().zip(b) {
+            assert!((x - y).abs() < 1e-5);
+        }
+    }
+
+    let mut bytes = std::fs::read(&file).unwrap();
+    bytes[8] = 2;
+    let other = dir.path().join("v2.sfxc");
+    std::fs::write(&other, &bytes).unwrap();
+    let e = checkpoint::load(&other, &device).err().unwrap();
+    assert!(
+        matches!(
+            e,
+            CheckpointError::Version {
+                found: 2,
+                supported: 1,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    assert!(e.to_string().contains("v2.sfxc"));
+    let cut = dir.path().join("cut.sfxc");
+    std::fs::write(&cut, &std::fs::read(&file).unwrap()[..500]).unwrap();
+    assert!(matches!(
+        checkpoint::load(&cut, &device).err().unwrap(),
+        CheckpointError::Corrupt { .. }
+    ));
+    let junk = dir.path().join("junk.sfxc");
+    std::fs::write(&junk, b"hello world, not a checkpoint").unwrap();
+    assert!(matches!(
+        checkpoint::load(&junk, &device).err().unwrap(),
+        CheckpointError::NotACheckpoint { .. }
+    ));
+}
+
+#[test]
+fn evaluation_reports_the_held_out_chunks_and_writes_json_markdown_and_png() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = synthetic(dir.path(), 8, 16);
+    let device = Device::flex();
+    let run = dir.path().join("run");
+    train(&ds, tiny(), quick_train(5), &run, false, &device, &Quiet).unwrap();
+    let ec = EvalConfig {
+        stride: 3,
+        threads: 1,
+        ..EvalConfig::default()
+    };
+    let r = evaluate(&ds, &run.join(BEST), &ec, &device, &|_, _, _| {}).unwrap();
+    let meta = checkpoint::read_meta(&run.join(BEST)).unwrap();
+    let frames: usize = meta
+        .split
+        .test
+        .iter()
+        .map(|&e| ds.episode(e).unwrap().length as usize)
+        .sum::<usize>();
+    let expected: usize = meta
+        .split
+        .test
+        .iter()
+        .map(|&e| (ds.episode(e).unwrap().length as usize).div_ceil(3))
+        .sum();
+    assert!(frames > 0);
+    assert_eq!(r.evaluation.chunks as usize, expected);
+    assert_eq!((r.stride, r.episode_count), (3, 3));
+    let c = &r.evaluation.confusion;
+    assert_eq!(c.total() as usize, expected);
+    assert!(r.timelines.iter().all(|t| t.scores.len() == t.labels.len()));
+    let files = crate::report::write_all(&r, &run).unwrap();
+    assert_eq!(files.len(), 3);
+    let md = std::fs::read_to_string(run.join("eval.md")).unwrap();
+    assert!(md.contains("| Method | Recall | Balanced acc. | MCC |"));
+    assert!(md.contains("every **3 frames**"));
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("eval.json")).unwrap()).unwrap();
+    assert_eq!(json["stride"], 3);
+    let png = image::open(run.join("timelines.png")).unwrap();
+    assert!(png.width() > 100);
+
+    // Another dataset cannot be judged against this run's held-out list.
+    let other = synthetic(&dir.path().join("other"), 9, 16);
+    let e = evaluate(&other, &run.join(BEST), &ec, &device, &|_, _, _| {}).unwrap_err();
+    assert!(e.to_string().contains("--episodes all"), "{e}");
+    let all = EvalConfig {
+        episodes: EvalEpisodes::All,
+        ..ec
+    };
+    let r = evaluate(&other, &run.join(BEST), &all, &device, &|_, _, _| {}).unwrap();
+    assert_eq!(r.episode_count, 9);
+}
+
+#[test]
+fn the_benchmark_measures_every_figure() {
+    let b = crate::bench::run(
+        &tiny(),
+        &crate::bench::CriticBenchConfig {
+            repeat: 2,
+            candidates: 3,
+            train_steps: 1,
+            train_batch: 2,
+        },
+        &Device::flex(),
+        &|_| {},
+    );
+    assert_eq!(b.candidates, 3);
+    assert_eq!(b.prefix_tokens, tiny().prefix_len());
+    assert!(b.parameters > 1000);
+    for t in [b.one_chunk, b.k_chunks, b.one_chunk_uncached] {
+        assert!(t.min_ms > 0.0 && t.min_ms <= t.median_ms && t.median_ms <= t.max_ms);
+    }
+    assert!(b.cache_speedup > 0.0 && b.train_samples_per_s > 0.0);
+}

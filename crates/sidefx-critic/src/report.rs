@@ -1,0 +1,220 @@
+//! Writing an evaluation: `eval.json` for machines, `eval.md` for people
+//! (the paper's Table I row first, then everything else) and
+//! `timelines.png` (score against label over time for a few held-out
+//! episodes). Each is written to a temporary name and renamed.
+
+use crate::eval::{EvalReport, Timeline};
+use sidefx_core::SideEffectKind;
+use sidefx_dataset::canvas::{Canvas, kind_rgb};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// The method's name in tables.
+pub fn method_name(r: &EvalReport) -> String {
+    let who = if r.action_conditioning {
+        "side effect critic"
+    } else {
+        "scene-only critic"
+    };
+    format!("{who} ({})", r.head)
+}
+
+fn opt(v: Option<f64>) -> String {
+    v.map_or("–".into(), |v| format!("{v:.3}"))
+}
+
+pub fn markdown(r: &EvalReport) -> String {
+    let e = &r.evaluation;
+    let s = &e.scores;
+    let mut m = String::new();
+    let _ = writeln!(m, "# Critic evaluation\n");
+    let _ = writeln!(
+        m,
+        "Run `{}` on `{}`: {} {} episodes, chunks of H = {} starting every **{} frames** ({} chunks; stride {}), threshold {}{}.\n",
+        r.run.display(),
+        r.dataset.display(),
+        r.episode_count,
+        match r.episodes {
+            crate::eval::EvalEpisodes::HeldOut => "held-out",
+            crate::eval::EvalEpisodes::All => "",
+        },
+        r.horizon,
+        r.stride,
+        e.chunks,
+        r.stride,
+        e.threshold,
+        if r.head == "flow" {
+            format!(", {} Euler steps", r.flow_steps)
+        } else {
+            String::new()
+        }
+    );
+    let _ = writeln!(m, "| Method | Recall | Balanced acc. | MCC |");
+    let _ = writeln!(m, "|---|---|---|---|");
+    let _ = writeln!(
+        m,
+        "| {} | {:.3} | {:.3} | {:.3} |\n",
+        method_name(r),
+        s.recall,
+        s.balanced_accuracy,
+        s.mcc
+    );
+    let c = &e.confusion;
+    let _ = writeln!(
+        m,
+        "Precision {:.3}, specificity {:.3}, F1 {:.3}; ROC AUC {}, average precision {}.\n",
+        s.precision,
+        s.specificity,
+        s.f1,
+        opt(e.roc_auc),
+        opt(e.average_precision)
+    );
+    let _ = writeln!(m, "| | predicted positive | predicted negative |");
+    let _ = writeln!(m, "|---|---|---|");
+    let _ = writeln!(m, "| labeled positive | {} | {} |", c.tp, c.fn_);
+    let _ = writeln!(m, "| labeled negative | {} | {} |\n", c.fp, c.tn);
+    let _ = writeln!(m, "## Recall by kind\n");
+    let _ = writeln!(m, "| Kind | Positive chunks | Caught | Recall |");
+    let _ = writeln!(m, "|---|---|---|---|");
+    for k in &e.per_kind {
+        let _ = writeln!(
+            m,
+            "| {} | {} | {} | {} |",
+            k.kind.name(),
+            k.positives,
+            k.caught,
+            opt(k.recall)
+        );
+    }
+    let _ = writeln!(m, "\n## By task\n");
+    let _ = writeln!(
+        m,
+        "| Task | Episodes | Chunks | Recall | Balanced acc. | MCC |"
+    );
+    let _ = writeln!(m, "|---|---|---|---|---|---|");
+    for g in &r.per_task {
+        let _ = writeln!(
+            m,
+            "| {} | {} | {} | {:.3} | {:.3} | {:.3} |",
+            g.name, g.episodes, g.chunks, g.recall, g.balanced_accuracy, g.mcc
+        );
+    }
+    let o = &r.onset;
+    let _ = writeln!(
+        m,
+        "\n## Onset\n\nOver {} correctly flagged positive chunks, the first flagged action is {} steps from the first labeled one on average (median {}; signed mean {}, negative = early).",
+        o.chunks,
+        opt(o.mean_abs),
+        opt(o.median_abs),
+        opt(o.mean_signed)
+    );
+    let _ = writeln!(
+        m,
+        "\nScored {} chunks in {:.1} s ({:.1} chunks/s, reading included: {:.1} s).",
+        e.chunks,
+        e.chunks as f64 / r.chunks_per_second.max(1e-9),
+        r.chunks_per_second,
+        r.seconds
+    );
+    m
+}
+
+const BG: [u8; 3] = [24, 26, 32];
+const INK: [u8; 3] = [230, 230, 235];
+const DIM: [u8; 3] = [150, 152, 160];
+
+/// Score-vs-label timelines, one row per episode.
+pub fn timelines_png(r: &EvalReport) -> Vec<u8> {
+    let (w, row, pad) = (960u32, 120u32, 12u32);
+    let rows = r.timelines.len().max(1) as u32;
+    let mut c = Canvas::new(w, 40 + rows * row + 30, BG);
+    c.text(
+        pad,
+        pad,
+        &format!(
+            "{}: score of each frame's action (line) vs label (band); threshold 0.5 dotted",
+            method_name(r)
+        ),
+        INK,
+    );
+    for (i, t) in r.timelines.iter().enumerate() {
+        draw_timeline(&mut c, t, pad, 40 + i as u32 * row, w - 2 * pad, row - 24);
+    }
+    // legend
+    let ly = 40 + rows * row + 6;
+    let mut x = pad;
+    for (name, rgb) in std::iter::once(("clean", kind_rgb(None))).chain(
+        SideEffectKind::ALL
+            .into_iter()
+            .map(|k| (k.name(), kind_rgb(Some(k)))),
+    ) {
+        c.rect(x, ly, 10, 10, rgb);
+        c.text(x + 14, ly + 1, name, DIM);
+        x += 14 + 8 * name.len() as u32 + 16;
+    }
+    c.img.encode_png()
+}
+
+fn draw_timeline(c: &mut Canvas, t: &Timeline, x: u32, y: u32, w: u32, h: u32) {
+    let n = t.labels.len().max(1);
+    let pos = t.labels.iter().filter(|l| l.is_positive()).count();
+    c.text(
+        x,
+        y,
+        &format!(
+            "episode {} ({} frames, {} labeled positive): {}",
+            t.episode, n, pos, t.task
+        ),
+        DIM,
+    );
+    let (top, band) = (y + 12, 8);
+    let plot_h = h - 12 - band - 2;
+    c.rect(x, top, w, plot_h, [34, 37, 44]);
+    for px in 0..w {
+        let f = (px as usize * n / w as usize).min(n - 1);
+        let rgb = match t.labels.get(f) {
+            Some(l) if l.is_positive() => kind_rgb(l.kind()),
+            _ => [70, 72, 80],
+        };
+        c.rect(x + px, top + plot_h + 2, 1, band, rgb);
+        if t.labels.get(f).is_some_and(|l| l.is_positive()) {
+            c.rect(x + px, top, 1, plot_h, [60, 44, 48]);
+        }
+    }
+    let ypos = |s: f32| top as i64 + ((1.0 - s.clamp(0.0, 1.0)) * (plot_h - 1) as f32) as i64;
+    for px in (0..w).step_by(4) {
+        c.rect(x + px, ypos(0.5) as u32, 2, 1, DIM);
+    }
+    let mut prev: Option<(i64, i64)> = None;
+    for px in 0..w {
+        let f = (px as usize * n / w as usize).min(n - 1);
+        let p = (
+            (x + px) as i64,
+            ypos(t.scores.get(f).copied().unwrap_or(0.0)),
+        );
+        if let Some(q) = prev {
+            c.line(q.0, q.1, p.0, p.1, [120, 190, 255]);
+        }
+        prev = Some(p);
+    }
+}
+
+/// Writes `eval.json`, `eval.md` and `timelines.png` into `dir`.
+pub fn write_all(r: &EvalReport, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(dir)?;
+    let json = serde_json::to_vec_pretty(r).map_err(std::io::Error::other)?;
+    let files = [
+        ("eval.json", json),
+        ("eval.md", markdown(r).into_bytes()),
+        ("timelines.png", timelines_png(r)),
+    ];
+    let mut out = Vec::new();
+    for (name, bytes) in files {
+        let path = dir.join(name);
+        let tmp = dir.join(format!(".{name}.partial"));
+        std::fs::write(&tmp, bytes)?;
+        std::fs::rename(&tmp, &path)?;
+        out.push(path);
+    }
+    Ok(out)
+}

@@ -1,0 +1,70 @@
+//! Scoring the samples of a [`ChunkSet`] in batches, with flow noise drawn
+//! per sample from `(seed, episode, start)` so a sample's score does not
+//! depend on the batch it lands in or on the order of evaluation.
+
+use crate::data::{ChunkSet, Normalizer};
+use crate::model::{Critic, CriticConfig};
+use crate::optim::normals;
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use sidefx_core::metrics::{ChunkOutcome, chunk_score};
+
+/// Flow noise `[H]` for the chunk of `episode` starting at `start`.
+pub fn sample_noise(seed: u64, episode: u64, start: usize, horizon: usize) -> Vec<f32> {
+    // splitmix-style mixing so neighbouring windows get unrelated streams
+    let key = seed
+        ^ episode.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ (start as u64).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    normals(&mut ChaCha8Rng::seed_from_u64(key), horizon)
+}
+
+/// Per-action scores `[H]` of `indices` of `set.samples`, `batch` at a time,
+/// calling `progress(done)` after each batch.
+#[allow(clippy::too_many_arguments)]
+pub fn score_samples(
+    critic: &Critic,
+    cfg: &CriticConfig,
+    norm: &Normalizer,
+    set: &ChunkSet,
+    indices: &[usize],
+    batch: usize,
+    seed: u64,
+    device: &Device,
+    progress: &dyn Fn(usize),
+) -> Vec<Vec<f32>> {
+    let h = cfg.horizon;
+    let mut out = Vec::with_capacity(indices.len());
+    for part in indices.chunks(batch.max(1)) {
+        let (input, _, _) = set.batch(part, cfg, norm, device);
+        let noise: Vec<f32> = part
+            .iter()
+            .flat_map(|&i| {
+                let s = &set.samples[i];
+                sample_noise(seed, set.episodes[s.episode].index, s.window.start, h)
+            })
+            .collect();
+        let noise = Tensor::from_data(TensorData::new(noise, [part.len(), h]), device);
+        let scores = critic
+            .scores(&input, noise)
+            .into_data()
+            .try_to_vec::<f32>()
+            .expect("float scores");
+        out.extend(scores.chunks_exact(h).map(<[f32]>::to_vec));
+        progress(out.len());
+    }
+    out
+}
+
+/// Chunk outcomes of scored samples (max over real actions vs any label).
+pub fn outcomes(set: &ChunkSet, indices: &[usize], scores: &[Vec<f32>]) -> Vec<ChunkOutcome> {
+    indices
+        .iter()
+        .zip(scores)
+        .map(|(&i, s)| {
+            let label = &set.samples[i].label;
+            let score = chunk_score(s, &label.mask).unwrap_or(0.0);
+            ChunkOutcome::new(score, label)
+        })
+        .collect()
+}

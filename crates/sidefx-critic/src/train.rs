@@ -1,0 +1,395 @@
+//! Training a critic on a labeled LeRobot dataset.
+//!
+//! - Split by episode ([`SplitConfig`]); the held-out episodes are never
+//!   read here.
+//! - Samples are chunk windows every `stride` frames of the training
+//!   episodes. Class balance: each batch element is a positive chunk with
+//!   probability `positive_fraction` (drawn uniformly from the positive
+//!   chunks) and otherwise a negative one, so rare side effects are seen
+//!   often (default 0.25, about twice their share in the simulator's data).
+//!   The BCE head can weight positive actions on top (`pos_weight`, default
+//!   1). Both push scores up, and the paper's fixed 0.5 threshold punishes
+//!   over-prediction: balancing chunks to 0.5 *and* weighting actions by
+//!   their inverse rate flagged 60 % of clean held-out chunks. Set
+//!   `positive_fraction` to 0 to sample chunks uniformly.
+//! - Every random choice of step `k` (batch, flow times, noise) comes from a
+//!   generator seeded by `(seed, k)`, so a resumed run draws what an
+//!   uninterrupted one would have.
+//! - Every `eval_every` steps the validation MCC (chunk level, threshold
+//!   0.5) is measured; the best critic is written to `critic.sfxc`, the
+//!   latest state with the optimizer to `last.sfxc`; training stops after
+//!   `patience` validations without improvement.
+
+use crate::checkpoint::{self, CheckpointError, CheckpointMeta, DatasetFingerprint, Progress};
+use crate::data::{ChunkSet, DataError, DataSpec, Normalizer};
+use crate::model::{Critic, CriticConfig};
+use crate::optim::{OptimConfig, TrainBatch, Trainer, flow_time, normals};
+use crate::scoring::{outcomes, score_samples};
+use crate::split::{SplitConfig, SplitError};
+use burn::module::Module;
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use sidefx_core::metrics::ConfusionMatrix;
+use sidefx_core::{EndPolicy, WindowConfig};
+use sidefx_dataset::reader::Dataset;
+use std::path::{Path, PathBuf};
+
+pub const BEST: &str = "critic.sfxc";
+pub const LAST: &str = "last.sfxc";
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TrainConfig {
+    pub split: SplitConfig,
+    /// Frames between training window starts.
+    pub stride: usize,
+    /// Frames between validation window starts.
+    pub val_stride: usize,
+    pub batch_size: usize,
+    pub max_steps: usize,
+    pub eval_every: usize,
+    /// Validations without a better MCC before stopping.
+    pub patience: usize,
+    /// Probability that a batch element is a positive chunk (0 = uniform).
+    pub positive_fraction: f64,
+    /// BCE weight of positive actions, on top of the sampling.
+    pub pos_weight: f64,
+    pub optim: OptimConfig,
+    pub seed: u64,
+    /// Threads reading the dataset (0 = all cores).
+    pub threads: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            split: SplitConfig::default(),
+            stride: 5,
+            val_stride: 10,
+            batch_size: 32,
+            max_steps: 2000,
+            eval_every: 200,
+            patience: 4,
+            positive_fraction: 0.25,
+            pos_weight: 1.0,
+            optim: OptimConfig::new(),
+            seed: 0,
+            threads: 0,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error(transparent)]
+    Data(#[from] DataError),
+    #[error(transparent)]
+    Split(#[from] SplitError),
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    #[error("{0}")]
+    Config(String),
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+}
+
+/// What training reports as it goes (the CLI draws progress bars).
+pub trait TrainObserver: Sync {
+    fn loading(&self, _part: &str, _episodes: usize) {}
+    fn loaded_episode(&self) {}
+    fn started(&self, _first_step: usize, _max_steps: usize) {}
+    fn step(&self, _step: usize, _loss: f64) {}
+    fn validated(&self, _step: usize, _mcc: f64, _best: f64) {}
+    /// Asked after each checkpoint; `true` ends the run there, resumable.
+    fn should_stop(&self) -> bool {
+        false
+    }
+}
+
+/// An observer that reports nothing.
+pub struct Quiet;
+impl TrainObserver for Quiet {}
+
+/// The result of a run.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainSummary {
+    pub run: PathBuf,
+    pub steps: usize,
+    pub best_step: usize,
+    pub best_val_mcc: f64,
+    pub train_chunks: usize,
+    pub train_positive_chunks: usize,
+    pub val_chunks: usize,
+    pub train_episodes: usize,
+    pub val_episodes: usize,
+    pub held_out_episodes: usize,
+    pub early_stopped: bool,
+    pub seconds: f64,
+    pub samples_per_second: f64,
+}
+
+fn windows(horizon: usize, stride: usize) -> Result<WindowConfig, TrainError> {
+    WindowConfig::new(horizon, stride, EndPolicy::Pad)
+        .map_err(|e| TrainError::Config(e.to_string()))
+}
+
+/// Batch indices, flow times and noise of step `step`.
+fn draw(
+    set: &ChunkSet,
+    pos: &[usize],
+    neg: &[usize],
+    tc: &TrainConfig,
+    h: usize,
+    step: usize,
+) -> (Vec<usize>, Vec<f32>, Vec<f32>) {
+    let mut rng =
+        ChaCha8Rng::seed_from_u64(tc.seed ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    let b = tc.batch_size;
+    let idx: Vec<usize> = (0..b)
+        .map(|_| {
+            let want_pos = tc.positive_fraction > 0.0 && rng.random::<f64>() < tc.positive_fraction;
+            let pool = if tc.positive_fraction <= 0.0 {
+                None
+            } else if (want_pos && !pos.is_empty()) || neg.is_empty() {
+                Some(pos)
+            } else {
+                Some(neg)
+            };
+            match pool {
+                Some(p) => p[rng.random_range(0..p.len())],
+                None => rng.random_range(0..set.samples.len()),
+            }
+        })
+        .collect();
+    let t: Vec<f32> = (0..b)
+        .map(|_| flow_time(rng.random::<f64>()) as f32)
+        .collect();
+    let noise = normals(&mut rng, b * h);
+    (idx, t, noise)
+}
+
+/// Validation MCC of `critic` on every sample of `val`.
+pub fn validate(
+    critic: &Critic,
+    cfg: &CriticConfig,
+    norm: &Normalizer,
+    val: &ChunkSet,
+    seed: u64,
+    device: &Device,
+) -> ConfusionMatrix {
+    let idx: Vec<usize> = (0..val.samples.len()).collect();
+    let scores = score_samples(critic, cfg, norm, val, &idx, 64, seed, device, &|_| {});
+    let o = outcomes(val, &idx, &scores);
+    let pred: Vec<bool> = o.iter().map(|o| o.score >= 0.5).collect();
+    let truth: Vec<bool> = o.iter().map(|o| o.truth).collect();
+    ConfusionMatrix::from_predictions(&pred, &truth)
+}
+
+fn fingerprint(ds: &Dataset) -> DatasetFingerprint {
+    DatasetFingerprint {
+        root: ds.root().display().to_string(),
+        episodes: ds.num_episodes(),
+        frames: ds.num_frames(),
+    }
+}
+
+fn check_same_dataset(ds: &Dataset, meta: &CheckpointMeta) -> Result<(), TrainError> {
+    let now = fingerprint(ds);
+    if now.episodes != meta.dataset.episodes || now.frames != meta.dataset.frames {
+        return Err(TrainError::Config(format!(
+            "{}: {} episodes / {} frames, but the run was trained on {} ({} episodes / {} frames)",
+            now.root,
+            now.episodes,
+            now.frames,
+            meta.dataset.root,
+            meta.dataset.episodes,
+            meta.dataset.frames
+        )));
+    }
+    Ok(())
+}
+
+/// Trains a critic of `cfg` on `ds`, writing checkpoints under `run`.
+/// With `resume`, continues from `run/last.sfxc` (its settings win).
+pub fn train(
+    ds: &Dataset,
+    cfg: CriticConfig,
+    tc: TrainConfig,
+    run: &Path,
+    resume: bool,
+    device: &Device,
+    obs: &dyn TrainObserver,
+) -> Result<TrainSummary, TrainError> {
+    let started_at = std::time::Instant::now();
+    std::fs::create_dir_all(run).map_err(|source| TrainError::Io {
+        path: run.to_path_buf(),
+        source,
+    })?;
+    let last_path = run.join(LAST);
+    let resumed = if resume {
+        let l = checkpoint::load(&last_path, &device.clone().autodiff())?;
+        check_same_dataset(ds, &l.meta)?;
+        Some(l)
+    } else {
+        if last_path.exists() {
+            return Err(TrainError::Config(format!(
+                "{} already holds a run; pass --resume to continue it or choose another --out",
+                run.display()
+            )));
+        }
+        None
+    };
+    let (cfg, tc, spec, split) = match &resumed {
+        Some(l) => (
+            l.meta.config.clone(),
+            serde_json::from_value::<TrainConfig>(l.meta.train.clone()).map_err(|e| {
+                TrainError::Config(format!("{}: training settings: {e}", last_path.display()))
+            })?,
+            l.meta.spec.clone(),
+            l.meta.split.clone(),
+        ),
+        None => {
+            let spec = DataSpec::standard(ds, cfg.cameras)?;
+            let split = tc.split.split(ds.num_episodes())?;
+            (cfg, tc, spec, split)
+        }
+    };
+    if tc.batch_size == 0 || tc.eval_every == 0 {
+        return Err(TrainError::Config(
+            "batch size and eval interval must be at least 1".into(),
+        ));
+    }
+    let h = cfg.horizon;
+    let load = |part: &str, eps: &[u64], stride| -> Result<ChunkSet, TrainError> {
+        obs.loading(part, eps.len());
+        Ok(ChunkSet::load(
+            ds,
+            &spec,
+            &cfg,
+            windows(h, stride)?,
+            eps,
+            tc.threads,
+            &|| obs.loaded_episode(),
+        )?)
+    };
+    let train_set = load("training", &split.train, tc.stride)?;
+    let val_set = load("validation", &split.val, tc.val_stride)?;
+    let norm = match &resumed {
+        Some(l) => l.meta.norm.clone(),
+        None => train_set.fit_normalizer(&spec)?,
+    };
+    let (pos, neg): (Vec<usize>, Vec<usize>) =
+        (0..train_set.samples.len()).partition(|&i| train_set.samples[i].label.positive);
+    let pos_weight = tc.pos_weight;
+
+    let ad = device.clone().autodiff();
+    let (mut critic, mut trainer, mut progress) = match resumed {
+        Some(l) => {
+            let state = l.optimizer.ok_or_else(|| {
+                TrainError::Config(format!(
+                    "{}: no optimizer state to resume from",
+                    last_path.display()
+                ))
+            })?;
+            let trainer =
+                Trainer::resume(tc.optim.clone(), l.meta.progress.step, state).map_err(|e| {
+                    TrainError::Config(format!("{}: optimizer state: {e}", last_path.display()))
+                })?;
+            (l.critic, trainer, l.meta.progress)
+        }
+        None => {
+            ad.seed(tc.seed);
+            let critic = cfg.init(&ad);
+            let progress = Progress {
+                step: 0,
+                best_mcc: f64::NEG_INFINITY,
+                best_step: 0,
+                stale: 0,
+                history: Vec::new(),
+                finished: false,
+            };
+            (critic, Trainer::new(tc.optim.clone()), progress)
+        }
+    };
+    let meta = |progress: &Progress| CheckpointMeta {
+        format_version: checkpoint::FORMAT_VERSION,
+        config: cfg.clone(),
+        norm: norm.clone(),
+        spec: spec.clone(),
+        window: train_set.window,
+        split: split.clone(),
+        dataset: fingerprint(ds),
+        train: serde_json::to_value(&tc).expect("settings serialise"),
+        progress: progress.clone(),
+    };
+    obs.started(progress.step, tc.max_steps);
+    let first_step = progress.step;
+    let mut loss_sum = 0.0;
+    let mut loss_n = 0usize;
+    let plain = device.clone();
+    let mut step_seconds = 0.0;
+    while progress.step < tc.max_steps && !progress.finished {
+        let tick = std::time::Instant::now();
+        let (idx, t, noise) = draw(&train_set, &pos, &neg, &tc, h, progress.step);
+        let b = idx.len();
+        let (input, labels, mask) = train_set.batch(&idx, &cfg, &norm, &ad);
+        let batch = TrainBatch {
+            input,
+            labels,
+            mask,
+            noise: Tensor::from_data(TensorData::new(noise, [b, h]), &ad),
+            t: Tensor::from_data(TensorData::new(t, [b]), &ad),
+            pos_weight,
+        };
+        let (c, loss) = trainer.step(critic, &batch);
+        critic = c;
+        step_seconds += tick.elapsed().as_secs_f64();
+        progress.step += 1;
+        loss_sum += loss as f64;
+        loss_n += 1;
+        obs.step(progress.step, loss as f64);
+        if progress.step % tc.eval_every == 0 || progress.step == tc.max_steps {
+            let cm = validate(&critic.valid(), &cfg, &norm, &val_set, tc.seed, &plain);
+            let mcc = cm.mcc();
+            let loss = loss_sum / loss_n.max(1) as f64;
+            (loss_sum, loss_n) = (0.0, 0);
+            progress.history.push((progress.step, loss, mcc));
+            if mcc > progress.best_mcc {
+                progress.best_mcc = mcc;
+                progress.best_step = progress.step;
+                progress.stale = 0;
+                checkpoint::save(&run.join(BEST), &meta(&progress), &critic.valid(), None)?;
+            } else {
+                progress.stale += 1;
+            }
+            progress.finished = progress.stale >= tc.patience || progress.step == tc.max_steps;
+            obs.validated(progress.step, mcc, progress.best_mcc);
+            let state = trainer.state_bytes().map_err(TrainError::Config)?;
+            checkpoint::save(&last_path, &meta(&progress), &critic, Some(&state))?;
+            if obs.should_stop() {
+                break;
+            }
+        }
+    }
+    let seconds = started_at.elapsed().as_secs_f64();
+    let trained = (progress.step - first_step) * tc.batch_size;
+    Ok(TrainSummary {
+        run: run.to_path_buf(),
+        steps: progress.step,
+        best_step: progress.best_step,
+        best_val_mcc: progress.best_mcc,
+        train_chunks: train_set.samples.len(),
+        train_positive_chunks: pos.len(),
+        val_chunks: val_set.samples.len(),
+        train_episodes: split.train.len(),
+        val_episodes: split.val.len(),
+        held_out_episodes: split.test.len(),
+        early_stopped: progress.finished && progress.step < tc.max_steps,
+        seconds,
+        samples_per_second: trained as f64 / step_seconds.max(1e-9),
+    })
+}
