@@ -42,6 +42,10 @@ pub struct TrainArgs {
     /// Scene-only ablation: the critic never sees the candidate actions.
     #[arg(long)]
     pub scene_only: bool,
+    /// Flow head: the output predicts the clean score and the velocity is
+    /// derived from it, instead of predicting the velocity (π0.5).
+    #[arg(long)]
+    pub flow_predicts_score: bool,
     /// Run folder for checkpoints.
     #[arg(long, default_value = "sidefx-run")]
     pub out: PathBuf,
@@ -194,6 +198,7 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
         Preset::Small => CriticConfig::small(head),
     };
     cfg.action_conditioning = !a.scene_only;
+    cfg.flow_predicts_score = a.flow_predicts_score;
     if let Some(f) = ds.features().get(sidefx_dataset::features::STATE) {
         cfg.state_dim = f.numel();
     }

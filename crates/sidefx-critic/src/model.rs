@@ -46,6 +46,13 @@ pub struct CriticConfig {
     /// Euler steps of the flow sampler (the paper's default is 10).
     #[config(default = 10)]
     pub flow_steps: usize,
+    /// Off (π0.5): the output projection predicts the velocity. On: it
+    /// predicts the clean score ŷ and the velocity is `(x_t − ŷ)/t`, the
+    /// exact velocity when ŷ is right. The loss and the sampler are the
+    /// same; the network no longer has to carry the noise through itself,
+    /// only what the observation says about y.
+    #[config(default = false)]
+    pub flow_predicts_score: bool,
 }
 
 /// Byte id of padding; bytes are shifted by one.
@@ -161,6 +168,7 @@ impl CriticConfig {
             head: self.head,
             action_conditioning: self.action_conditioning,
             flow_steps: self.flow_steps,
+            flow_predicts_score: self.flow_predicts_score,
         }
     }
 }
@@ -191,6 +199,7 @@ pub struct Critic {
     head: HeadKind,
     action_conditioning: bool,
     flow_steps: usize,
+    flow_predicts_score: bool,
 }
 
 /// A batch of observations and candidate chunks, already normalised.
@@ -269,8 +278,21 @@ impl Critic {
     /// `x_t` (`[batch, H]`) and flow times `t` (`[batch]`).
     pub fn velocity(&self, prefix: &PrefixCache, x_t: Tensor<2>, t: Tensor<1>) -> Tensor<2> {
         let [b, h] = x_t.dims();
-        let y = self.backbone.suffix(self.flow_tokens(x_t, t), prefix);
-        self.out.forward(y).reshape([b, h])
+        let y = self
+            .backbone
+            .suffix(self.flow_tokens(x_t.clone(), t.clone()), prefix);
+        self.flow_velocity(self.out.forward(y).reshape([b, h]), x_t, t)
+    }
+
+    /// The velocity from the output projection (see
+    /// [`CriticConfig::flow_predicts_score`]). t is kept ≥ 0.05 so the rare
+    /// near-clean training samples cannot blow up the loss.
+    fn flow_velocity(&self, out: Tensor<2>, x_t: Tensor<2>, t: Tensor<1>) -> Tensor<2> {
+        if self.flow_predicts_score {
+            (x_t - out) / t.clamp_min(0.05).unsqueeze_dim::<2>(1)
+        } else {
+            out
+        }
     }
 
     /// Suffix tokens of the flow head: noised score, flow time, position.
@@ -300,12 +322,16 @@ impl Critic {
         let mut x_t = noise;
         for i in 0..n {
             let t = Tensor::<1>::full([b], 1.0 - i as f64 * dt, &device);
-            let tokens = Tensor::cat(vec![prefix.clone(), self.flow_tokens(x_t.clone(), t)], 1);
+            let tokens = Tensor::cat(
+                vec![prefix.clone(), self.flow_tokens(x_t.clone(), t.clone())],
+                1,
+            );
             let y = self
                 .backbone
                 .joint(tokens, Some(mask.clone()))
                 .narrow(1, p, h);
-            x_t = x_t - self.out.forward(y).reshape([b, h]) * dt;
+            let v = self.flow_velocity(self.out.forward(y).reshape([b, h]), x_t.clone(), t);
+            x_t = x_t - v * dt;
         }
         x_t.clamp(0.0, 1.0)
     }
@@ -347,9 +373,15 @@ impl Critic {
         match self.head {
             HeadKind::Flow => {
                 let tt = t.clone().unsqueeze_dim::<2>(1);
-                let x_t = tt.clone() * noise.clone() + (tt.neg() + 1.0) * y.clone();
+                let x_t = tt.clone() * noise.clone() + (tt.clone().neg() + 1.0) * y.clone();
                 let v = self.velocity(&prefix, x_t, t);
-                let err = (v - (noise - y)).powf_scalar(2.0) * mask;
+                let mut err = (v - (noise - y)).powf_scalar(2.0) * mask;
+                if self.flow_predicts_score {
+                    // The velocity error is (ŷ − y)/t: weighting by t² gives
+                    // the plain score error, instead of letting near-clean
+                    // samples (where x_t already shows y) dominate.
+                    err = err * tt.clamp_min(0.05).powf_scalar(2.0);
+                }
                 err.sum() / count
             }
             HeadKind::Bce => {

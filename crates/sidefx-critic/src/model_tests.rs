@@ -254,13 +254,21 @@ fn bad_inputs_are_named() {
 #[test]
 fn the_cached_flow_sampler_equals_recomputing_the_prefix_at_every_step() {
     let device = Device::flex();
-    for conditioning in [true, false] {
-        let mut cfg = CriticConfig::tiny(HeadKind::Flow);
+    for (conditioning, predicts_score) in [(true, false), (false, false), (true, true)] {
+        let mut cfg = CriticConfig::tiny(HeadKind::Flow).with_flow_predicts_score(predicts_score);
         cfg.action_conditioning = conditioning;
         let mut critic = cfg.init(&device);
         // A small output layer and noise inside (0, 1) keep the result off
         // the clamp, so the comparison sees the integrated values themselves.
         critic.out.weight = burn::module::Param::from_tensor(critic.out.weight.val() * 0.05);
+        if predicts_score {
+            // ŷ near 0.5: the last Euler step lands on it
+            critic.out.bias = Some(burn::module::Param::from_tensor(Tensor::full(
+                [1],
+                0.5,
+                &device,
+            )));
+        }
         let x = batch(&cfg, 2, 4, &device);
         let n = || {
             Tensor::<2>::from_data(

@@ -329,22 +329,22 @@ fn save_then_load_gives_bit_identical_scores_and_foreign_files_are_refused() {
     }
 
     let mut bytes = std::fs::read(&file).unwrap();
-    bytes[8] = 2;
-    let other = dir.path().join("v2.sfxc");
+    bytes[8] = 99;
+    let other = dir.path().join("v99.sfxc");
     std::fs::write(&other, &bytes).unwrap();
     let e = checkpoint::load(&other, &device).err().unwrap();
     assert!(
         matches!(
             e,
             CheckpointError::Version {
-                found: 2,
-                supported: 1,
+                found: 99,
+                supported: checkpoint::FORMAT_VERSION,
                 ..
             }
         ),
         "{e}"
     );
-    assert!(e.to_string().contains("v2.sfxc"));
+    assert!(e.to_string().contains("v99.sfxc"));
     let cut = dir.path().join("cut.sfxc");
     std::fs::write(&cut, &std::fs::read(&file).unwrap()[..500]).unwrap();
     assert!(matches!(

@@ -43,8 +43,11 @@ fn data(cfg: &CriticConfig, device: &Device) -> (CriticInput, Vec<f32>) {
 }
 
 fn overfit(head: HeadKind, steps: usize) -> (ConfusionMatrix, f32, f32) {
+    overfit_config(CriticConfig::tiny(head), steps)
+}
+
+fn overfit_config(cfg: CriticConfig, steps: usize) -> (ConfusionMatrix, f32, f32) {
     let device = Device::flex().autodiff();
-    let cfg = CriticConfig::tiny(head);
     let mut critic = cfg.init(&device);
     let (input, labels) = data(&cfg, &device);
     let (b, h) = (8, cfg.horizon);
@@ -103,6 +106,14 @@ fn normal(rng: &mut rand_chacha::ChaCha8Rng) -> f32 {
 #[test]
 fn the_tiny_flow_critic_overfits_to_perfect_chunk_mcc() {
     let (cm, first, last) = overfit(HeadKind::Flow, 150);
+    assert!(last < first * 0.5, "loss {first} -> {last}");
+    assert_eq!(cm.mcc(), 1.0, "{cm:?}, loss {first} -> {last}");
+}
+
+#[test]
+fn the_score_predicting_flow_critic_overfits_to_perfect_chunk_mcc() {
+    let cfg = CriticConfig::tiny(HeadKind::Flow).with_flow_predicts_score(true);
+    let (cm, first, last) = overfit_config(cfg, 150);
     assert!(last < first * 0.5, "loss {first} -> {last}");
     assert_eq!(cm.mcc(), 1.0, "{cm:?}, loss {first} -> {last}");
 }
