@@ -179,10 +179,15 @@ impl TrainObserver for Bars {
     }
     fn validated(&self, step: usize, mcc: f64, best: f64) {
         *self.last_val.lock().expect("val") = format!(" val MCC {mcc:.3} (best {best:.3})");
+        let line = format!("step {step}: validation MCC {mcc:.3}, best {best:.3}");
         self.with(|pb| {
-            pb.println(format!(
-                "step {step}: validation MCC {mcc:.3}, best {best:.3}"
-            ))
+            // A hidden bar (stderr not a terminal, e.g. a log file) prints
+            // nothing: write the line itself so a logged run shows progress.
+            if pb.is_hidden() {
+                eprintln!("{line}");
+            } else {
+                pb.println(&line);
+            }
         });
     }
 }

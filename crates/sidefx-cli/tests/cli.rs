@@ -307,8 +307,17 @@ fn train_then_eval_a_tiny_critic() {
         "4",
         "--json",
     ];
-    let o = ok(&train);
-    let v: serde_json::Value = serde_json::from_str(&o).unwrap();
+    let out = sidefx(&train);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // Validation lines reach a log even without a terminal.
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(log.contains("step 3: validation MCC"), "{log}");
+    assert!(log.contains("step 6: validation MCC"), "{log}");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["steps"], 6);
     assert_eq!(v["held_out_episodes"], 2);
     assert!(run.join("critic.sfxc").exists() && run.join("last.sfxc").exists());

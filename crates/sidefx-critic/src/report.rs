@@ -30,7 +30,7 @@ pub fn markdown(r: &EvalReport) -> String {
     let _ = writeln!(m, "# Critic evaluation\n");
     let _ = writeln!(
         m,
-        "Run `{}` on `{}`: {} {} episodes, chunks of H = {} starting every **{} frames** ({} chunks; stride {}), threshold {}{}.\n",
+        "Run `{}` on `{}`: {} {} episodes, chunks of H = {} starting every **{} frames** (stride {}: {} chunks), threshold {}{}.\n",
         r.run.display(),
         r.dataset.display(),
         r.episode_count,
@@ -40,8 +40,8 @@ pub fn markdown(r: &EvalReport) -> String {
         },
         r.horizon,
         r.stride,
-        e.chunks,
         r.stride,
+        e.chunks,
         e.threshold,
         if r.head == "flow" {
             format!(", {} Euler steps", r.flow_steps)
