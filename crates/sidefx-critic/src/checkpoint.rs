@@ -34,6 +34,29 @@ pub struct DatasetFingerprint {
     pub frames: u64,
 }
 
+impl DatasetFingerprint {
+    pub fn of(ds: &sidefx_dataset::Dataset) -> DatasetFingerprint {
+        DatasetFingerprint {
+            root: ds.root().display().to_string(),
+            episodes: ds.num_episodes(),
+            frames: ds.num_frames(),
+        }
+    }
+
+    /// `Err` describing both datasets when `ds` is not the one fingerprinted
+    /// (episode and frame counts differ; the path may move).
+    pub fn check(&self, ds: &sidefx_dataset::Dataset) -> Result<(), String> {
+        let now = DatasetFingerprint::of(ds);
+        if now.episodes == self.episodes && now.frames == self.frames {
+            return Ok(());
+        }
+        Err(format!(
+            "{}: {} episodes / {} frames, but the run was trained on {} ({} episodes / {} frames)",
+            now.root, now.episodes, now.frames, self.root, self.episodes, self.frames
+        ))
+    }
+}
+
 /// Training progress kept for `--resume`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Progress {

@@ -199,19 +199,12 @@ pub fn evaluate(
     } = loaded.meta;
     let episodes: Vec<u64> = match ec.episodes {
         EvalEpisodes::HeldOut => {
-            if ds.num_episodes() != dataset.episodes || ds.num_frames() != dataset.frames {
-                return Err(EvalError::Usage(format!(
-                    "{}: {} episodes / {} frames, but {} was trained on {} ({} episodes / {} frames); \
-                     its held-out list does not apply (evaluate every episode of a separate dataset with --episodes all)",
-                    ds.root().display(),
-                    ds.num_episodes(),
-                    ds.num_frames(),
-                    run_file.display(),
-                    dataset.root,
-                    dataset.episodes,
-                    dataset.frames
-                )));
-            }
+            dataset.check(ds).map_err(|e| {
+                EvalError::Usage(format!(
+                    "{e}; the held-out list of {} does not apply (evaluate every episode of a separate dataset with --episodes all)",
+                    run_file.display()
+                ))
+            })?;
             split.test.clone()
         }
         EvalEpisodes::All => (0..ds.num_episodes() as u64).collect(),

@@ -189,30 +189,6 @@ pub fn validate(
     ConfusionMatrix::from_predictions(&pred, &truth)
 }
 
-fn fingerprint(ds: &Dataset) -> DatasetFingerprint {
-    DatasetFingerprint {
-        root: ds.root().display().to_string(),
-        episodes: ds.num_episodes(),
-        frames: ds.num_frames(),
-    }
-}
-
-fn check_same_dataset(ds: &Dataset, meta: &CheckpointMeta) -> Result<(), TrainError> {
-    let now = fingerprint(ds);
-    if now.episodes != meta.dataset.episodes || now.frames != meta.dataset.frames {
-        return Err(TrainError::Config(format!(
-            "{}: {} episodes / {} frames, but the run was trained on {} ({} episodes / {} frames)",
-            now.root,
-            now.episodes,
-            now.frames,
-            meta.dataset.root,
-            meta.dataset.episodes,
-            meta.dataset.frames
-        )));
-    }
-    Ok(())
-}
-
 /// Trains a critic of `cfg` on `ds`, writing checkpoints under `run`.
 /// With `resume`, continues from `run/last.sfxc` (its settings win).
 pub fn train(
@@ -232,7 +208,7 @@ pub fn train(
     let last_path = run.join(LAST);
     let resumed = if resume {
         let l = checkpoint::load(&last_path, &device.clone().autodiff())?;
-        check_same_dataset(ds, &l.meta)?;
+        l.meta.dataset.check(ds).map_err(TrainError::Config)?;
         Some(l)
     } else {
         if last_path.exists() {
@@ -322,7 +298,7 @@ pub fn train(
         spec: spec.clone(),
         window: train_set.window,
         split: split.clone(),
-        dataset: fingerprint(ds),
+        dataset: DatasetFingerprint::of(ds),
         train: serde_json::to_value(&tc).expect("settings serialise"),
         progress: progress.clone(),
     };
