@@ -9,6 +9,7 @@ use sidefx_critic::burn::tensor::Device;
 use sidefx_critic::eval::{EvalConfig, EvalEpisodes, evaluate};
 use sidefx_critic::model::{CriticConfig, HeadKind};
 use sidefx_critic::optim::OptimConfig;
+use sidefx_critic::scoring::FlowStart;
 use sidefx_critic::split::SplitConfig;
 use sidefx_critic::train::{BEST, TrainConfig, TrainObserver, train};
 use sidefx_dataset::Dataset;
@@ -86,11 +87,33 @@ pub struct TrainArgs {
     pub warmup: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// How validation reads the flow head.
+    #[arg(long, value_enum, default_value = "noise")]
+    pub flow_start: Start,
     /// Threads reading the dataset (0 = all cores).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
     #[arg(long)]
     pub json: bool,
+}
+
+/// Where the flow head's integration starts.
+#[derive(Clone, Copy, ValueEnum)]
+pub enum Start {
+    /// Seeded standard normal noise per chunk (the paper's sampler).
+    Noise,
+    /// The noise median (zero): a deterministic reading, ≥ 0.5 when a side
+    /// effect is more likely than not.
+    Median,
+}
+
+impl From<Start> for FlowStart {
+    fn from(s: Start) -> Self {
+        match s {
+            Start::Noise => FlowStart::Noise,
+            Start::Median => FlowStart::Median,
+        }
+    }
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -118,6 +141,8 @@ pub struct EvalArgs {
     /// Seed of the flow noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    #[arg(long, value_enum, default_value = "noise")]
+    pub flow_start: Start,
     /// Folder for eval.json, eval.md and timelines.png (default: the run folder).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -229,6 +254,7 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
             .with_warmup_steps(a.warmup)
             .with_total_steps(a.steps),
         seed: a.seed,
+        flow_start: a.flow_start.into(),
         threads: a.threads,
     };
     if !(0.0..=1.0).contains(&tc.positive_fraction) {
@@ -290,6 +316,7 @@ pub fn run_eval(a: EvalArgs) -> Result<ExitCode> {
         stride: a.stride,
         batch_size: a.batch,
         seed: a.seed,
+        flow_start: a.flow_start.into(),
         episodes: match a.episodes {
             Which::HeldOut => EvalEpisodes::HeldOut,
             Which::All => EvalEpisodes::All,

@@ -34,26 +34,61 @@ impl AttentionConfig {
         let lin = |i, o| LinearConfig::new(i, o).with_bias(false).init(device);
         Attention {
             q: lin(self.d_model, self.n_heads * self.head_dim),
+            kv: self.init_kv(device),
+            o: lin(self.n_heads * self.head_dim, self.d_model),
+            n_heads: self.n_heads,
+            n_kv_heads: self.n_kv_heads,
+            head_dim: self.head_dim,
+        }
+    }
+
+    /// Only the key/value side (see [`crate::block::KvBlock`]).
+    pub fn init_kv(&self, device: &Device) -> KvProjection {
+        let lin = |i, o| LinearConfig::new(i, o).with_bias(false).init(device);
+        KvProjection {
             k: lin(self.d_model, self.n_kv_heads * self.head_dim),
             v: lin(self.d_model, self.n_kv_heads * self.head_dim),
-            o: lin(self.n_heads * self.head_dim, self.d_model),
             rope: RotaryEncodingConfig::new(self.max_len, self.head_dim)
                 .with_theta(self.rope_theta)
                 .init(device),
-            n_heads: self.n_heads,
             n_kv_heads: self.n_kv_heads,
             head_dim: self.head_dim,
         }
     }
 }
 
+/// Keys and values of tokens at positions `start..`, rotated to them.
+#[derive(Module, Debug)]
+pub struct KvProjection {
+    pub k: Linear,
+    pub v: Linear,
+    rope: RotaryEncoding,
+    n_kv_heads: usize,
+    head_dim: usize,
+}
+
+impl KvProjection {
+    pub fn forward(&self, x: Tensor<3>, start: usize) -> KvCache {
+        let k = self.rope.apply(
+            split_heads(self.k.forward(x.clone()), self.n_kv_heads, self.head_dim),
+            start,
+        );
+        let v = split_heads(self.v.forward(x), self.n_kv_heads, self.head_dim);
+        KvCache { k, v }
+    }
+}
+
+/// `[b, len, heads·hd]` → `[b, heads, len, hd]`.
+fn split_heads(t: Tensor<3>, heads: usize, head_dim: usize) -> Tensor<4> {
+    let [b, len, _] = t.dims();
+    t.reshape([b, len, heads, head_dim]).swap_dims(1, 2)
+}
+
 #[derive(Module, Debug)]
 pub struct Attention {
     pub q: Linear,
-    pub k: Linear,
-    pub v: Linear,
+    pub kv: KvProjection,
     pub o: Linear,
-    rope: RotaryEncoding,
     n_heads: usize,
     n_kv_heads: usize,
     head_dim: usize,
@@ -84,6 +119,14 @@ impl KvCache {
             v: self.v.clone().repeat_dim(0, times),
         }
     }
+
+    /// `self` followed by `next` along the sequence.
+    pub fn then(&self, next: &KvCache) -> KvCache {
+        KvCache {
+            k: Tensor::cat(vec![self.k.clone(), next.k.clone()], 2),
+            v: Tensor::cat(vec![self.v.clone(), next.v.clone()], 2),
+        }
+    }
 }
 
 impl Attention {
@@ -98,37 +141,39 @@ impl Attention {
         past: Option<&KvCache>,
         blocked: Option<Tensor<3, Bool>>,
     ) -> (Tensor<3>, KvCache) {
-        let [b, len, _] = x.dims();
-        let split =
-            |t: Tensor<3>, heads: usize| t.reshape([b, len, heads, self.head_dim]).swap_dims(1, 2);
-        let q = self
-            .rope
-            .apply(split(self.q.forward(x.clone()), self.n_heads), start);
-        let k = self
-            .rope
-            .apply(split(self.k.forward(x.clone()), self.n_kv_heads), start);
-        let v = split(self.v.forward(x), self.n_kv_heads);
-        let own = KvCache { k, v };
-        let (k, v) = match past {
-            Some(p) => (
-                Tensor::cat(vec![p.k.clone(), own.k.clone()], 2),
-                Tensor::cat(vec![p.v.clone(), own.v.clone()], 2),
-            ),
-            None => (own.k.clone(), own.v.clone()),
-        };
-        let (k, v) = (self.expand_kv(k), self.expand_kv(v));
+        let (q, own) = self.project(x, start);
+        let all = past.map_or_else(|| own.clone(), |p| p.then(&own));
+        (self.o.forward(self.attend(q, &all, blocked)), own)
+    }
+
+    /// Rotated queries `[batch, heads, len, hd]` and keys/values of `x`.
+    pub fn project(&self, x: Tensor<3>, start: usize) -> (Tensor<4>, KvCache) {
+        let q = split_heads(self.q.forward(x.clone()), self.n_heads, self.head_dim);
+        (self.kv.rope.apply(q, start), self.kv.forward(x, start))
+    }
+
+    /// Softmax attention of queries over `kv`, heads merged back:
+    /// `[batch, len, heads·hd]`, before the output projection. Another
+    /// layer's queries may be mixed in (an action expert shares this
+    /// attention) as long as its head count and size match.
+    pub fn attend(
+        &self,
+        q: Tensor<4>,
+        kv: &KvCache,
+        blocked: Option<Tensor<3, Bool>>,
+    ) -> Tensor<3> {
+        let [b, _, len, _] = q.dims();
+        let (k, v) = (self.expand_kv(kv.k.clone()), self.expand_kv(kv.v.clone()));
         let scale = (self.head_dim as f64).powf(-0.5);
         let mut scores = q.matmul(k.swap_dims(2, 3)) * scale;
         if let Some(m) = blocked {
             let m: Tensor<4, Bool> = m.unsqueeze_dim::<4>(1).expand::<4, _>(scores.shape());
             scores = scores.mask_fill(m, -1e9);
         }
-        let out = softmax(scores, 3).matmul(v).swap_dims(1, 2).reshape([
-            b,
-            len,
-            self.n_heads * self.head_dim,
-        ]);
-        (self.o.forward(out), own)
+        softmax(scores, 3)
+            .matmul(v)
+            .swap_dims(1, 2)
+            .reshape([b, len, self.n_heads * self.head_dim])
     }
 
     /// `[b, kv, s, hd]` → `[b, heads, s, hd]`: query head `h` reads key/value

@@ -1,7 +1,7 @@
 //! One Gemma-style transformer block: pre-RMSNorm attention and a
 //! gated-GELU MLP, each on a residual path.
 
-use crate::attention::{Attention, AttentionConfig, KvCache};
+use crate::attention::{Attention, AttentionConfig, KvCache, KvProjection};
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig, RmsNorm, RmsNormConfig};
@@ -35,6 +35,31 @@ impl BlockConfig {
             down: lin(self.d_ff, d),
         }
     }
+
+    /// The key/value side of a block only.
+    pub fn init_kv(&self, device: &Device) -> KvBlock {
+        KvBlock {
+            norm: RmsNormConfig::new(self.attention.d_model)
+                .with_epsilon(self.norm_eps)
+                .init(device),
+            kv: self.attention.init_kv(device),
+        }
+    }
+}
+
+/// The last prefix layer when the suffix has its own blocks (an action
+/// expert): nothing reads that layer's prefix outputs, only its keys and
+/// values, so it has no queries, output projection or MLP.
+#[derive(Module, Debug)]
+pub struct KvBlock {
+    pub norm: RmsNorm,
+    pub kv: KvProjection,
+}
+
+impl KvBlock {
+    pub fn forward(&self, x: Tensor<3>, start: usize) -> KvCache {
+        self.kv.forward(self.norm.forward(x), start)
+    }
 }
 
 #[derive(Module, Debug)]
@@ -59,11 +84,14 @@ impl Block {
         let (a, kv) =
             self.attention
                 .forward(self.attn_norm.forward(x.clone()), start, past, blocked);
-        let x = x + a;
+        (self.mlp(x + a), kv)
+    }
+
+    /// The MLP on its residual path.
+    pub fn mlp(&self, x: Tensor<3>) -> Tensor<3> {
         let h = self.mlp_norm.forward(x.clone());
-        let m = self
+        x + self
             .down
-            .forward(gelu(self.gate.forward(h.clone())) * self.up.forward(h));
-        (x + m, kv)
+            .forward(gelu(self.gate.forward(h.clone())) * self.up.forward(h))
     }
 }

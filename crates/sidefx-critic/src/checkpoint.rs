@@ -22,7 +22,7 @@ use std::path::{Path, PathBuf};
 pub const MAGIC: &[u8; 8] = b"SFXCRIT\0";
 /// Bumped whenever the layout or a field changes (2: `flow_predicts_score`
 /// joined the config).
-pub const FORMAT_VERSION: u32 = 2;
+pub const FORMAT_VERSION: u32 = 3;
 const HEADER: usize = 8 + 4 + 3 * 8;
 
 /// Which dataset a run was trained on, to catch evaluating a different one

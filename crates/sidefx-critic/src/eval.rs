@@ -7,7 +7,7 @@
 
 use crate::checkpoint::{self, CheckpointError, CheckpointMeta};
 use crate::data::{ChunkSet, DataError};
-use crate::scoring::{outcomes, score_samples};
+use crate::scoring::{FlowStart, outcomes, score_samples};
 use serde::{Deserialize, Serialize};
 use sidefx_core::metrics::{ChunkEvaluation, ChunkOutcome, ConfusionMatrix, DEFAULT_THRESHOLD};
 use sidefx_core::{EndPolicy, WindowConfig};
@@ -32,6 +32,8 @@ pub struct EvalConfig {
     pub batch_size: usize,
     /// Seed of the flow noise.
     pub seed: u64,
+    #[serde(default)]
+    pub flow_start: FlowStart,
     pub episodes: EvalEpisodes,
     pub threads: usize,
 }
@@ -42,6 +44,7 @@ impl Default for EvalConfig {
             stride: 5,
             batch_size: 64,
             seed: 0,
+            flow_start: FlowStart::Noise,
             episodes: EvalEpisodes::HeldOut,
             threads: 0,
         }
@@ -99,6 +102,8 @@ pub struct EvalReport {
     pub head: String,
     pub action_conditioning: bool,
     pub flow_steps: usize,
+    #[serde(default)]
+    pub flow_start: FlowStart,
     pub episodes: EvalEpisodes,
     pub episode_count: usize,
     pub stride: usize,
@@ -226,7 +231,7 @@ pub fn evaluate(
         &set,
         &idx,
         ec.batch_size,
-        ec.seed,
+        (ec.seed, ec.flow_start),
         device,
         &|done| progress("scoring", done, idx.len()),
     );
@@ -270,6 +275,7 @@ pub fn evaluate(
         head: format!("{:?}", config.head).to_lowercase(),
         action_conditioning: config.action_conditioning,
         flow_steps: config.flow_steps,
+        flow_start: ec.flow_start,
         episodes: ec.episodes,
         episode_count: episodes.len(),
         stride: ec.stride,

@@ -53,6 +53,11 @@ pub struct CriticConfig {
     /// only what the observation says about y.
     #[config(default = false)]
     pub flow_predicts_score: bool,
+    /// With action conditioning: each suffix token also carries its own
+    /// candidate action (a linear projection), so the head that scores
+    /// action i sees it directly instead of finding its prefix token.
+    #[config(default = true)]
+    pub suffix_actions: bool,
 }
 
 /// Byte id of padding; bytes are shifted by one.
@@ -73,10 +78,14 @@ impl CriticConfig {
     ) -> Self {
         let (cameras, horizon) = (2, sidefx_core::DEFAULT_HORIZON);
         let max_len = cameras * (image / patch).pow(2) + text / text_patch + 1 + 2 * horizon;
-        let attention = crate::attention::AttentionConfig::new(d, heads, kv, d / heads, max_len);
+        let hd = d / heads;
+        let attention = crate::attention::AttentionConfig::new(d, heads, kv, hd, max_len);
         let block = crate::block::BlockConfig::new(attention, 4 * d);
+        // π0.5's proportions: a half-width action expert sharing the heads.
+        let expert = crate::attention::AttentionConfig::new(d / 2, heads, kv, hd, max_len);
+        let expert = crate::block::BlockConfig::new(expert, 2 * d);
         CriticConfig::new(
-            BackboneConfig::new(block, layers),
+            BackboneConfig::new(block, layers).with_expert(Some(expert)),
             cameras,
             image,
             patch,
@@ -95,7 +104,8 @@ impl CriticConfig {
     }
 
     /// The CPU default: 64×64 cameras in 16×16 patches, 48 instruction
-    /// bytes in 12 tokens, 4 layers of width 64 (≈0.3 M parameters) —
+    /// bytes in 12 tokens, 4 layers of width 64 and a 32-wide action
+    /// expert (≈0.25 M parameters) —
     /// sized so that training runs at a useful speed on two cores and a
     /// chunk scores in milliseconds.
     pub fn small(head: HeadKind) -> Self {
@@ -139,9 +149,9 @@ impl CriticConfig {
             self.text_len,
             self.text_patch
         );
-        let d = self.d_model();
+        let (d, ds) = (self.d_model(), self.backbone.suffix_width());
         let lin = |i, o| LinearConfig::new(i, o).init(device);
-        let table = |n: usize| {
+        let table = |n: usize, d: usize| {
             Initializer::Normal {
                 mean: 0.0,
                 std: 0.02,
@@ -150,17 +160,19 @@ impl CriticConfig {
         };
         Critic {
             patch: lin(3 * self.patch * self.patch, d),
-            camera: table(self.cameras),
-            patch_pos: table(self.patches_per_camera()),
+            camera: table(self.cameras, d),
+            patch_pos: table(self.patches_per_camera(), d),
             text: EmbeddingConfig::new(257, d).init(device),
-            text_sub_pos: table(self.text_patch),
+            text_sub_pos: table(self.text_patch, d),
             state: lin(self.state_dim, d),
             action: lin(self.action_dim, d),
-            action_pos: table(self.horizon),
-            suffix_pos: table(self.horizon),
-            score_in: lin(1, d),
-            time_in: lin(d, d),
-            out: lin(d, 1),
+            action_pos: table(self.horizon, d),
+            suffix_pos: table(self.horizon, ds),
+            suffix_action: (self.action_conditioning && self.suffix_actions)
+                .then(|| lin(self.action_dim, ds)),
+            score_in: lin(1, ds),
+            time_in: lin(ds, ds),
+            out: lin(ds, 1),
             backbone: self.backbone.init(device),
             cameras: self.cameras,
             patch_size: self.patch,
@@ -185,6 +197,9 @@ pub struct Critic {
     pub action: Linear,
     pub action_pos: Param<Tensor<2>>,
     pub suffix_pos: Param<Tensor<2>>,
+    /// Each suffix token's own candidate action (see
+    /// [`CriticConfig::suffix_actions`]).
+    pub suffix_action: Option<Linear>,
     /// Flow head: projects the noised score of each action into the model.
     pub score_in: Linear,
     /// Flow head: projects the sinusoidal flow-time features.
@@ -200,6 +215,24 @@ pub struct Critic {
     action_conditioning: bool,
     flow_steps: usize,
     flow_predicts_score: bool,
+}
+
+/// An encoded prefix and what the suffix takes from the input with it.
+#[derive(Debug, Clone)]
+pub struct Prefix {
+    pub cache: PrefixCache,
+    /// Suffix-width embeddings of the candidate actions `[batch, H, d]`.
+    pub actions: Option<Tensor<3>>,
+}
+
+impl Prefix {
+    /// Repeated along the batch (one prefix, several suffixes).
+    pub fn repeat_batch(&self, times: usize) -> Prefix {
+        Prefix {
+            cache: self.cache.repeat_batch(times),
+            actions: self.actions.clone().map(|a| a.repeat_dim(0, times)),
+        }
+    }
 }
 
 /// A batch of observations and candidate chunks, already normalised.
@@ -270,17 +303,25 @@ impl Critic {
     }
 
     /// Encodes the prefix once.
-    pub fn encode(&self, x: &CriticInput) -> PrefixCache {
-        self.backbone.encode_prefix(self.prefix_tokens(x)).1
+    pub fn encode(&self, x: &CriticInput) -> Prefix {
+        Prefix {
+            cache: self.backbone.encode_prefix(self.prefix_tokens(x)),
+            actions: self.suffix_actions(x),
+        }
+    }
+
+    fn suffix_actions(&self, x: &CriticInput) -> Option<Tensor<3>> {
+        self.suffix_action
+            .as_ref()
+            .map(|l| l.forward(x.actions.clone()))
     }
 
     /// Flow head: the velocity of every action's score at noised scores
     /// `x_t` (`[batch, H]`) and flow times `t` (`[batch]`).
-    pub fn velocity(&self, prefix: &PrefixCache, x_t: Tensor<2>, t: Tensor<1>) -> Tensor<2> {
+    pub fn velocity(&self, prefix: &Prefix, x_t: Tensor<2>, t: Tensor<1>) -> Tensor<2> {
         let [b, h] = x_t.dims();
-        let y = self
-            .backbone
-            .suffix(self.flow_tokens(x_t.clone(), t.clone()), prefix);
+        let tokens = self.flow_tokens(x_t.clone(), t.clone(), prefix.actions.clone());
+        let y = self.backbone.suffix(tokens, &prefix.cache);
         self.flow_velocity(self.out.forward(y).reshape([b, h]), x_t, t)
     }
 
@@ -295,26 +336,32 @@ impl Critic {
         }
     }
 
-    /// Suffix tokens of the flow head: noised score, flow time, position.
-    fn flow_tokens(&self, x_t: Tensor<2>, t: Tensor<1>) -> Tensor<3> {
+    /// Suffix tokens of the flow head: noised score, flow time, position
+    /// (and the action, see [`CriticConfig::suffix_actions`]).
+    fn flow_tokens(&self, x_t: Tensor<2>, t: Tensor<1>, actions: Option<Tensor<3>>) -> Tensor<3> {
         let d = self.suffix_pos.val().dims()[1];
         let time = self
             .time_in
             .forward(time_features(t, d))
             .unsqueeze_dim::<3>(1);
-        self.score_in.forward(x_t.unsqueeze_dim::<3>(2))
+        let tokens = self.score_in.forward(x_t.unsqueeze_dim::<3>(2))
             + time
-            + self.suffix_pos.val().unsqueeze_dim::<3>(0)
+            + self.suffix_pos.val().unsqueeze_dim::<3>(0);
+        match actions {
+            Some(a) => tokens + a,
+            None => tokens,
+        }
     }
 
     /// The flow sampler without the prefix cache: every Euler step runs the
-    /// whole prefix and suffix through the backbone under the prefix/suffix
-    /// mask. Same result as [`Critic::scores`]; kept to measure what the
-    /// cache saves and to test that it saves nothing else.
+    /// whole prefix and suffix through the backbone in one joint pass under
+    /// the prefix/suffix mask. Same result as [`Critic::scores`]; kept to
+    /// measure what the cache saves and to test that it saves nothing else.
     pub fn scores_uncached(&self, x: &CriticInput, noise: Tensor<2>) -> Tensor<2> {
         let [b, h] = noise.dims();
         let device = noise.device();
         let prefix = self.prefix_tokens(x);
+        let actions = self.suffix_actions(x);
         let p = prefix.dims()[1];
         let mask = crate::mask::prefix_suffix(b, p, h, &device);
         let n = self.flow_steps.max(1);
@@ -322,14 +369,10 @@ impl Critic {
         let mut x_t = noise;
         for i in 0..n {
             let t = Tensor::<1>::full([b], 1.0 - i as f64 * dt, &device);
-            let tokens = Tensor::cat(
-                vec![prefix.clone(), self.flow_tokens(x_t.clone(), t.clone())],
-                1,
-            );
+            let suffix = self.flow_tokens(x_t.clone(), t.clone(), actions.clone());
             let y = self
                 .backbone
-                .joint(tokens, Some(mask.clone()))
-                .narrow(1, p, h);
+                .joint(prefix.clone(), suffix, Some(mask.clone()));
             let v = self.flow_velocity(self.out.forward(y).reshape([b, h]), x_t.clone(), t);
             x_t = x_t - v * dt;
         }
@@ -337,13 +380,16 @@ impl Critic {
     }
 
     /// BCE head: per-action logits `[batch, H]`.
-    pub fn logits(&self, prefix: &PrefixCache, batch: usize) -> Tensor<2> {
-        let q = self
+    pub fn logits(&self, prefix: &Prefix, batch: usize) -> Tensor<2> {
+        let mut q = self
             .suffix_pos
             .val()
             .unsqueeze_dim::<3>(0)
             .repeat_dim(0, batch);
-        let y = self.backbone.suffix(q, prefix);
+        if let Some(a) = &prefix.actions {
+            q = q + a.clone();
+        }
+        let y = self.backbone.suffix(q, &prefix.cache);
         self.out.forward(y).reshape([batch, self.horizon])
     }
 
@@ -443,7 +489,7 @@ impl Critic {
     }
 
     /// Scores from an encoded prefix (see [`Critic::scores`]).
-    pub fn scores_from(&self, prefix: &PrefixCache, noise: Tensor<2>) -> Tensor<2> {
+    pub fn scores_from(&self, prefix: &Prefix, noise: Tensor<2>) -> Tensor<2> {
         let [b, _] = noise.dims();
         match self.head {
             HeadKind::Bce => sigmoid(self.logits(prefix, b)),

@@ -6,7 +6,7 @@ use crate::data::{ChunkSet, DataError, DataSpec};
 use crate::eval::{EvalConfig, EvalEpisodes, evaluate};
 use crate::model::{CriticConfig, HeadKind};
 use crate::optim::OptimConfig;
-use crate::scoring::score_samples;
+use crate::scoring::{FlowStart, score_samples};
 use crate::split::SplitConfig;
 use crate::train::{BEST, LAST, Quiet, TrainConfig, TrainObserver, train};
 use burn::tensor::Device;
@@ -287,7 +287,7 @@ fn save_then_load_gives_bit_identical_scores_and_foreign_files_are_refused() {
             &set,
             &idx,
             7,
-            3,
+            (3, FlowStart::Noise),
             &device,
             &|_| {},
         )
@@ -300,28 +300,27 @@ fn save_then_load_gives_bit_identical_scores_and_foreign_files_are_refused() {
     assert_eq!(before, score(&again.critic));
     // Flow scores do not depend on the batch a chunk lands in.
     let flow = CriticConfig::tiny(HeadKind::Flow).init(&device);
-    let one = score_samples(
-        &flow,
-        &tiny(),
-        &l.meta.norm,
-        &set,
-        &idx,
-        1,
-        3,
-        &device,
-        &|_| {},
+    let with = |batch, noise| {
+        score_samples(
+            &flow,
+            &tiny(),
+            &l.meta.norm,
+            &set,
+            &idx,
+            batch,
+            noise,
+            &device,
+            &|_| {},
+        )
+    };
+    let one = with(1, (3, FlowStart::Noise));
+    let many = with(64, (3, FlowStart::Noise));
+    // The median start ignores the seed; sampled noise does not.
+    assert_eq!(
+        with(64, (3, FlowStart::Median)),
+        with(64, (4, FlowStart::Median))
     );
-    let many = score_samples(
-        &flow,
-        &tiny(),
-        &l.meta.norm,
-        &set,
-        &idx,
-        64,
-        3,
-        &device,
-        &|_| {},
-    );
+    assert_ne!(many, with(64, (4, FlowStart::Noise)));
     for (a, b) in one.iter().zip(&many) {
         for (x, y) in a.iter().zip(b) {
             assert!((x - y).abs() < 1e-5);

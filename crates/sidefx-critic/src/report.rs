@@ -44,7 +44,14 @@ pub fn markdown(r: &EvalReport) -> String {
         e.chunks,
         e.threshold,
         if r.head == "flow" {
-            format!(", {} Euler steps", r.flow_steps)
+            format!(
+                ", {} Euler steps from {}",
+                r.flow_steps,
+                match r.flow_start {
+                    crate::scoring::FlowStart::Noise => "sampled noise",
+                    crate::scoring::FlowStart::Median => "the noise median (zero)",
+                }
+            )
         } else {
             String::new()
         }

@@ -8,7 +8,26 @@ use crate::optim::normals;
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 use sidefx_core::metrics::{ChunkOutcome, chunk_score};
+
+/// Where the flow sampler starts each chunk's integration.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FlowStart {
+    /// A standard normal draw per chunk, from `(seed, episode, start)`:
+    /// the paper's sampler, which reads out one sample of the predicted
+    /// distribution of scores.
+    #[default]
+    Noise,
+    /// The centre of the noise (all zeros). A one-dimensional flow keeps
+    /// its samples in order, so the noise median lands on the median of
+    /// the predicted distribution: ≥ 0.5 when a side effect is more likely
+    /// than not — the flow's counterpart of thresholding a BCE probability,
+    /// and deterministic. (Exact per action when the actions' flows do not
+    /// interact; the suffix couples them, so it is the centre otherwise.)
+    Median,
+}
 
 /// Flow noise `[H]` for the chunk of `episode` starting at `start`.
 pub fn sample_noise(seed: u64, episode: u64, start: usize, horizon: usize) -> Vec<f32> {
@@ -29,7 +48,7 @@ pub fn score_samples(
     set: &ChunkSet,
     indices: &[usize],
     batch: usize,
-    seed: u64,
+    (seed, start): (u64, FlowStart),
     device: &Device,
     progress: &dyn Fn(usize),
 ) -> Vec<Vec<f32>> {
@@ -41,7 +60,12 @@ pub fn score_samples(
             .iter()
             .flat_map(|&i| {
                 let s = &set.samples[i];
-                sample_noise(seed, set.episodes[s.episode].index, s.window.start, h)
+                match start {
+                    FlowStart::Noise => {
+                        sample_noise(seed, set.episodes[s.episode].index, s.window.start, h)
+                    }
+                    FlowStart::Median => vec![0.0; h],
+                }
             })
             .collect();
         let noise = Tensor::from_data(TensorData::new(noise, [part.len(), h]), device);

@@ -76,7 +76,12 @@ fn every_attention_parameter_receives_a_gradient() {
     let x = input(2, 6, 32, 5, &device);
     let (out, _) = att.forward(x, 0, None, Some(prefix_suffix(2, 4, 2, &device)));
     let grads = out.powf_scalar(2.0).sum().backward();
-    for (name, w) in [("q", &att.q), ("k", &att.k), ("v", &att.v), ("o", &att.o)] {
+    for (name, w) in [
+        ("q", &att.q),
+        ("k", &att.kv.k),
+        ("v", &att.kv.v),
+        ("o", &att.o),
+    ] {
         let g = w
             .weight
             .val()
@@ -91,6 +96,12 @@ fn backbone_cfg() -> crate::backbone::BackboneConfig {
     crate::backbone::BackboneConfig::new(crate::block::BlockConfig::new(cfg(), 64), 3)
 }
 
+/// The same with a half-width action expert.
+fn expert_cfg() -> crate::backbone::BackboneConfig {
+    let e = AttentionConfig::new(16, 4, 2, 8, 64);
+    backbone_cfg().with_expert(Some(crate::block::BlockConfig::new(e, 32)))
+}
+
 fn worst(a: Vec<f32>, b: Vec<f32>) -> f32 {
     assert_eq!(a.len(), b.len());
     a.iter()
@@ -102,16 +113,23 @@ fn worst(a: Vec<f32>, b: Vec<f32>) -> f32 {
 #[test]
 fn backbone_prefix_cache_equals_the_joint_pass() {
     let device = Device::flex();
-    let bb = backbone_cfg().init(&device);
-    let (b, p, s) = (2, 9, 6);
-    let x = input(b, p + s, 32, 6, &device);
-    let joint = bb.joint(x.clone(), Some(prefix_suffix(b, p, s, &device)));
-    let (pre, cache) = bb.encode_prefix(x.clone().narrow(1, 0, p));
-    assert_eq!(cache.len(), p);
-    assert_eq!(cache.layers.len(), 3);
-    let suf = bb.suffix(x.narrow(1, p, s), &cache);
-    assert!(worst(values(joint.clone().narrow(1, 0, p)), values(pre)) < 1e-5);
-    assert!(worst(values(joint.narrow(1, p, s)), values(suf)) < 1e-5);
+    for c in [backbone_cfg(), expert_cfg()] {
+        let bb = c.init(&device);
+        let (b, p, s) = (2, 9, 6);
+        let pre = input(b, p, 32, 6, &device);
+        let suf = input(b, s, c.suffix_width(), 8, &device);
+        let joint = bb.joint(
+            pre.clone(),
+            suf.clone(),
+            Some(prefix_suffix(b, p, s, &device)),
+        );
+        let cache = bb.encode_prefix(pre);
+        assert_eq!(cache.len(), p);
+        assert_eq!(cache.layers.len(), 3);
+        let cached = bb.suffix(suf, &cache);
+        assert_eq!(cached.dims(), [b, s, c.suffix_width()]);
+        assert!(worst(values(joint), values(cached)) < 1e-5);
+    }
 }
 
 /// Counts parameters and those whose gradient is missing or all zero.
@@ -146,20 +164,25 @@ impl burn::module::ModuleVisitor for GradCheck<'_> {
 fn every_backbone_parameter_receives_a_gradient() {
     use burn::module::Module;
     let device = Device::flex().autodiff();
-    let bb = backbone_cfg().init(&device);
-    let (p, s) = (5, 4);
-    let x = input(2, p + s, 32, 7, &device);
-    let (_, cache) = bb.encode_prefix(x.clone().narrow(1, 0, p));
-    // through the cached path: the prefix's parameters get gradients via the cache
-    let out = bb.suffix(x.narrow(1, p, s), &cache);
-    let grads = out.powf_scalar(2.0).sum().backward();
-    let mut check = GradCheck {
-        grads: &grads,
-        total: 0,
-        missing: vec![],
-    };
-    bb.visit(&mut check);
-    // 3 blocks × (2 norms + 4 attention + 3 MLP) + the final norm
-    assert_eq!(check.total, 3 * 9 + 1);
-    assert!(check.missing.is_empty(), "no gradient: {:?}", check.missing);
+    // 3 blocks × (2 norms + 4 attention + 3 MLP) + the final norm; with an
+    // expert: 2 prefix blocks, the key/value layer (norm, k, v), 3 expert blocks
+    for (c, params) in [
+        (backbone_cfg(), 3 * 9 + 1),
+        (expert_cfg(), 2 * 9 + 3 + 3 * 9 + 1),
+    ] {
+        let bb = c.init(&device);
+        let (p, s) = (5, 4);
+        let cache = bb.encode_prefix(input(2, p, 32, 7, &device));
+        // through the cached path: the prefix's parameters get gradients via the cache
+        let out = bb.suffix(input(2, s, c.suffix_width(), 9, &device), &cache);
+        let grads = out.powf_scalar(2.0).sum().backward();
+        let mut check = GradCheck {
+            grads: &grads,
+            total: 0,
+            missing: vec![],
+        };
+        bb.visit(&mut check);
+        assert_eq!(check.total, params);
+        assert!(check.missing.is_empty(), "no gradient: {:?}", check.missing);
+    }
 }

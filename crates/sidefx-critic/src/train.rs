@@ -24,7 +24,7 @@ use crate::checkpoint::{self, CheckpointError, CheckpointMeta, DatasetFingerprin
 use crate::data::{ChunkSet, DataError, DataSpec, Normalizer};
 use crate::model::{Critic, CriticConfig};
 use crate::optim::{OptimConfig, TrainBatch, Trainer, flow_time, normals};
-use crate::scoring::{outcomes, score_samples};
+use crate::scoring::{FlowStart, outcomes, score_samples};
 use crate::split::{SplitConfig, SplitError};
 use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
@@ -57,6 +57,9 @@ pub struct TrainConfig {
     pub pos_weight: f64,
     pub optim: OptimConfig,
     pub seed: u64,
+    /// How validation reads the flow head (the best checkpoint is chosen by it).
+    #[serde(default)]
+    pub flow_start: FlowStart,
     /// Threads reading the dataset (0 = all cores).
     pub threads: usize,
 }
@@ -75,6 +78,7 @@ impl Default for TrainConfig {
             pos_weight: 1.0,
             optim: OptimConfig::new(),
             seed: 0,
+            flow_start: FlowStart::Noise,
             threads: 0,
         }
     }
@@ -178,11 +182,11 @@ pub fn validate(
     cfg: &CriticConfig,
     norm: &Normalizer,
     val: &ChunkSet,
-    seed: u64,
+    noise: (u64, FlowStart),
     device: &Device,
 ) -> ConfusionMatrix {
     let idx: Vec<usize> = (0..val.samples.len()).collect();
-    let scores = score_samples(critic, cfg, norm, val, &idx, 64, seed, device, &|_| {});
+    let scores = score_samples(critic, cfg, norm, val, &idx, 64, noise, device, &|_| {});
     let o = outcomes(val, &idx, &scores);
     let pred: Vec<bool> = o.iter().map(|o| o.score >= 0.5).collect();
     let truth: Vec<bool> = o.iter().map(|o| o.truth).collect();
@@ -329,7 +333,14 @@ pub fn train(
         loss_n += 1;
         obs.step(progress.step, loss as f64);
         if progress.step % tc.eval_every == 0 || progress.step == tc.max_steps {
-            let cm = validate(&critic.valid(), &cfg, &norm, &val_set, tc.seed, &plain);
+            let cm = validate(
+                &critic.valid(),
+                &cfg,
+                &norm,
+                &val_set,
+                (tc.seed, tc.flow_start),
+                &plain,
+            );
             let mcc = cm.mcc();
             let loss = loss_sum / loss_n.max(1) as f64;
             (loss_sum, loss_n) = (0.0, 0);
