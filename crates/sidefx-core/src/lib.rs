@@ -3,6 +3,7 @@
 //!
 //! Nothing here knows about files, physics or neural networks.
 
+pub mod conformal;
 pub mod label;
 pub mod metrics;
 pub mod taxonomy;
