@@ -12,6 +12,7 @@
 use crate::data::{DataSpec, Normalizer};
 use crate::model::{Critic, CriticConfig};
 use crate::split::Split;
+use burn::module::Module;
 use burn::store::{BurnpackStore, ModuleSnapshot};
 use burn::tensor::{Bytes, Device};
 use serde::{Deserialize, Serialize};
@@ -21,7 +22,7 @@ use std::path::{Path, PathBuf};
 
 pub const MAGIC: &[u8; 8] = b"SFXCRIT\0";
 /// Bumped whenever the layout or a field changes (2: `flow_predicts_score`
-/// joined the config).
+/// joined the config; 3: the action expert and per-token suffix actions).
 pub const FORMAT_VERSION: u32 = 3;
 const HEADER: usize = 8 + 4 + 3 * 8;
 
@@ -92,8 +93,8 @@ pub enum CheckpointError {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("{path}: not a sidefx critic checkpoint")]
-    NotACheckpoint { path: PathBuf },
+    #[error("{path}: not a sidefx {kind} checkpoint")]
+    NotACheckpoint { path: PathBuf, kind: &'static str },
     #[error(
         "{path}: checkpoint format version {found}; this sidefx reads version {supported} (retrain, or use the sidefx that wrote it)"
     )]
@@ -121,6 +122,91 @@ fn io(path: &Path) -> impl Fn(std::io::Error) -> CheckpointError + '_ {
     }
 }
 
+/// What kind of file a checkpoint is: its magic, the version this build
+/// reads and writes, and a name for errors. The critic's is [`CRITIC`]; the
+/// baselines' models use the same container with their own.
+#[derive(Debug, Clone, Copy)]
+pub struct Kind {
+    pub magic: &'static [u8; 8],
+    pub version: u32,
+    pub name: &'static str,
+}
+
+pub const CRITIC: Kind = Kind {
+    magic: MAGIC,
+    version: FORMAT_VERSION,
+    name: "critic",
+};
+
+/// A module's weights as burnpack bytes.
+pub fn weights_of<M: Module>(path: &Path, module: &M) -> Result<Vec<u8>, CheckpointError> {
+    let corrupt = |e: String| CheckpointError::Corrupt {
+        path: path.to_path_buf(),
+        detail: format!("serialising weights: {e}"),
+    };
+    let mut store = BurnpackStore::from_bytes(None);
+    module
+        .save_into(&mut store)
+        .map_err(|e| corrupt(e.to_string()))?;
+    Ok(store
+        .get_bytes()
+        .map_err(|e| corrupt(e.to_string()))?
+        .to_vec())
+}
+
+/// Loads burnpack `weights` into `module`, refusing partial matches.
+pub fn load_weights<M: Module>(
+    path: &Path,
+    mut module: M,
+    weights: &[u8],
+) -> Result<M, CheckpointError> {
+    let corrupt = |detail: String| CheckpointError::Corrupt {
+        path: path.to_path_buf(),
+        detail,
+    };
+    let mut store = BurnpackStore::from_bytes(Some(Bytes::from_bytes_vec(weights.to_vec())));
+    let applied = module
+        .load_from(&mut store)
+        .map_err(|e| corrupt(format!("weights section: {e}")))?;
+    if let Some(e) = applied.errors.first() {
+        return Err(corrupt(format!("weights section: {e:?}")));
+    }
+    if !applied.missing.is_empty() {
+        return Err(corrupt(format!(
+            "weights section lacks {} tensors of the model (first: {})",
+            applied.missing.len(),
+            applied.missing[0].0
+        )));
+    }
+    Ok(module)
+}
+
+/// Writes a container (magic, version, JSON, weights, optimizer) to `path`
+/// atomically: a temporary name, synced, then renamed.
+pub fn write_container(
+    path: &Path,
+    kind: Kind,
+    json: &[u8],
+    weights: &[u8],
+    optimizer: &[u8],
+) -> Result<(), CheckpointError> {
+    let tmp = path.with_extension("partial");
+    let write = || -> std::io::Result<()> {
+        let mut f = std::io::BufWriter::new(std::fs::File::create(&tmp)?);
+        f.write_all(kind.magic)?;
+        f.write_all(&kind.version.to_le_bytes())?;
+        for len in [json.len(), weights.len(), optimizer.len()] {
+            f.write_all(&(len as u64).to_le_bytes())?;
+        }
+        f.write_all(json)?;
+        f.write_all(weights)?;
+        f.write_all(optimizer)?;
+        f.into_inner().map_err(|e| e.into_error())?.sync_all()
+    };
+    write().map_err(io(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(io(path))
+}
+
 /// Writes a checkpoint to `path` atomically.
 pub fn save(
     path: &Path,
@@ -128,34 +214,12 @@ pub fn save(
     critic: &Critic,
     optimizer: Option<&[u8]>,
 ) -> Result<(), CheckpointError> {
-    let corrupt = |detail: String| CheckpointError::Corrupt {
+    let json = serde_json::to_vec(meta).map_err(|e| CheckpointError::Corrupt {
         path: path.to_path_buf(),
-        detail,
-    };
-    let json = serde_json::to_vec(meta).map_err(|e| corrupt(e.to_string()))?;
-    let mut store = BurnpackStore::from_bytes(None);
-    critic
-        .save_into(&mut store)
-        .map_err(|e| corrupt(format!("serialising weights: {e}")))?;
-    let weights = store
-        .get_bytes()
-        .map_err(|e| corrupt(format!("serialising weights: {e}")))?;
-    let optimizer = optimizer.unwrap_or(&[]);
-    let tmp = path.with_extension("partial");
-    let write = || -> std::io::Result<()> {
-        let mut f = std::io::BufWriter::new(std::fs::File::create(&tmp)?);
-        f.write_all(MAGIC)?;
-        f.write_all(&FORMAT_VERSION.to_le_bytes())?;
-        for len in [json.len(), weights.len(), optimizer.len()] {
-            f.write_all(&(len as u64).to_le_bytes())?;
-        }
-        f.write_all(&json)?;
-        f.write_all(&weights)?;
-        f.write_all(optimizer)?;
-        f.into_inner().map_err(|e| e.into_error())?.sync_all()
-    };
-    write().map_err(io(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(io(path))
+        detail: e.to_string(),
+    })?;
+    let weights = weights_of(path, critic)?;
+    write_container(path, CRITIC, &json, &weights, optimizer.unwrap_or(&[]))
 }
 
 /// Reads the JSON section only (cheap: no weights are parsed).
@@ -169,17 +233,33 @@ fn sections<'a>(
     path: &Path,
     bytes: &'a [u8],
 ) -> Result<(CheckpointMeta, &'a [u8], &'a [u8]), CheckpointError> {
-    if bytes.len() < 12 || &bytes[..8] != MAGIC {
+    let (json, weights, optimizer) = read_container(path, CRITIC, bytes)?;
+    let meta: CheckpointMeta =
+        serde_json::from_slice(json).map_err(|e| CheckpointError::Corrupt {
+            path: path.to_path_buf(),
+            detail: format!("meta section: {e}"),
+        })?;
+    Ok((meta, weights, optimizer))
+}
+
+/// The JSON, weights and optimizer sections of a container of `kind`.
+pub fn read_container<'a>(
+    path: &Path,
+    kind: Kind,
+    bytes: &'a [u8],
+) -> Result<(&'a [u8], &'a [u8], &'a [u8]), CheckpointError> {
+    if bytes.len() < 12 || &bytes[..8] != kind.magic {
         return Err(CheckpointError::NotACheckpoint {
             path: path.to_path_buf(),
+            kind: kind.name,
         });
     }
     let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
-    if version != FORMAT_VERSION {
+    if version != kind.version {
         return Err(CheckpointError::Version {
             path: path.to_path_buf(),
             found: version,
-            supported: FORMAT_VERSION,
+            supported: kind.version,
         });
     }
     let corrupt = |detail: &str| CheckpointError::Corrupt {
@@ -203,11 +283,8 @@ fn sections<'a>(
             "section lengths do not match the file size (truncated?)",
         ));
     }
-    let json = &bytes[HEADER..HEADER + j];
-    let meta: CheckpointMeta =
-        serde_json::from_slice(json).map_err(|e| corrupt(&format!("meta section: {e}")))?;
     Ok((
-        meta,
+        &bytes[HEADER..HEADER + j],
         &bytes[HEADER + j..HEADER + j + w],
         &bytes[HEADER + j + w..],
     ))
@@ -217,30 +294,7 @@ fn sections<'a>(
 pub fn load(path: &Path, device: &Device) -> Result<Loaded, CheckpointError> {
     let bytes = std::fs::read(path).map_err(io(path))?;
     let (meta, weights, optimizer) = sections(path, &bytes)?;
-    let mut critic = meta.config.init(device);
-    let mut store = BurnpackStore::from_bytes(Some(Bytes::from_bytes_vec(weights.to_vec())));
-    let applied = critic
-        .load_from(&mut store)
-        .map_err(|e| CheckpointError::Corrupt {
-            path: path.to_path_buf(),
-            detail: format!("weights section: {e}"),
-        })?;
-    if let Some(e) = applied.errors.first() {
-        return Err(CheckpointError::Corrupt {
-            path: path.to_path_buf(),
-            detail: format!("weights section: {e:?}"),
-        });
-    }
-    if !applied.missing.is_empty() {
-        return Err(CheckpointError::Corrupt {
-            path: path.to_path_buf(),
-            detail: format!(
-                "weights section lacks {} tensors of the model (first: {})",
-                applied.missing.len(),
-                applied.missing[0].0
-            ),
-        });
-    }
+    let critic = load_weights(path, meta.config.init(device), weights)?;
     Ok(Loaded {
         meta,
         critic,

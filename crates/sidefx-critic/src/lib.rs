@@ -15,6 +15,7 @@ pub mod bench;
 pub mod block;
 pub mod checkpoint;
 pub mod data;
+pub mod encoder;
 pub mod eval;
 pub mod input;
 pub mod mask;

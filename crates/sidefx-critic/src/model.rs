@@ -5,9 +5,10 @@
 //! query (the BCE head).
 
 use crate::backbone::{Backbone, BackboneConfig, PrefixCache};
+use crate::encoder::{ObservationConfig, ObservationEncoder, table};
 use burn::config::Config;
 use burn::module::{Module, Param};
-use burn::nn::{Embedding, EmbeddingConfig, Initializer, Linear, LinearConfig};
+use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Int, Tensor};
 
@@ -120,6 +121,19 @@ impl CriticConfig {
         (self.image_size / self.patch).pow(2)
     }
 
+    /// The observation side (cameras, instruction, state).
+    pub fn observation(&self) -> ObservationConfig {
+        ObservationConfig::new(
+            self.cameras,
+            self.image_size,
+            self.patch,
+            self.text_len,
+            self.state_dim,
+            self.d_model(),
+        )
+        .with_text_patch(self.text_patch)
+    }
+
     pub fn text_tokens(&self) -> usize {
         self.text_len / self.text_patch.max(1)
     }
@@ -137,45 +151,19 @@ impl CriticConfig {
     }
 
     pub fn init(&self, device: &Device) -> Critic {
-        assert!(
-            self.image_size.is_multiple_of(self.patch),
-            "image size {} is not a multiple of the patch {}",
-            self.image_size,
-            self.patch
-        );
-        assert!(
-            self.text_patch >= 1 && self.text_len.is_multiple_of(self.text_patch),
-            "text length {} is not a multiple of the text patch {}",
-            self.text_len,
-            self.text_patch
-        );
         let (d, ds) = (self.d_model(), self.backbone.suffix_width());
         let lin = |i, o| LinearConfig::new(i, o).init(device);
-        let table = |n: usize, d: usize| {
-            Initializer::Normal {
-                mean: 0.0,
-                std: 0.02,
-            }
-            .init([n, d], device)
-        };
         Critic {
-            patch: lin(3 * self.patch * self.patch, d),
-            camera: table(self.cameras, d),
-            patch_pos: table(self.patches_per_camera(), d),
-            text: EmbeddingConfig::new(257, d).init(device),
-            text_sub_pos: table(self.text_patch, d),
-            state: lin(self.state_dim, d),
+            obs: self.observation().init(device),
             action: lin(self.action_dim, d),
-            action_pos: table(self.horizon, d),
-            suffix_pos: table(self.horizon, ds),
+            action_pos: table(self.horizon, d, device),
+            suffix_pos: table(self.horizon, ds, device),
             suffix_action: (self.action_conditioning && self.suffix_actions)
                 .then(|| lin(self.action_dim, ds)),
             score_in: lin(1, ds),
             time_in: lin(ds, ds),
             out: lin(ds, 1),
             backbone: self.backbone.init(device),
-            cameras: self.cameras,
-            patch_size: self.patch,
             horizon: self.horizon,
             head: self.head,
             action_conditioning: self.action_conditioning,
@@ -187,13 +175,7 @@ impl CriticConfig {
 
 #[derive(Module, Debug)]
 pub struct Critic {
-    pub patch: Linear,
-    pub camera: Param<Tensor<2>>,
-    pub patch_pos: Param<Tensor<2>>,
-    pub text: Embedding,
-    /// Position of a byte inside its instruction token.
-    pub text_sub_pos: Param<Tensor<2>>,
-    pub state: Linear,
+    pub obs: ObservationEncoder,
     pub action: Linear,
     pub action_pos: Param<Tensor<2>>,
     pub suffix_pos: Param<Tensor<2>>,
@@ -207,8 +189,6 @@ pub struct Critic {
     /// Velocity (flow) or logit (BCE) per action.
     pub out: Linear,
     pub backbone: Backbone,
-    cameras: usize,
-    patch_size: usize,
     horizon: usize,
     #[module(skip)]
     head: HeadKind,
@@ -266,40 +246,13 @@ impl Critic {
 
     /// Prefix token embeddings `[batch, prefix_len, d]`.
     pub fn prefix_tokens(&self, x: &CriticInput) -> Tensor<3> {
-        let [b, cams, c, h, w] = x.images.dims();
-        let p = self.patch_size;
-        let (gh, gw) = (h / p, w / p);
-        let d = self.camera.val().dims()[1];
-        let patches = x
-            .images
-            .clone()
-            .reshape([b * cams, c, gh, p, gw, p])
-            .permute([0, 2, 4, 1, 3, 5])
-            .reshape([b, cams, gh * gw, c * p * p]);
-        let img = self.patch.forward(patches)
-            + self.patch_pos.val().unsqueeze_dims::<4>(&[0, 1])
-            + self.camera.val().unsqueeze_dims::<4>(&[0, 2]);
-        let [_, len] = x.text.dims();
-        let tp = self.text_sub_pos.val().dims()[0];
-        let text = (self
-            .text
-            .forward(x.text.clone())
-            .reshape([b, len / tp, tp, d])
-            + self.text_sub_pos.val().unsqueeze_dims::<4>(&[0, 1]))
-        .sum_dim(2)
-        .reshape([b, len / tp, d]);
-        let mut parts = vec![
-            img.reshape([b, cams * gh * gw, d]),
-            text,
-            self.state.forward(x.state.clone()).unsqueeze_dim::<3>(1),
-        ];
-        if self.action_conditioning {
-            parts.push(
-                self.action.forward(x.actions.clone())
-                    + self.action_pos.val().unsqueeze_dim::<3>(0),
-            );
+        let obs = self.obs.tokens(&x.images, &x.text, &x.state);
+        if !self.action_conditioning {
+            return obs;
         }
-        Tensor::cat(parts, 1)
+        let actions =
+            self.action.forward(x.actions.clone()) + self.action_pos.val().unsqueeze_dim::<3>(0);
+        Tensor::cat(vec![obs, actions], 1)
     }
 
     /// Encodes the prefix once.
@@ -445,7 +398,7 @@ impl Critic {
 
 /// Sinusoidal features of the flow time, `[batch, d]` (π0.5 uses the
 /// same kind of embedding for its flow time).
-fn time_features(t: Tensor<1>, d: usize) -> Tensor<2> {
+pub fn time_features(t: Tensor<1>, d: usize) -> Tensor<2> {
     let half = d / 2;
     let device = t.device();
     let freqs: Vec<f32> = (0..half)
