@@ -233,7 +233,11 @@ fn sections<'a>(
     path: &Path,
     bytes: &'a [u8],
 ) -> Result<(CheckpointMeta, &'a [u8], &'a [u8]), CheckpointError> {
-    let (json, weights, optimizer) = read_container(path, CRITIC, bytes)?;
+    let Sections {
+        json,
+        weights,
+        optimizer,
+    } = read_container(path, CRITIC, bytes)?;
     let meta: CheckpointMeta =
         serde_json::from_slice(json).map_err(|e| CheckpointError::Corrupt {
             path: path.to_path_buf(),
@@ -242,12 +246,20 @@ fn sections<'a>(
     Ok((meta, weights, optimizer))
 }
 
+/// The sections of a container.
+pub struct Sections<'a> {
+    pub json: &'a [u8],
+    pub weights: &'a [u8],
+    /// Empty when the file holds no optimizer state.
+    pub optimizer: &'a [u8],
+}
+
 /// The JSON, weights and optimizer sections of a container of `kind`.
 pub fn read_container<'a>(
     path: &Path,
     kind: Kind,
     bytes: &'a [u8],
-) -> Result<(&'a [u8], &'a [u8], &'a [u8]), CheckpointError> {
+) -> Result<Sections<'a>, CheckpointError> {
     if bytes.len() < 12 || &bytes[..8] != kind.magic {
         return Err(CheckpointError::NotACheckpoint {
             path: path.to_path_buf(),
@@ -283,11 +295,11 @@ pub fn read_container<'a>(
             "section lengths do not match the file size (truncated?)",
         ));
     }
-    Ok((
-        &bytes[HEADER..HEADER + j],
-        &bytes[HEADER + j..HEADER + j + w],
-        &bytes[HEADER + j + w..],
-    ))
+    Ok(Sections {
+        json: &bytes[HEADER..HEADER + j],
+        weights: &bytes[HEADER + j..HEADER + j + w],
+        optimizer: &bytes[HEADER + j + w..],
+    })
 }
 
 /// Loads a checkpoint onto `device`.
