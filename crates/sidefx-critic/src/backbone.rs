@@ -162,17 +162,32 @@ impl Backbone {
     /// Encodes prefix tokens (they attend to each other only): every
     /// layer's keys and values.
     pub fn encode_prefix(&self, x: Tensor<3>) -> PrefixCache {
+        self.encode_prefix_with_hidden(x).0
+    }
+
+    /// [`Backbone::encode_prefix`], also returning the prefix's hidden
+    /// states entering the last layer — the deepest the prefix computes
+    /// (under an expert the last layer only gives keys and values). A
+    /// policy's observation features are read from here.
+    pub fn encode_prefix_with_hidden(&self, x: Tensor<3>) -> (PrefixCache, Tensor<3>) {
         let mut x = x;
         let mut layers = Vec::with_capacity(self.blocks.len() + 1);
-        for b in &self.blocks {
+        let n = self.blocks.len();
+        let mut hidden = None;
+        for (i, b) in self.blocks.iter().enumerate() {
+            if i + 1 == n && self.last_kv.is_none() {
+                hidden = Some(x.clone());
+            }
             let (y, kv) = b.forward(x, 0, None, None);
             x = y;
             layers.push(kv);
         }
         if let Some(last) = &self.last_kv {
-            layers.push(last.forward(x, 0));
+            layers.push(last.forward(x.clone(), 0));
+            hidden = Some(x);
         }
-        PrefixCache { layers }
+        let hidden = hidden.expect("a backbone has at least one layer");
+        (PrefixCache { layers }, hidden)
     }
 
     /// Suffix tokens attending to the cached prefix and to each other.

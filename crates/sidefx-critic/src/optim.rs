@@ -4,6 +4,7 @@
 
 use crate::model::{Critic, CriticInput};
 use burn::config::Config;
+use burn::module::Module;
 use burn::optim::grad_clipping::GradientClippingConfig;
 use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::Tensor;
@@ -90,11 +91,17 @@ impl Trainer {
             batch.t.clone(),
             batch.pos_weight,
         );
+        self.step_module(critic, loss)
+    }
+
+    /// One step of any module on its loss (computed on the autodiff
+    /// device); returns the updated module and the loss value.
+    pub fn step_module<M: Module>(&mut self, module: M, loss: Tensor<1>) -> (M, f32) {
         let value = loss.clone().into_scalar::<f32>();
-        let grads = GradientsParams::from_grads(loss.backward(), &critic);
+        let grads = GradientsParams::from_grads(loss.backward(), &module);
         let lr = self.config.lr_at(self.step);
         self.step += 1;
-        (self.optim.step(lr, critic, grads), value)
+        (self.optim.step(lr, module, grads), value)
     }
 }
 
