@@ -6,12 +6,16 @@
 //! - [`logpzo`] and [`rnd`]: FAIL-Detect's two best scores.
 //! - The conformal bands they are thresholded with live in
 //!   `sidefx_core::conformal`.
+pub mod faildetect;
 pub mod logpzo;
 pub mod mlp;
 pub mod policy;
+pub mod policy_train;
 pub mod rnd;
 
 pub use sidefx_critic::burn;
 
+#[cfg(test)]
+mod pipeline_tests;
 #[cfg(test)]
 mod tests;

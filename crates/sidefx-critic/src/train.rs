@@ -108,6 +108,8 @@ pub trait TrainObserver: Sync {
     fn started(&self, _first_step: usize, _max_steps: usize) {}
     fn step(&self, _step: usize, _loss: f64) {}
     fn validated(&self, _step: usize, _mcc: f64, _best: f64) {}
+    /// Models validated by a loss instead (lower is better).
+    fn validated_loss(&self, _step: usize, _loss: f64, _best: f64) {}
     /// Asked after each checkpoint; `true` ends the run there, resumable.
     fn should_stop(&self) -> bool {
         false
