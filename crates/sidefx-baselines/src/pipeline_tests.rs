@@ -4,11 +4,13 @@ use crate::faildetect::{
 };
 use crate::policy::PolicyConfig;
 use crate::policy_train::{POLICY_FILE, PolicyTrainConfig, clean_episodes, train_policy};
+use crate::table::{self, TableInputs};
 use burn::tensor::Device;
 use sidefx_critic::model::{CriticConfig, HeadKind};
 use sidefx_critic::optim::OptimConfig;
 use sidefx_critic::split::SplitConfig;
-use sidefx_critic::train::Quiet;
+use sidefx_critic::train::{Quiet, TrainConfig};
+use sidefx_dataset::EncodedImage;
 use sidefx_dataset::reader::Dataset;
 use sidefx_dataset::synthetic::SyntheticConfig;
 use sidefx_dataset::writer::WriterConfig;
@@ -106,6 +108,61 @@ fn policy_and_fail_detect_train_calibrate_and_score_held_out_windows() {
         "{flagged} of {}",
         cal.outcomes.len()
     );
+    // Table I: three tiny critics with the same split, and the baselines
+    let critic_run = |name: &str, head, scene_only: bool| {
+        let mut cfg = CriticConfig::tiny(head);
+        cfg.action_conditioning = !scene_only;
+        let out = dir.path().join(name);
+        let tc = TrainConfig {
+            split: crate::pipeline_tests::split(),
+            stride: 6,
+            val_stride: 6,
+            batch_size: 8,
+            max_steps: 4,
+            eval_every: 2,
+            threads: 1,
+            ..TrainConfig::default()
+        };
+        sidefx_critic::train::train(&ds, cfg, tc, &out, false, &device, &Quiet).unwrap();
+        out
+    };
+    let inputs = TableInputs {
+        name: "synthetic".into(),
+        data: ds.root().to_path_buf(),
+        flow: Some(critic_run("flow", HeadKind::Flow, false)),
+        bce: Some(critic_run("bce", HeadKind::Bce, false)),
+        scene_only: Some(critic_run("scene", HeadKind::Flow, true)),
+        fail_detect: Some(run.clone()),
+    };
+    let t = table::build(std::slice::from_ref(&inputs), 6, &device, &Quiet).unwrap();
+    let sec = &t.sections[0];
+    assert_eq!(sec.held_out_episodes, split.test.len());
+    let methods: Vec<&str> = sec.rows.iter().map(|r| r.method.as_str()).collect();
+    assert_eq!(methods, table::METHODS);
+    for r in &sec.rows {
+        assert_eq!(r.confusion.total() as usize, expected, "{}", r.method);
+    }
+    let out = dir.path().join("table");
+    let files = table::write_all(&t, &out).unwrap();
+    assert_eq!(files.len(), 2 + 5);
+    let md = std::fs::read_to_string(out.join("table.md")).unwrap();
+    for m in table::METHODS {
+        assert!(md.contains(&format!("| {m} |")), "{md}");
+    }
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("table.json")).unwrap()).unwrap();
+    assert_eq!(json["sections"][0]["rows"].as_array().unwrap().len(), 5);
+    for f in &files[2..] {
+        let png = EncodedImage {
+            bytes: std::fs::read(f).unwrap(),
+            path: None,
+        };
+        assert!(png.decode().unwrap().width > 100);
+    }
+    // at another stride than its band's, FAIL-Detect is refused by name
+    let e = table::build(&[inputs], 5, &device, &Quiet).unwrap_err();
+    assert!(e.to_string().contains("--stride 6"), "{e}");
+
     // a FAIL-Detect file refuses to load as something else
     let e = crate::policy_train::load_policy(&run.join(FAIL_DETECT_FILE), &device).unwrap_err();
     assert!(

@@ -127,10 +127,35 @@ pub enum Which {
 #[derive(Args)]
 pub struct EvalArgs {
     /// A run folder (its critic.sfxc) or a checkpoint file.
-    #[arg(long)]
-    pub run: PathBuf,
-    #[arg(long)]
-    pub data: PathBuf,
+    #[arg(long, required_unless_present = "table")]
+    pub run: Option<PathBuf>,
+    #[arg(long, required_unless_present = "sections")]
+    pub data: Option<PathBuf>,
+    /// Table I: judge the runs given by --flow, --bce, --scene-only and
+    /// --fail-detect (or a --sections file) side by side on their
+    /// held-out episodes; writes table.md, table.json and a confusion
+    /// matrix PNG per row into --out (default ./sidefx-table).
+    #[arg(long, conflicts_with = "run")]
+    pub table: bool,
+    /// Table: the flow critic's run.
+    #[arg(long, requires = "table")]
+    pub flow: Option<PathBuf>,
+    /// Table: the BCE critic's run.
+    #[arg(long, requires = "table")]
+    pub bce: Option<PathBuf>,
+    /// Table: the scene-only critic's run.
+    #[arg(long, requires = "table")]
+    pub scene_only: Option<PathBuf>,
+    /// Table: a FAIL-Detect run (folder or fail_detect.sfxf).
+    #[arg(long, requires = "table")]
+    pub fail_detect: Option<PathBuf>,
+    /// Table: the dataset's column heading.
+    #[arg(long, requires = "table", default_value = "sim")]
+    pub name: String,
+    /// Table: a JSON list of datasets with their runs (`name`, `data`,
+    /// `flow`, `bce`, `scene_only`, `fail_detect`), one column group each.
+    #[arg(long, requires = "table", conflicts_with = "data")]
+    pub sections: Option<PathBuf>,
     /// Frames between chunk starts.
     #[arg(long, default_value_t = 5)]
     pub stride: usize,
@@ -152,6 +177,21 @@ pub struct EvalArgs {
     pub json: bool,
 }
 
+/// A preset sized to the dataset's state and action.
+pub fn preset_for(ds: &Dataset, preset: Preset, head: HeadKind) -> CriticConfig {
+    let mut cfg = match preset {
+        Preset::Tiny => CriticConfig::tiny(head),
+        Preset::Small => CriticConfig::small(head),
+    };
+    if let Some(f) = ds.features().get(sidefx_dataset::features::STATE) {
+        cfg.state_dim = f.numel();
+    }
+    if let Some(f) = ds.features().get(sidefx_dataset::features::ACTION) {
+        cfg.action_dim = f.numel();
+    }
+    cfg
+}
+
 /// The compute device: the GPU when built with `--features cuda`.
 pub fn device() -> Device {
     #[cfg(feature = "cuda")]
@@ -165,12 +205,37 @@ pub fn device() -> Device {
 }
 
 /// Progress bars for training.
-struct Bars {
+pub struct Bars {
     current: Mutex<Option<ProgressBar>>,
     last_val: Mutex<String>,
 }
 
 impl Bars {
+    pub fn new() -> Bars {
+        Bars {
+            current: Mutex::new(None),
+            last_val: Mutex::new(String::new()),
+        }
+    }
+
+    /// Clears the bar on screen.
+    pub fn finish(&self) {
+        if let Some(pb) = self.current.lock().expect("bar").take() {
+            pb.finish_and_clear();
+        }
+    }
+
+    /// A line above the bar (or on stderr when the bar is hidden, e.g. a log file).
+    fn line(&self, line: &str) {
+        let cur = self.current.lock().expect("bar");
+        match cur.as_ref() {
+            // A hidden bar prints nothing: write the line itself so a
+            // logged run shows progress.
+            Some(pb) if !pb.is_hidden() => pb.println(line),
+            _ => eprintln!("{line}"),
+        }
+    }
+
     fn replace(&self, pb: ProgressBar) {
         if let Some(old) = self.current.lock().expect("bar").replace(pb) {
             old.finish_and_clear();
@@ -204,16 +269,15 @@ impl TrainObserver for Bars {
     }
     fn validated(&self, step: usize, mcc: f64, best: f64) {
         *self.last_val.lock().expect("val") = format!(" val MCC {mcc:.3} (best {best:.3})");
-        let line = format!("step {step}: validation MCC {mcc:.3}, best {best:.3}");
-        self.with(|pb| {
-            // A hidden bar (stderr not a terminal, e.g. a log file) prints
-            // nothing: write the line itself so a logged run shows progress.
-            if pb.is_hidden() {
-                eprintln!("{line}");
-            } else {
-                pb.println(&line);
-            }
-        });
+        self.line(&format!(
+            "step {step}: validation MCC {mcc:.3}, best {best:.3}"
+        ));
+    }
+    fn validated_loss(&self, step: usize, loss: f64, best: f64) {
+        *self.last_val.lock().expect("val") = format!(" val loss {loss:.4} (best {best:.4})");
+        self.line(&format!(
+            "step {step}: validation loss {loss:.4}, best {best:.4}"
+        ));
     }
 }
 
@@ -223,18 +287,9 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
         Head::Flow => HeadKind::Flow,
         Head::Bce => HeadKind::Bce,
     };
-    let mut cfg = match a.config {
-        Preset::Tiny => CriticConfig::tiny(head),
-        Preset::Small => CriticConfig::small(head),
-    };
+    let mut cfg = preset_for(&ds, a.config, head);
     cfg.action_conditioning = !a.scene_only;
     cfg.flow_predicts_score = a.flow_predicts_score;
-    if let Some(f) = ds.features().get(sidefx_dataset::features::STATE) {
-        cfg.state_dim = f.numel();
-    }
-    if let Some(f) = ds.features().get(sidefx_dataset::features::ACTION) {
-        cfg.action_dim = f.numel();
-    }
     let tc = TrainConfig {
         split: SplitConfig {
             held_out: a.held_out,
@@ -260,12 +315,9 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
     if !(0.0..=1.0).contains(&tc.positive_fraction) {
         bail!("--positive-fraction must be in [0, 1]");
     }
-    let bars = Bars {
-        current: Mutex::new(None),
-        last_val: Mutex::new(String::new()),
-    };
+    let bars = Bars::new();
     let summary = train(&ds, cfg, tc, &a.out, a.resume, &device(), &bars)?;
-    bars.with(|pb| pb.finish_and_clear());
+    bars.finish();
     if a.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
@@ -310,8 +362,25 @@ fn checkpoint_file(run: &Path) -> PathBuf {
 }
 
 pub fn run_eval(a: EvalArgs) -> Result<ExitCode> {
-    let ds = Dataset::open(&a.data).with_context(|| format!("opening {}", a.data.display()))?;
-    let file = checkpoint_file(&a.run);
+    if a.table {
+        return crate::baselines::run_table(crate::baselines::TableArgs {
+            data: a.data,
+            name: a.name,
+            flow: a.flow,
+            bce: a.bce,
+            scene_only: a.scene_only,
+            fail_detect: a.fail_detect,
+            sections: a.sections,
+            stride: a.stride,
+            out: a.out.unwrap_or_else(|| PathBuf::from("sidefx-table")),
+            json: a.json,
+        });
+    }
+    let (Some(run), Some(data)) = (a.run.clone(), a.data.clone()) else {
+        bail!("give --run and --data (or --table)");
+    };
+    let ds = Dataset::open(&data).with_context(|| format!("opening {}", data.display()))?;
+    let file = checkpoint_file(&run);
     let ec = EvalConfig {
         stride: a.stride,
         batch_size: a.batch,
@@ -341,10 +410,10 @@ pub fn run_eval(a: EvalArgs) -> Result<ExitCode> {
         pb.finish_and_clear();
     }
     let dir = a.out.clone().unwrap_or_else(|| {
-        if a.run.is_dir() {
-            a.run.clone()
+        if run.is_dir() {
+            run.clone()
         } else {
-            a.run.parent().map(Path::to_path_buf).unwrap_or_default()
+            run.parent().map(Path::to_path_buf).unwrap_or_default()
         }
     });
     let files = sidefx_critic::report::write_all(&report, &dir)

@@ -1,6 +1,7 @@
 //! `sidefx`: the command-line front end. Parsing, progress bars and printing
 //! only; the work happens in the library crates.
 
+mod baselines;
 mod bench;
 mod critic;
 mod dataset;
@@ -38,6 +39,13 @@ enum Command {
     Train(critic::TrainArgs),
     /// Judge a trained critic on its held-out episodes (paper Table I metrics and more).
     Eval(critic::EvalArgs),
+    /// The learned policy of the baselines.
+    Policy {
+        #[command(subcommand)]
+        command: baselines::PolicyCommand,
+    },
+    /// Fit FAIL-Detect (logpZO, RND) on a policy's features and calibrate its bands.
+    FailDetect(baselines::FailDetectArgs),
     /// Run the demo pipeline on built-in defaults.
     Demo(demo::DemoArgs),
     /// Run the performance benchmarks and print one table.
@@ -51,6 +59,8 @@ fn main() -> ExitCode {
         Command::Sim { command } => sim::run(command),
         Command::Train(args) => critic::run_train(args),
         Command::Eval(args) => critic::run_eval(args),
+        Command::Policy { command } => baselines::run_policy(command),
+        Command::FailDetect(args) => baselines::run_fail_detect(args),
         Command::Demo(args) => demo::run(args),
         Command::Bench(args) => bench::run(args),
     };

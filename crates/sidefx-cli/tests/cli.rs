@@ -345,3 +345,128 @@ fn train_then_eval_a_tiny_critic() {
     assert!(!missing.status.success());
     assert!(String::from_utf8_lossy(&missing.stderr).contains("nope.sfxc"));
 }
+
+#[test]
+fn policy_fail_detect_and_table_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dir.path().join("ds");
+    ok(&synth_args(
+        &ds,
+        &["--episodes", "24", "--resolution", "32"],
+    ));
+    let split = ["--held-out", "3", "--val-fraction", "0.25"];
+    let pol = dir.path().join("pol");
+    let mut args = vec![
+        "policy",
+        "train",
+        "--data",
+        p(&ds),
+        "--config",
+        "tiny",
+        "--out",
+        p(&pol),
+        "--steps",
+        "4",
+        "--eval-every",
+        "2",
+        "--batch",
+        "4",
+    ];
+    args.extend(split);
+    let o = ok(&args);
+    assert!(o.contains("trained the policy 4 steps"), "{o}");
+    let o = ok(&[
+        "fail-detect",
+        "--data",
+        p(&ds),
+        "--policy",
+        p(&pol),
+        "--steps",
+        "10",
+        "--batch",
+        "8",
+        "--hidden",
+        "16",
+        "--calibration-fraction",
+        "0.5",
+    ]);
+    assert!(o.contains("fail_detect.sfxf"), "{o}");
+    let critic = dir.path().join("bce");
+    let mut args = vec![
+        "train",
+        "--data",
+        p(&ds),
+        "--config",
+        "tiny",
+        "--head",
+        "bce",
+        "--out",
+        p(&critic),
+        "--steps",
+        "2",
+        "--eval-every",
+        "2",
+        "--batch",
+        "4",
+    ];
+    args.extend(split);
+    ok(&args);
+    let table = dir.path().join("table");
+    let o = ok(&[
+        "eval",
+        "--table",
+        "--data",
+        p(&ds),
+        "--bce",
+        p(&critic),
+        "--fail-detect",
+        p(&pol),
+        "--out",
+        p(&table),
+    ]);
+    for row in [
+        "| side effect critic (BCE head) |",
+        "| FAIL-Detect logpZO |",
+        "| FAIL-Detect RND |",
+    ] {
+        assert!(o.contains(row), "{o}");
+    }
+    assert!(table.join("table.json").exists() && table.join("table.md").exists());
+    // a critic of another split is refused by name
+    let other = dir.path().join("other");
+    ok(&[
+        "train",
+        "--data",
+        p(&ds),
+        "--config",
+        "tiny",
+        "--head",
+        "bce",
+        "--out",
+        p(&other),
+        "--steps",
+        "2",
+        "--eval-every",
+        "2",
+        "--batch",
+        "4",
+        "--held-out",
+        "4",
+    ]);
+    let e = sidefx(&[
+        "eval",
+        "--table",
+        "--data",
+        p(&ds),
+        "--bce",
+        p(&other),
+        "--fail-detect",
+        p(&pol),
+    ]);
+    assert!(!e.status.success());
+    assert!(
+        String::from_utf8_lossy(&e.stderr).contains("hold out different episodes"),
+        "{}",
+        String::from_utf8_lossy(&e.stderr)
+    );
+}

@@ -1,0 +1,319 @@
+//! The paper's Table I: for each dataset, the side effect critic (flow),
+//! the critic with the BCE head, the scene-only critic, and FAIL-Detect's
+//! logpZO and RND, each judged on the same held-out episodes at the chunk
+//! level (recall, balanced accuracy, MCC), with a confusion-matrix picture
+//! per row.
+
+use crate::burn;
+use crate::faildetect::{load_fail_detect, score_episodes};
+use crate::policy_train::BaselineError;
+use burn::tensor::Device;
+use serde::{Deserialize, Serialize};
+use sidefx_core::metrics::{ChunkEvaluation, ConfusionMatrix, DEFAULT_THRESHOLD};
+use sidefx_critic::checkpoint;
+use sidefx_critic::eval::{EvalConfig, EvalEpisodes, evaluate};
+use sidefx_critic::train::{BEST, TrainObserver};
+use sidefx_dataset::canvas::Canvas;
+use sidefx_dataset::reader::Dataset;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// The runs to compare on one dataset; any may be missing.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct TableInputs {
+    /// Column heading (e.g. "sim").
+    pub name: String,
+    pub data: PathBuf,
+    pub flow: Option<PathBuf>,
+    pub bce: Option<PathBuf>,
+    pub scene_only: Option<PathBuf>,
+    /// A FAIL-Detect file (`fail_detect.sfxf`) or the folder holding it.
+    pub fail_detect: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TableRow {
+    pub method: String,
+    pub run: PathBuf,
+    pub recall: f64,
+    pub balanced_accuracy: f64,
+    pub mcc: f64,
+    pub confusion: ConfusionMatrix,
+    pub roc_auc: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TableSection {
+    pub name: String,
+    pub data: PathBuf,
+    pub held_out_episodes: usize,
+    pub chunks: u64,
+    pub stride: usize,
+    pub rows: Vec<TableRow>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Table {
+    pub sections: Vec<TableSection>,
+}
+
+pub const METHODS: [&str; 5] = [
+    "side effect critic (flow)",
+    "side effect critic (BCE head)",
+    "scene-only critic",
+    "FAIL-Detect logpZO",
+    "FAIL-Detect RND",
+];
+
+fn row(method: &str, run: &Path, e: &ChunkEvaluation) -> TableRow {
+    TableRow {
+        method: method.to_string(),
+        run: run.to_path_buf(),
+        recall: e.scores.recall,
+        balanced_accuracy: e.scores.balanced_accuracy,
+        mcc: e.scores.mcc,
+        confusion: e.confusion,
+        roc_auc: e.roc_auc,
+    }
+}
+
+fn in_dir(path: &Path, file: &str) -> PathBuf {
+    if path.is_dir() {
+        path.join(file)
+    } else {
+        path.to_path_buf()
+    }
+}
+
+/// Judges every given run of one dataset at chunk stride `stride`.
+pub fn section(
+    inputs: &TableInputs,
+    stride: usize,
+    device: &Device,
+    obs: &dyn TrainObserver,
+) -> Result<TableSection, BaselineError> {
+    let ds = Dataset::open(&inputs.data)?;
+    let ec = EvalConfig {
+        stride,
+        episodes: EvalEpisodes::HeldOut,
+        ..EvalConfig::default()
+    };
+    let mut rows = Vec::new();
+    let mut held_out: Option<(Vec<u64>, PathBuf)> = None;
+    let mut same_split = |eps: &[u64], run: &Path| -> Result<(), BaselineError> {
+        match &held_out {
+            None => held_out = Some((eps.to_vec(), run.to_path_buf())),
+            Some((h, first)) if h.as_slice() != eps => {
+                return Err(BaselineError::Config(format!(
+                    "{} and {} hold out different episodes of {}: train them with the same split settings",
+                    first.display(),
+                    run.display(),
+                    inputs.data.display()
+                )));
+            }
+            Some(_) => {}
+        }
+        Ok(())
+    };
+    let mut chunks = 0;
+    let critics = [&inputs.flow, &inputs.bce, &inputs.scene_only];
+    for (method, run) in METHODS.iter().zip(critics) {
+        let Some(run) = run else { continue };
+        let file = in_dir(run, BEST);
+        obs.loading(method, 0);
+        let meta = checkpoint::read_meta(&file)?;
+        same_split(&meta.split.test, &file)?;
+        let r = evaluate(&ds, &file, &ec, device, &|_, _, _| {})
+            .map_err(|e| BaselineError::Config(e.to_string()))?;
+        chunks = r.evaluation.chunks;
+        rows.push(row(method, &file, &r.evaluation));
+    }
+    if let Some(run) = &inputs.fail_detect {
+        let file = in_dir(run, crate::faildetect::FAIL_DETECT_FILE);
+        let fd = load_fail_detect(&file, device)?;
+        fd.policy_meta
+            .dataset
+            .check(&ds)
+            .map_err(|e| BaselineError::Config(format!("{}: {e}", file.display())))?;
+        if fd.meta.config.stride != stride {
+            return Err(BaselineError::Config(format!(
+                "{} scores every {} frames (its band's time step); judge it at --stride {}",
+                file.display(),
+                fd.meta.config.stride,
+                fd.meta.config.stride
+            )));
+        }
+        let test = fd.policy_meta.split.test.clone();
+        same_split(&test, &file)?;
+        let (lz, rnd) = score_episodes(&fd, &ds, &test, device, obs)?;
+        for (method, s) in METHODS[3..].iter().zip([lz, rnd]) {
+            let e = ChunkEvaluation::compute(&s.outcomes, DEFAULT_THRESHOLD)
+                .map_err(|e| BaselineError::Config(format!("{}: {e}", inputs.data.display())))?;
+            chunks = e.chunks;
+            rows.push(row(method, &file, &e));
+        }
+    }
+    Ok(TableSection {
+        name: inputs.name.clone(),
+        data: inputs.data.clone(),
+        held_out_episodes: held_out.map_or(0, |(h, _)| h.len()),
+        chunks,
+        stride,
+        rows,
+    })
+}
+
+pub fn build(
+    inputs: &[TableInputs],
+    stride: usize,
+    device: &Device,
+    obs: &dyn TrainObserver,
+) -> Result<Table, BaselineError> {
+    Ok(Table {
+        sections: inputs
+            .iter()
+            .map(|i| section(i, stride, device, obs))
+            .collect::<Result<_, _>>()?,
+    })
+}
+
+/// Table I as Markdown: one row per method, three columns per dataset.
+pub fn markdown(t: &Table) -> String {
+    let mut m = String::from("# Table I: chunk-level side-effect prediction\n\n");
+    for s in &t.sections {
+        let _ = writeln!(
+            m,
+            "- **{}** (`{}`): {} held-out episodes, {} chunks of H = 50 starting every {} frames; a chunk is predicted positive when any action scores ≥ 0.5 (FAIL-Detect: when its score reaches the conformal band).",
+            s.name,
+            s.data.display(),
+            s.held_out_episodes,
+            s.chunks,
+            s.stride
+        );
+    }
+    let _ = write!(m, "\n| Method |");
+    for s in &t.sections {
+        let _ = write!(m, " {0} Recall | {0} Bal. acc. | {0} MCC |", s.name);
+    }
+    let _ = write!(m, "\n|---|");
+    for _ in &t.sections {
+        m.push_str("---|---|---|");
+    }
+    m.push('\n');
+    for method in METHODS {
+        if !t
+            .sections
+            .iter()
+            .any(|s| s.rows.iter().any(|r| r.method == method))
+        {
+            continue;
+        }
+        let _ = write!(m, "| {method} |");
+        for s in &t.sections {
+            match s.rows.iter().find(|r| r.method == method) {
+                Some(r) => {
+                    let _ = write!(
+                        m,
+                        " {:.3} | {:.3} | {:.3} |",
+                        r.recall, r.balanced_accuracy, r.mcc
+                    );
+                }
+                None => m.push_str(" – | – | – |"),
+            }
+        }
+        m.push('\n');
+    }
+    m
+}
+
+/// A confusion matrix as a picture: counts in a 2×2 grid, shaded by the
+/// share of their true class.
+pub fn confusion_png(title: &str, c: &ConfusionMatrix) -> Vec<u8> {
+    let (cell, left, top) = (110u32, 90u32, 44u32);
+    let mut canvas = Canvas::new(left + 2 * cell + 20, top + 2 * cell + 40, [24, 26, 32]);
+    let fg = [230, 230, 230];
+    canvas.text(8, 8, title, fg);
+    canvas.text(left, top - 14, "predicted +", fg);
+    canvas.text(left + cell, top - 14, "predicted -", fg);
+    canvas.text(8, top + cell / 2, "labeled +", fg);
+    canvas.text(8, top + cell + cell / 2, "labeled -", fg);
+    let cells = [[c.tp, c.fn_], [c.fp, c.tn]];
+    for (r, counts) in cells.iter().enumerate() {
+        let total = (counts[0] + counts[1]).max(1) as f64;
+        for (col, &n) in counts.iter().enumerate() {
+            let share = n as f64 / total;
+            let good = r == col;
+            let base = if good { [60, 170, 110] } else { [200, 80, 80] };
+            let rgb = base.map(|v| (24.0 + (v as f64 - 24.0) * share) as u8);
+            let (x, y) = (left + col as u32 * cell, top + r as u32 * cell);
+            canvas.rect(x + 2, y + 2, cell - 4, cell - 4, rgb);
+            canvas.text(x + 10, y + cell / 2 - 8, &n.to_string(), fg);
+            canvas.text(
+                x + 10,
+                y + cell / 2 + 4,
+                &format!("{:.0}%", share * 100.0),
+                fg,
+            );
+        }
+    }
+    canvas.text(
+        8,
+        top + 2 * cell + 14,
+        &format!(
+            "recall {:.3}  bal.acc {:.3}  MCC {:.3}",
+            c.recall(),
+            c.balanced_accuracy(),
+            c.mcc()
+        ),
+        fg,
+    );
+    canvas.img.encode_png()
+}
+
+/// A file-name-safe version of `s`.
+fn slug(s: &str) -> String {
+    let mut out: String = s
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() {
+                c.to_ascii_lowercase()
+            } else {
+                '-'
+            }
+        })
+        .collect();
+    while out.contains("--") {
+        out = out.replace("--", "-");
+    }
+    out.trim_matches('-').to_string()
+}
+
+/// Writes `table.md`, `table.json` and `confusion-<dataset>-<method>.png`
+/// into `dir` (each to a temporary name, then renamed).
+pub fn write_all(t: &Table, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(dir)?;
+    let mut files: Vec<(String, Vec<u8>)> = vec![
+        ("table.md".into(), markdown(t).into_bytes()),
+        (
+            "table.json".into(),
+            serde_json::to_vec_pretty(t).map_err(std::io::Error::other)?,
+        ),
+    ];
+    for s in &t.sections {
+        for r in &s.rows {
+            files.push((
+                format!("confusion-{}-{}.png", slug(&s.name), slug(&r.method)),
+                confusion_png(&format!("{}: {}", s.name, r.method), &r.confusion),
+            ));
+        }
+    }
+    let mut out = Vec::new();
+    for (name, bytes) in files {
+        let path = dir.join(&name);
+        let tmp = dir.join(format!(".{name}.partial"));
+        std::fs::write(&tmp, bytes)?;
+        std::fs::rename(&tmp, &path)?;
+        out.push(path);
+    }
+    Ok(out)
+}

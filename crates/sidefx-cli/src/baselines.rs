@@ -1,0 +1,237 @@
+//! `sidefx policy train`, `sidefx fail-detect` and `sidefx eval --table`:
+//! the baselines the critic is compared with, and the paper's Table I.
+
+use crate::critic::{Bars, Preset, device, preset_for};
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand};
+use sidefx_baselines::faildetect::{FAIL_DETECT_FILE, FailDetectConfig, train_fail_detect};
+use sidefx_baselines::policy::PolicyConfig;
+use sidefx_baselines::policy_train::{POLICY_FILE, PolicyTrainConfig, train_policy};
+use sidefx_baselines::table::{self, TableInputs};
+use sidefx_core::conformal::{BandConfig, QuantileRule};
+use sidefx_critic::model::HeadKind;
+use sidefx_critic::optim::OptimConfig;
+use sidefx_critic::split::SplitConfig;
+use sidefx_dataset::Dataset;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Subcommand)]
+pub enum PolicyCommand {
+    /// Train the flow-matching policy on the side-effect-free training episodes.
+    Train(PolicyTrainArgs),
+}
+
+#[derive(Args)]
+pub struct PolicyTrainArgs {
+    #[arg(long)]
+    pub data: PathBuf,
+    #[arg(long, value_enum, default_value = "small")]
+    pub config: Preset,
+    /// Run folder (policy.sfxp).
+    #[arg(long, default_value = "sidefx-policy")]
+    pub out: PathBuf,
+    /// Split settings: keep them equal to the critic's to share its held-out episodes.
+    #[arg(long, default_value_t = 50)]
+    pub held_out: usize,
+    #[arg(long, default_value_t = 0.1)]
+    pub val_fraction: f64,
+    #[arg(long, default_value_t = 0)]
+    pub split_seed: u64,
+    #[arg(long, default_value_t = 5)]
+    pub stride: usize,
+    #[arg(long, default_value_t = 32)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 2000)]
+    pub steps: usize,
+    #[arg(long, default_value_t = 250)]
+    pub eval_every: usize,
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args)]
+pub struct FailDetectArgs {
+    #[arg(long)]
+    pub data: PathBuf,
+    /// The policy run (folder or policy.sfxp) whose features are monitored.
+    #[arg(long)]
+    pub policy: PathBuf,
+    /// Output folder (default: the policy's folder).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Frames between scored windows (the band's time step).
+    #[arg(long, default_value_t = 5)]
+    pub stride: usize,
+    #[arg(long, default_value_t = 3000)]
+    pub steps: usize,
+    #[arg(long, default_value_t = 128)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 1e-4)]
+    pub lr: f64,
+    #[arg(long, default_value_t = 512)]
+    pub hidden: usize,
+    /// Band miscoverage α (FAIL-Detect's flow-policy setting by default).
+    #[arg(long, default_value_t = sidefx_core::conformal::DEFAULT_ALPHA)]
+    pub alpha: f64,
+    /// Share of the clean training episodes kept for calibration.
+    #[arg(long, default_value_t = 0.25)]
+    pub calibration_fraction: f64,
+    /// Take the band's quantile at split conformal's (n + 1) rank instead
+    /// of FAIL-Detect's interpolated one.
+    #[arg(long)]
+    pub conformal_rank: bool,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Table I over the runs of one dataset, or of several (`sections`).
+pub struct TableArgs {
+    pub data: Option<PathBuf>,
+    pub name: String,
+    pub flow: Option<PathBuf>,
+    pub bce: Option<PathBuf>,
+    pub scene_only: Option<PathBuf>,
+    pub fail_detect: Option<PathBuf>,
+    pub sections: Option<PathBuf>,
+    pub stride: usize,
+    pub out: PathBuf,
+    pub json: bool,
+}
+
+pub fn run_policy(c: PolicyCommand) -> Result<ExitCode> {
+    match c {
+        PolicyCommand::Train(a) => policy_train(a),
+    }
+}
+
+fn policy_train(a: PolicyTrainArgs) -> Result<ExitCode> {
+    let ds = Dataset::open(&a.data).with_context(|| format!("opening {}", a.data.display()))?;
+    let cfg = PolicyConfig::new(preset_for(&ds, a.config, HeadKind::Flow));
+    let tc = PolicyTrainConfig {
+        split: SplitConfig {
+            held_out: a.held_out,
+            val_fraction: a.val_fraction,
+            seed: a.split_seed,
+        },
+        stride: a.stride,
+        batch_size: a.batch,
+        max_steps: a.steps,
+        eval_every: a.eval_every,
+        optim: OptimConfig::new().with_lr(a.lr).with_total_steps(a.steps),
+        seed: a.seed,
+        threads: a.threads,
+    };
+    let bars = Bars::new();
+    let s = train_policy(&ds, cfg, tc, &a.out, &device(), &bars)?;
+    bars.finish();
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&s)?);
+    } else {
+        println!(
+            "trained the policy {} steps in {:.0} s on {} clean episodes ({} chunks); best validation loss {:.4} at step {}",
+            s.steps,
+            s.seconds,
+            s.clean_train_episodes,
+            s.train_chunks,
+            s.best_val_loss,
+            s.best_step
+        );
+        println!("  policy: {}", a.out.join(POLICY_FILE).display());
+        println!(
+            "  next: sidefx fail-detect --data {} --policy {}",
+            a.data.display(),
+            a.out.display()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+pub fn run_fail_detect(a: FailDetectArgs) -> Result<ExitCode> {
+    let ds = Dataset::open(&a.data).with_context(|| format!("opening {}", a.data.display()))?;
+    let policy_file = if a.policy.is_dir() {
+        a.policy.join(POLICY_FILE)
+    } else {
+        a.policy.clone()
+    };
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| policy_file.parent().map(PathBuf::from).unwrap_or_default());
+    let fc = FailDetectConfig {
+        stride: a.stride,
+        steps: a.steps,
+        batch_size: a.batch,
+        lr: a.lr,
+        hidden: a.hidden,
+        calibration_fraction: a.calibration_fraction,
+        band: BandConfig {
+            alpha: a.alpha,
+            seed: a.seed,
+            rule: if a.conformal_rank {
+                QuantileRule::Conformal
+            } else {
+                QuantileRule::Interpolated
+            },
+            ..BandConfig::default()
+        },
+        seed: a.seed,
+        threads: a.threads,
+        ..FailDetectConfig::default()
+    };
+    let bars = Bars::new();
+    let s = train_fail_detect(&ds, &policy_file, fc, &out, &device(), &bars)?;
+    bars.finish();
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&s)?);
+    } else {
+        println!(
+            "FAIL-Detect (logpZO, RND) fitted on {} windows of {} episodes, bands calibrated on {} episodes, in {:.0} s (final loss {:.4})",
+            s.fit_windows, s.fit_episodes, s.calibration_episodes, s.seconds, s.final_loss
+        );
+        println!("  wrote {}", out.join(FAIL_DETECT_FILE).display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+pub fn run_table(a: TableArgs) -> Result<ExitCode> {
+    let inputs: Vec<TableInputs> = match (&a.sections, &a.data) {
+        (Some(f), None) => serde_json::from_slice(
+            &std::fs::read(f).with_context(|| format!("reading {}", f.display()))?,
+        )
+        .with_context(|| format!("{}: a JSON list of table sections", f.display()))?,
+        (None, Some(d)) => vec![TableInputs {
+            name: a.name.clone(),
+            data: d.clone(),
+            flow: a.flow.clone(),
+            bce: a.bce.clone(),
+            scene_only: a.scene_only.clone(),
+            fail_detect: a.fail_detect.clone(),
+        }],
+        _ => bail!("give either --data (with the runs) or --sections FILE"),
+    };
+    let bars = Bars::new();
+    let t = table::build(&inputs, a.stride, &device(), &bars)?;
+    bars.finish();
+    let files = table::write_all(&t, &a.out)
+        .with_context(|| format!("writing the table into {}", a.out.display()))?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&t)?);
+    } else {
+        print!("{}", table::markdown(&t));
+        for f in files {
+            println!("wrote {}", f.display());
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
