@@ -12,6 +12,7 @@ pub mod mlp;
 pub mod policy;
 pub mod policy_train;
 pub mod rnd;
+pub mod runner;
 pub mod table;
 
 pub use sidefx_critic::burn;

@@ -2,17 +2,22 @@
 //! the baselines the critic is compared with, and the paper's Table I.
 
 use crate::critic::{Bars, Preset, device, preset_for};
+use crate::progress::bar;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use sidefx_baselines::faildetect::{FAIL_DETECT_FILE, FailDetectConfig, train_fail_detect};
 use sidefx_baselines::policy::PolicyConfig;
-use sidefx_baselines::policy_train::{POLICY_FILE, PolicyTrainConfig, train_policy};
+use sidefx_baselines::policy_train::{POLICY_FILE, PolicyTrainConfig, load_policy, train_policy};
+use sidefx_baselines::runner::PolicyRunner;
 use sidefx_baselines::table::{self, TableInputs};
 use sidefx_core::conformal::{BandConfig, QuantileRule};
 use sidefx_critic::model::HeadKind;
 use sidefx_critic::optim::OptimConfig;
 use sidefx_critic::split::SplitConfig;
 use sidefx_dataset::Dataset;
+use sidefx_sim::closed_loop::{ChunkPolicy, Observation, RolloutConfig, TaskResults, rollout};
+use sidefx_sim::episode::{EpisodeConfig, episode_seed};
+use sidefx_sim::tasks::TaskKind;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -20,6 +25,33 @@ use std::process::ExitCode;
 pub enum PolicyCommand {
     /// Train the flow-matching policy on the side-effect-free training episodes.
     Train(PolicyTrainArgs),
+    /// Run the policy closed loop in the simulator and report task success per task.
+    Rollout(RolloutArgs),
+}
+
+#[derive(Args)]
+pub struct RolloutArgs {
+    /// The policy run (folder or policy.sfxp).
+    #[arg(long)]
+    pub policy: PathBuf,
+    /// sweep, sort, stack or all.
+    #[arg(long, default_value = "all")]
+    pub task: String,
+    /// Episodes per task.
+    #[arg(long, default_value_t = 10)]
+    pub episodes: usize,
+    /// Layout seed (episode i of a task uses a seed derived from it; keep
+    /// it apart from the training data's).
+    #[arg(long, default_value_t = 1000)]
+    pub seed: u64,
+    /// Actions of each chunk executed before the policy is asked again.
+    #[arg(long, default_value_t = 25)]
+    pub execute: usize,
+    /// Control steps a subtask may take.
+    #[arg(long, default_value_t = 600)]
+    pub max_steps: usize,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Args)]
@@ -112,7 +144,103 @@ pub struct TableArgs {
 pub fn run_policy(c: PolicyCommand) -> Result<ExitCode> {
     match c {
         PolicyCommand::Train(a) => policy_train(a),
+        PolicyCommand::Rollout(a) => policy_rollout(a),
     }
+}
+
+/// The learned policy as the simulator's closed-loop driver.
+struct Driver {
+    runner: PolicyRunner,
+    error: Option<anyhow::Error>,
+}
+
+impl ChunkPolicy for Driver {
+    fn act(&mut self, obs: &Observation) -> Vec<[f64; 7]> {
+        match self.runner.act(obs.images, &obs.state, obs.instruction) {
+            Ok(chunk) => chunk
+                .iter()
+                .map(|a| std::array::from_fn(|i| a.get(i).copied().unwrap_or(0.0) as f64))
+                .collect(),
+            Err(e) => {
+                // an empty chunk ends the subtask; the error is reported after
+                self.error.get_or_insert(e.into());
+                Vec::new()
+            }
+        }
+    }
+}
+
+fn policy_rollout(a: RolloutArgs) -> Result<ExitCode> {
+    let file = if a.policy.is_dir() {
+        a.policy.join(POLICY_FILE)
+    } else {
+        a.policy.clone()
+    };
+    let dev = device();
+    let (meta, policy) = load_policy(&file, &dev)?;
+    let b = &meta.config.base;
+    if b.state_dim != 7 || b.action_dim != 7 {
+        bail!(
+            "{}: the simulator's arm has 7-D state and action; this policy takes {} and {}",
+            file.display(),
+            b.state_dim,
+            b.action_dim
+        );
+    }
+    let tasks: Vec<TaskKind> = if a.task == "all" {
+        TaskKind::ALL.to_vec()
+    } else {
+        vec![TaskKind::parse(&a.task).with_context(|| format!("unknown task {:?}", a.task))?]
+    };
+    let cfg = RolloutConfig {
+        episode: EpisodeConfig {
+            resolution: Some(b.image_size as u32),
+            ..EpisodeConfig::default()
+        },
+        execute: a.execute,
+        max_steps: a.max_steps,
+    };
+    let mut driver = Driver {
+        runner: PolicyRunner::new(meta, policy, dev, a.seed),
+        error: None,
+    };
+    let pb = bar((tasks.len() * a.episodes) as u64, "rollouts");
+    let mut results = Vec::new();
+    for (ti, &task) in tasks.iter().enumerate() {
+        let mut r = TaskResults {
+            task: task.name().to_string(),
+            ..TaskResults::default()
+        };
+        for i in 0..a.episodes {
+            let seed = episode_seed(a.seed, (ti * a.episodes + i) as u64);
+            let ep = rollout(task, seed, &cfg, &mut driver);
+            if let Some(e) = driver.error.take() {
+                return Err(e.context(format!("{} episode {i}", task.name())));
+            }
+            r.add(&ep);
+            pb.inc(1);
+        }
+        results.push(r);
+    }
+    pb.finish_and_clear();
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&results)?);
+    } else {
+        println!("| Task | Episodes | Success | Subtask success | Episodes with side effects |");
+        println!("|---|---|---|---|---|");
+        for r in &results {
+            println!(
+                "| {} | {} | {:.0}% ({}) | {:.0}% | {} |",
+                r.task,
+                r.episodes,
+                100.0 * r.success_rate(),
+                r.successes,
+                100.0 * r.subtask_success_rate(),
+                r.with_side_effects
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn policy_train(a: PolicyTrainArgs) -> Result<ExitCode> {

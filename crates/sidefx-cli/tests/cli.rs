@@ -375,6 +375,24 @@ fn policy_fail_detect_and_table_one() {
     args.extend(split);
     let o = ok(&args);
     assert!(o.contains("trained the policy 4 steps"), "{o}");
+    // closed loop in the simulator: a barely trained policy, honestly scored
+    let o = ok(&[
+        "policy",
+        "rollout",
+        "--policy",
+        p(&pol),
+        "--task",
+        "stack",
+        "--episodes",
+        "1",
+        "--max-steps",
+        "30",
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&o).unwrap();
+    assert_eq!(v[0]["task"], "stack");
+    assert_eq!(v[0]["episodes"], 1);
+    assert!(v[0]["frames"].as_u64().unwrap() > 0);
     let o = ok(&[
         "fail-detect",
         "--data",

@@ -197,7 +197,7 @@ pub struct Normalizer {
 
 /// Nearest-texel resize is not good enough for shrinking camera images
 /// (aliasing); a triangle filter is what image pipelines use.
-fn resize(rgb: sidefx_dataset::RgbImage, size: usize) -> Vec<u8> {
+pub fn resize(rgb: sidefx_dataset::RgbImage, size: usize) -> Vec<u8> {
     if rgb.width as usize == size && rgb.height as usize == size {
         return rgb.pixels;
     }

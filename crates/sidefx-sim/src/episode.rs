@@ -158,6 +158,17 @@ impl Recorder {
     }
 }
 
+/// The two cameras at `resolution` (none without one), in [`CAMERAS`] order.
+pub fn cameras(resolution: Option<u32>) -> Vec<Renderer> {
+    match resolution {
+        Some(r) => vec![
+            Renderer::new(Camera::top(r, r)),
+            Renderer::new(Camera::front(r, r)),
+        ],
+        None => vec![],
+    }
+}
+
 /// Runs one episode of `task` with the given seed, perturbed towards
 /// `inject` if given (see [`InjectionConfig::choose`]).
 pub fn run_episode(
@@ -172,14 +183,7 @@ pub fn run_episode(
     // Let contacts take up the solver's slack before anything is recorded.
     world.settle(cfg.labeler.rest_speed, 10);
     let initial = Recorder::poses(&world);
-    let cameras = match cfg.resolution {
-        Some(r) => vec![
-            Renderer::new(Camera::top(r, r)),
-            Renderer::new(Camera::front(r, r)),
-        ],
-        None => vec![],
-    };
-    let mut rec = Recorder::new(cameras);
+    let mut rec = Recorder::new(cameras(cfg.resolution));
     // The trajectories follow the world's control rate and joint limits.
     let motion = MotionConfig {
         control_hz: cfg.world.control_hz as f64,

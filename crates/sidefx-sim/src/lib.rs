@@ -9,6 +9,7 @@
 //! - [`labeler`]: contact-attributed ground truth (the rule is in its docs).
 //! - [`render`]: CPU cameras; [`episode`]: one episode end to end.
 pub mod bench;
+pub mod closed_loop;
 pub mod episode;
 pub mod inject;
 pub mod kinematics;
