@@ -16,7 +16,7 @@ use burn::tensor::{Device, Tensor};
 use sidefx_critic::backbone::{Backbone, PrefixCache};
 use sidefx_critic::burn;
 use sidefx_critic::encoder::{ObservationEncoder, table};
-use sidefx_critic::model::{CriticConfig, CriticInput, time_features};
+use sidefx_critic::model::{CriticConfig, CriticInput, euler, time_features};
 
 #[derive(Config, Debug)]
 pub struct PolicyConfig {
@@ -118,16 +118,9 @@ impl Policy {
     /// actions are ignored), integrating from `noise` `[b, H, A]`.
     pub fn sample(&self, x: &CriticInput, noise: Tensor<3>) -> Tensor<3> {
         let (prefix, _) = self.encode(x);
-        let [b, _, _] = noise.dims();
-        let n = self.flow_steps.max(1);
-        let dt = 1.0 / n as f64;
-        let device = noise.device();
-        let mut x_t = noise;
-        for i in 0..n {
-            let t = Tensor::<1>::full([b], 1.0 - i as f64 * dt, &device);
-            x_t = x_t.clone() - self.velocity(&prefix, x_t, t) * dt;
-        }
-        x_t
+        euler(noise, self.flow_steps, |x_t, t| {
+            self.velocity(&prefix, x_t, t)
+        })
     }
 
     pub fn horizon(&self) -> usize {

@@ -2,10 +2,11 @@ use crate::burn;
 use crate::logpzo::LogpZoConfig;
 use crate::policy::PolicyConfig;
 use crate::rnd::RndConfig;
-use burn::module::{Module, ModuleVisitor, Param};
+use burn::module::Module;
 use burn::tensor::{Device, Gradients, Int, Tensor, TensorData};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use sidefx_critic::grads::coverage;
 use sidefx_critic::model::{CriticConfig, CriticInput, HeadKind};
 use sidefx_critic::optim::{OptimConfig, Trainer, normals};
 
@@ -55,38 +56,10 @@ fn policy_cfg() -> PolicyConfig {
     PolicyConfig::new(CriticConfig::tiny(HeadKind::Flow))
 }
 
-struct Missing<'a> {
-    grads: &'a Gradients,
-    total: usize,
-    missing: Vec<String>,
-}
-
-impl ModuleVisitor for Missing<'_> {
-    fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
-        self.total += 1;
-        let ok = p.val().grad(self.grads).is_some_and(|g| {
-            g.into_data()
-                .try_to_vec::<f32>()
-                .unwrap()
-                .iter()
-                .any(|v| *v != 0.0)
-        });
-        if !ok {
-            self.missing
-                .push(format!("{:?} {:?}", p.id, p.val().dims()));
-        }
-    }
-}
-
-fn assert_all_grads<M: Module>(m: &M, grads: &Gradients, except: usize) {
-    let mut v = Missing {
-        grads,
-        total: 0,
-        missing: vec![],
-    };
-    m.visit(&mut v);
+fn assert_all_grads<M: Module>(m: &M, grads: &Gradients) {
+    let v = coverage(m, grads);
     assert!(v.total > 0);
-    assert_eq!(v.missing.len(), except, "no gradient: {:?}", v.missing);
+    assert!(v.missing.is_empty(), "no gradient: {:?}", v.missing);
 }
 
 #[test]
@@ -101,7 +74,7 @@ fn the_policy_samples_chunks_deterministically_and_every_parameter_learns() {
     let mask = Tensor::<2>::ones([3, h], &device);
     let t = Tensor::<1>::from_floats([0.2, 0.5, 0.9], &device);
     let grads = p.loss(&x, mask, noise.clone(), t).backward();
-    assert_all_grads(&p, &grads, 0);
+    assert_all_grads(&p, &grads);
     let plain = p.valid();
     let xv = input(base, 3, 1, &Device::flex());
     let nv = noise.inner();
@@ -247,14 +220,9 @@ fn rnd_errs_less_on_training_chunks_than_on_perturbed_ones() {
         .score(x.clone().inner(), c.clone().inner(), mask.clone().inner());
     let grads = m.loss(x.clone(), c.clone(), mask.clone()).backward();
     // the target is frozen: only the predictor learns
-    let mut v = Missing {
-        grads: &grads,
-        total: 0,
-        missing: vec![],
-    };
-    m.target.visit(&mut v);
+    let v = coverage(&m.target, &grads);
     assert_eq!(v.missing.len(), v.total, "the target must get no gradient");
-    assert_all_grads(&m.predictor, &grads, 0);
+    assert_all_grads(&m.predictor, &grads);
     let target_before = m.target.clone().valid().layers[0].weight.val().into_data();
     for _ in 0..300 {
         let loss = m.loss(x.clone(), c.clone(), mask.clone());

@@ -17,6 +17,7 @@ pub mod checkpoint;
 pub mod data;
 pub mod encoder;
 pub mod eval;
+pub mod grads;
 pub mod input;
 pub mod mask;
 pub mod model;

@@ -317,19 +317,14 @@ impl Critic {
         let actions = self.suffix_actions(x);
         let p = prefix.dims()[1];
         let mask = crate::mask::prefix_suffix(b, p, h, &device);
-        let n = self.flow_steps.max(1);
-        let dt = 1.0 / n as f64;
-        let mut x_t = noise;
-        for i in 0..n {
-            let t = Tensor::<1>::full([b], 1.0 - i as f64 * dt, &device);
+        euler(noise, self.flow_steps, |x_t, t| {
             let suffix = self.flow_tokens(x_t.clone(), t.clone(), actions.clone());
             let y = self
                 .backbone
                 .joint(prefix.clone(), suffix, Some(mask.clone()));
-            let v = self.flow_velocity(self.out.forward(y).reshape([b, h]), x_t.clone(), t);
-            x_t = x_t - v * dt;
-        }
-        x_t.clamp(0.0, 1.0)
+            self.flow_velocity(self.out.forward(y).reshape([b, h]), x_t, t)
+        })
+        .clamp(0.0, 1.0)
     }
 
     /// BCE head: per-action logits `[batch, H]`.
@@ -396,6 +391,26 @@ impl Critic {
     }
 }
 
+/// Integrates a flow from noise at t = 1 to data at t = 0 in `steps` Euler
+/// steps, `x ← x − v(x, t)·dt`; `velocity` takes `x` and the batch's flow
+/// times `[batch]` (the first dimension of `x` is the batch).
+pub fn euler<const D: usize>(
+    noise: Tensor<D>,
+    steps: usize,
+    mut velocity: impl FnMut(Tensor<D>, Tensor<1>) -> Tensor<D>,
+) -> Tensor<D> {
+    let b = noise.dims()[0];
+    let device = noise.device();
+    let n = steps.max(1);
+    let dt = 1.0 / n as f64;
+    let mut x_t = noise;
+    for i in 0..n {
+        let t = Tensor::<1>::full([b], 1.0 - i as f64 * dt, &device);
+        x_t = x_t.clone() - velocity(x_t, t) * dt;
+    }
+    x_t
+}
+
 /// Sinusoidal features of the flow time, `[batch, d]` (π0.5 uses the
 /// same kind of embedding for its flow time).
 pub fn time_features(t: Tensor<1>, d: usize) -> Tensor<2> {
@@ -446,17 +461,10 @@ impl Critic {
         let [b, _] = noise.dims();
         match self.head {
             HeadKind::Bce => sigmoid(self.logits(prefix, b)),
-            HeadKind::Flow => {
-                let n = self.flow_steps.max(1);
-                let dt = 1.0 / n as f64;
-                let device = noise.device();
-                let mut x_t = noise;
-                for i in 0..n {
-                    let t = Tensor::<1>::full([b], 1.0 - i as f64 * dt, &device);
-                    x_t = x_t.clone() - self.velocity(prefix, x_t, t) * dt;
-                }
-                x_t.clamp(0.0, 1.0)
-            }
+            HeadKind::Flow => euler(noise, self.flow_steps, |x_t, t| {
+                self.velocity(prefix, x_t, t)
+            })
+            .clamp(0.0, 1.0),
         }
     }
 }

@@ -1,5 +1,4 @@
 use crate::model::{CriticConfig, CriticInput, HeadKind, text_ids};
-use burn::module::{Module, ModuleVisitor, Param};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use rand::{RngExt, SeedableRng};
 
@@ -89,26 +88,6 @@ fn a_scene_only_critic_ignores_the_actions_and_the_full_one_does_not() {
     }
 }
 
-struct Missing<'a> {
-    grads: &'a burn::tensor::Gradients,
-    total: usize,
-    missing: usize,
-}
-
-impl ModuleVisitor for Missing<'_> {
-    fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
-        self.total += 1;
-        let ok = p.val().grad(self.grads).is_some_and(|g| {
-            g.into_data()
-                .try_to_vec::<f32>()
-                .unwrap()
-                .iter()
-                .any(|v| *v != 0.0)
-        });
-        self.missing += !ok as usize;
-    }
-}
-
 #[test]
 fn every_critic_parameter_receives_a_gradient_from_the_flow_loss() {
     let device = Device::flex().autodiff();
@@ -129,17 +108,14 @@ fn every_critic_parameter_receives_a_gradient_from_the_flow_loss() {
     let t = Tensor::<1>::from_floats([0.3, 0.8], &device);
     let loss = critic.loss(&x, y, mask, noise(2, h, 8, &device), t, 1.0);
     let grads = loss.backward();
-    let mut m = Missing {
-        grads: &grads,
-        total: 0,
-        missing: 0,
-    };
-    critic.visit(&mut m);
+    let m = crate::grads::coverage(&critic, &grads);
     assert!(m.total > 20);
-    assert_eq!(
-        m.missing, 0,
-        "{} of {} parameters got no gradient",
-        m.missing, m.total
+    assert!(
+        m.missing.is_empty(),
+        "{} of {} parameters got no gradient: {:?}",
+        m.missing.len(),
+        m.total,
+        m.missing
     );
 }
 

@@ -132,37 +132,8 @@ fn backbone_prefix_cache_equals_the_joint_pass() {
     }
 }
 
-/// Counts parameters and those whose gradient is missing or all zero.
-struct GradCheck<'a> {
-    grads: &'a burn::tensor::Gradients,
-    total: usize,
-    missing: Vec<String>,
-}
-
-impl burn::module::ModuleVisitor for GradCheck<'_> {
-    fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
-        self.total += 1;
-        let ok = param
-            .val()
-            .grad(self.grads)
-            .map(|g| {
-                g.into_data()
-                    .try_to_vec::<f32>()
-                    .unwrap()
-                    .iter()
-                    .any(|v| *v != 0.0)
-            })
-            .unwrap_or(false);
-        if !ok {
-            self.missing
-                .push(format!("{:?} {:?}", param.id, param.val().dims()));
-        }
-    }
-}
-
 #[test]
 fn every_backbone_parameter_receives_a_gradient() {
-    use burn::module::Module;
     let device = Device::flex().autodiff();
     // 3 blocks × (2 norms + 4 attention + 3 MLP) + the final norm; with an
     // expert: 2 prefix blocks, the key/value layer (norm, k, v), 3 expert blocks
@@ -176,12 +147,7 @@ fn every_backbone_parameter_receives_a_gradient() {
         // through the cached path: the prefix's parameters get gradients via the cache
         let out = bb.suffix(input(2, s, c.suffix_width(), 9, &device), &cache);
         let grads = out.powf_scalar(2.0).sum().backward();
-        let mut check = GradCheck {
-            grads: &grads,
-            total: 0,
-            missing: vec![],
-        };
-        bb.visit(&mut check);
+        let check = crate::grads::coverage(&bb, &grads);
         assert_eq!(check.total, params);
         assert!(check.missing.is_empty(), "no gradient: {:?}", check.missing);
     }

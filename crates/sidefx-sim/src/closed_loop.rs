@@ -7,9 +7,7 @@
 //! episode is recorded and labeled like any other, so the side effects a
 //! policy causes are labeled too.
 
-use crate::episode::Episode;
-use crate::episode::{EpisodeConfig, Recorder, cameras};
-use crate::labeler::label;
+use crate::episode::{Episode, EpisodeConfig, Recorder, Run, cameras, end_subtask};
 use crate::tasks::{TaskKind, subtask_done};
 use crate::world::World;
 use rand::SeedableRng;
@@ -87,34 +85,17 @@ pub fn rollout(
                 steps += 1;
             }
         }
-        let hold = world.hold_action();
-        for _ in 0..ec.settle_steps {
-            rec.step(&mut world, &hold, k);
-        }
-        subtask_success.push(subtask_done(&world, &subtasks, k));
+        subtask_success.push(end_subtask(&mut rec, &mut world, ec, &subtasks, k));
     }
-    let goals_hold_at_end = (0..subtasks.len()).all(|k| subtask_done(&world, &subtasks, k));
-    let labels = label(
-        oracle.scene(),
-        &subtasks,
-        &initial,
-        &rec.traces,
-        &ec.labeler,
-    );
-    Episode {
+    let run = Run {
         task,
         seed,
-        scene: oracle.scene().clone(),
+        scene: oracle.scene(),
         subtasks,
-        frames: rec.frames,
-        labels,
+        initial,
         injection: None,
-        primitives: Vec::new(),
-        success: subtask_success.iter().all(|s| *s),
-        subtask_success,
-        goals_hold_at_end,
-        physics_steps: world.physics_steps(),
-    }
+    };
+    run.finish(rec, &world, &ec.labeler, Vec::new(), subtask_success)
 }
 
 /// Closed-loop results of one task.

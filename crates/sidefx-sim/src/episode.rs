@@ -219,32 +219,78 @@ pub fn run_episode(
                 break;
             }
         }
-        let hold = world.hold_action();
-        for _ in 0..cfg.settle_steps {
-            rec.step(&mut world, &hold, k);
-        }
-        subtask_success.push(subtask_done(&world, &subtasks, k));
+        subtask_success.push(end_subtask(&mut rec, &mut world, cfg, &subtasks, k));
     }
-    let goals_hold_at_end = (0..subtasks.len()).all(|k| subtask_done(&world, &subtasks, k));
-    let labels = label(
-        oracle.scene(),
-        &subtasks,
-        &initial,
-        &rec.traces,
-        &cfg.labeler,
-    );
-    Episode {
+    let run = Run {
         task,
         seed,
-        scene: oracle.scene().clone(),
+        scene: oracle.scene(),
         subtasks,
-        frames: rec.frames,
-        labels,
+        initial,
         injection: inject,
-        primitives,
-        success: subtask_success.iter().all(|s| *s),
-        subtask_success,
-        goals_hold_at_end,
-        physics_steps: world.physics_steps(),
+    };
+    run.finish(rec, &world, &cfg.labeler, primitives, subtask_success)
+}
+
+/// Holds the arm for `settle_steps` so objects come to rest, then Ravens'
+/// check of subtask `k`.
+pub(crate) fn end_subtask(
+    rec: &mut Recorder,
+    world: &mut World,
+    cfg: &EpisodeConfig,
+    subtasks: &[Subtask],
+    k: usize,
+) -> bool {
+    let hold = world.hold_action();
+    for _ in 0..cfg.settle_steps {
+        rec.step(world, &hold, k);
+    }
+    subtask_done(world, subtasks, k)
+}
+
+/// What an episode was, before its recording is labeled.
+pub(crate) struct Run<'a> {
+    pub task: TaskKind,
+    pub seed: u64,
+    pub scene: &'a Scene,
+    pub subtasks: Vec<Subtask>,
+    /// Object poses before the first step.
+    pub initial: Vec<(rapier3d::glamx::Vec3, rapier3d::glamx::Quat)>,
+    pub injection: Option<SideEffectKind>,
+}
+
+impl Run<'_> {
+    /// Labels the recording and assembles the episode.
+    pub(crate) fn finish(
+        self,
+        rec: Recorder,
+        world: &World,
+        labeler: &LabelerConfig,
+        primitives: Vec<PrimitiveRecord>,
+        subtask_success: Vec<bool>,
+    ) -> Episode {
+        let n = self.subtasks.len();
+        let goals_hold_at_end = (0..n).all(|k| subtask_done(world, &self.subtasks, k));
+        let labels = label(
+            self.scene,
+            &self.subtasks,
+            &self.initial,
+            &rec.traces,
+            labeler,
+        );
+        Episode {
+            task: self.task,
+            seed: self.seed,
+            scene: self.scene.clone(),
+            subtasks: self.subtasks,
+            frames: rec.frames,
+            labels,
+            injection: self.injection,
+            primitives,
+            success: subtask_success.iter().all(|s| *s),
+            subtask_success,
+            goals_hold_at_end,
+            physics_steps: world.physics_steps(),
+        }
     }
 }
