@@ -18,7 +18,9 @@
 //!   reaches the band there, `S(k) ≥ U(k)`. As a chunk score (for the
 //!   chunk-level metrics at threshold 0.5 and for ROC/PR) it reports
 //!   `0.5 · S(k)/U(k)`, which is ≥ 0.5 exactly when flagged. The episode's
-//!   first crossing is FAIL-Detect's own alarm and is reported too.
+//!   first crossing is FAIL-Detect's own alarm and is reported too. In the
+//!   cumulative mode ([`Mode::Cumulative`]) the running sum of the
+//!   episode's scores is compared with one calibrated constant instead.
 
 use crate::logpzo::{LogpZo, LogpZoConfig};
 use crate::policy::Policy;
@@ -29,7 +31,9 @@ use burn::tensor::{Device, Tensor, TensorData};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use sidefx_core::conformal::{BandConfig, FunctionalBand, QuantileRule, seeded_order};
+use sidefx_core::conformal::{
+    BandConfig, CumulativeThreshold, FunctionalBand, QuantileRule, seeded_order,
+};
 use sidefx_core::metrics::ChunkOutcome;
 use sidefx_critic::burn;
 use sidefx_critic::checkpoint::{
@@ -131,11 +135,26 @@ impl FeatureNorm {
     }
 }
 
-/// The two bands.
+/// The thresholds of both scores: the functional bands, and the
+/// cumulative-sum constants of the alternative mode.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Bands {
     pub logpzo: FunctionalBand,
     pub rnd: FunctionalBand,
+    pub logpzo_cumulative: CumulativeThreshold,
+    pub rnd_cumulative: CumulativeThreshold,
+}
+
+/// How a score series is turned into flags.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// `S(k) ≥ U(k)` against the functional band (the paper's comparison).
+    #[default]
+    Band,
+    /// The running sum of the episode's scores up to window k against one
+    /// constant.
+    Cumulative,
 }
 
 /// The JSON section of a FAIL-Detect run.
@@ -368,9 +387,13 @@ pub fn train_fail_detect(
     let mut cw = windows(&policy, &pmeta, &cal_set, device, &|_| {});
     fnorm.apply(&mut cw.features);
     let s = scores(&nets, &cw, d, h, a, device);
+    let (lz, rn) = (series(&cal_set, &s, |v| v.0), series(&cal_set, &s, |v| v.1));
+    let (alpha, rule) = (fc.band.alpha, fc.band.rule);
     let bands = Bands {
-        logpzo: FunctionalBand::calibrate(&series(&cal_set, &s, |v| v.0), &fc.band)?,
-        rnd: FunctionalBand::calibrate(&series(&cal_set, &s, |v| v.1), &fc.band)?,
+        logpzo: FunctionalBand::calibrate(&lz, &fc.band)?,
+        rnd: FunctionalBand::calibrate(&rn, &fc.band)?,
+        logpzo_cumulative: CumulativeThreshold::calibrate(&lz, alpha, rule)?,
+        rnd_cumulative: CumulativeThreshold::calibrate(&rn, alpha, rule)?,
     };
     let meta = FailDetectMeta {
         policy: policy_file.to_path_buf(),
@@ -438,11 +461,12 @@ pub struct Scored {
 }
 
 /// Scores every window of `episodes` (at the run's stride) with both
-/// scores: `(logpZO, RND)`.
+/// scores, flagged as `mode` says: `(logpZO, RND)`.
 pub fn score_episodes(
     fd: &FailDetect,
     ds: &Dataset,
     episodes: &[u64],
+    mode: Mode,
     device: &Device,
     obs: &dyn TrainObserver,
 ) -> Result<(Scored, Scored), BaselineError> {
@@ -462,31 +486,38 @@ pub fn score_episodes(
     let mut w = windows(&fd.policy, pm, &set, device, &|_| {});
     m.features.apply(&mut w.features);
     let s = scores(&fd.nets, &w, d, h, a, device);
-    let judge = |band: &FunctionalBand, pick: fn(&(f64, f64)) -> f64| {
-        let mut k_in_ep = vec![0usize; set.episodes.len()];
-        let mut first = vec![None; set.episodes.len()];
-        let outcomes = set
-            .samples
-            .iter()
-            .zip(&s)
-            .map(|(smp, v)| {
-                let k = k_in_ep[smp.episode];
-                k_in_ep[smp.episode] += 1;
-                let (score, upper) = (pick(v), band.upper(k));
-                if score >= upper && first[smp.episode].is_none() {
-                    first[smp.episode] = Some(k);
-                }
-                ChunkOutcome::new(flag_score(score, upper), &smp.label)
-            })
-            .collect();
-        Scored {
-            outcomes,
-            first_crossing: first,
-        }
-    };
+    let judge =
+        |band: &FunctionalBand, cumulative: &CumulativeThreshold, pick: fn(&(f64, f64)) -> f64| {
+            let n = set.episodes.len();
+            let (mut k_in_ep, mut sum, mut first) = (vec![0usize; n], vec![0.0; n], vec![None; n]);
+            let outcomes = set
+                .samples
+                .iter()
+                .zip(&s)
+                .map(|(smp, v)| {
+                    let e = smp.episode;
+                    let k = k_in_ep[e];
+                    k_in_ep[e] += 1;
+                    sum[e] += pick(v);
+                    let (score, upper) = match mode {
+                        Mode::Band => (pick(v), band.upper(k)),
+                        Mode::Cumulative => (sum[e], cumulative.threshold),
+                    };
+                    if score >= upper && first[smp.episode].is_none() {
+                        first[smp.episode] = Some(k);
+                    }
+                    ChunkOutcome::new(flag_score(score, upper), &smp.label)
+                })
+                .collect();
+            Scored {
+                outcomes,
+                first_crossing: first,
+            }
+        };
+    let b = &m.bands;
     Ok((
-        judge(&m.bands.logpzo, |v| v.0),
-        judge(&m.bands.rnd, |v| v.1),
+        judge(&b.logpzo, &b.logpzo_cumulative, |v| v.0),
+        judge(&b.rnd, &b.rnd_cumulative, |v| v.1),
     ))
 }
 

@@ -1,6 +1,6 @@
 use crate::burn;
 use crate::faildetect::{
-    FAIL_DETECT_FILE, FailDetectConfig, load_fail_detect, score_episodes, train_fail_detect,
+    FAIL_DETECT_FILE, FailDetectConfig, Mode, load_fail_detect, score_episodes, train_fail_detect,
 };
 use crate::policy::PolicyConfig;
 use crate::policy_train::{POLICY_FILE, PolicyTrainConfig, clean_episodes, train_policy};
@@ -87,7 +87,7 @@ fn policy_and_fail_detect_train_calibrate_and_score_held_out_windows() {
         assert!(!fd.meta.fit_episodes.contains(e));
         assert!(!split.test.contains(e));
     }
-    let (lz, rnd) = score_episodes(&fd, &ds, &split.test, &device, &Quiet).unwrap();
+    let (lz, rnd) = score_episodes(&fd, &ds, &split.test, Mode::Band, &device, &Quiet).unwrap();
     let expected: usize = split
         .test
         .iter()
@@ -100,14 +100,30 @@ fn policy_and_fail_detect_train_calibrate_and_score_held_out_windows() {
     }
     // a calibration episode is scored under its band's threshold at the
     // rate the band was built for: not every window is flagged
-    let (cal, _) =
-        score_episodes(&fd, &ds, &fd.meta.calibration_episodes, &device, &Quiet).unwrap();
-    let flagged = cal.outcomes.iter().filter(|o| o.score >= 0.5).count();
-    assert!(
-        flagged < cal.outcomes.len() / 2,
-        "{flagged} of {}",
-        cal.outcomes.len()
-    );
+    for mode in [Mode::Band, Mode::Cumulative] {
+        let cal = &fd.meta.calibration_episodes;
+        let (c, _) = score_episodes(&fd, &ds, cal, mode, &device, &Quiet).unwrap();
+        let flagged = c.outcomes.iter().filter(|o| o.score >= 0.5).count();
+        assert!(
+            flagged < c.outcomes.len() / 2,
+            "{mode:?}: {flagged} of {}",
+            c.outcomes.len()
+        );
+    }
+    // the cumulative mode latches: once an episode's sum crosses, it stays
+    let (c, _) = score_episodes(&fd, &ds, &split.test, Mode::Cumulative, &device, &Quiet).unwrap();
+    let mut at = 0;
+    for &e in &split.test {
+        let n = (ds.episode(e).unwrap().length as usize).div_ceil(6);
+        let flags: Vec<bool> = c.outcomes[at..at + n]
+            .iter()
+            .map(|o| o.score >= 0.5)
+            .collect();
+        if let Some(f) = flags.iter().position(|x| *x) {
+            assert!(flags[f..].iter().all(|x| *x), "episode {e}: {flags:?}");
+        }
+        at += n;
+    }
     // Table I: three tiny critics with the same split, and the baselines
     let critic_run = |name: &str, head, scene_only: bool| {
         let mut cfg = CriticConfig::tiny(head);

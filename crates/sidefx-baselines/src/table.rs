@@ -5,7 +5,7 @@
 //! per row.
 
 use crate::burn;
-use crate::faildetect::{load_fail_detect, score_episodes};
+use crate::faildetect::{Mode, load_fail_detect, score_episodes};
 use crate::policy_train::BaselineError;
 use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
@@ -145,7 +145,7 @@ pub fn section(
         }
         let test = fd.policy_meta.split.test.clone();
         same_split(&test, &file)?;
-        let (lz, rnd) = score_episodes(&fd, &ds, &test, device, obs)?;
+        let (lz, rnd) = score_episodes(&fd, &ds, &test, Mode::Band, device, obs)?;
         for (method, s) in METHODS[3..].iter().zip([lz, rnd]) {
             let e = ChunkEvaluation::compute(&s.outcomes, DEFAULT_THRESHOLD)
                 .map_err(|e| BaselineError::Config(format!("{}: {e}", inputs.data.display())))?;
