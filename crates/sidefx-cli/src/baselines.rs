@@ -17,6 +17,7 @@ use sidefx_critic::split::SplitConfig;
 use sidefx_dataset::Dataset;
 use sidefx_sim::closed_loop::{ChunkPolicy, Observation, RolloutConfig, TaskResults, rollout};
 use sidefx_sim::episode::{EpisodeConfig, episode_seed};
+use sidefx_sim::record::{episode_writer, write_episode};
 use sidefx_sim::tasks::TaskKind;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -50,6 +51,12 @@ pub struct RolloutArgs {
     /// Control steps a subtask may take.
     #[arg(long, default_value_t = 600)]
     pub max_steps: usize,
+    /// Also write the rollouts, labeled, as a LeRobot dataset here (for
+    /// `sim show`, or to judge a critic on the policy's own episodes).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    #[arg(long)]
+    pub overwrite: bool,
     #[arg(long)]
     pub json: bool,
 }
@@ -204,6 +211,13 @@ fn policy_rollout(a: RolloutArgs) -> Result<ExitCode> {
         runner: PolicyRunner::new(meta, policy, dev, a.seed),
         error: None,
     };
+    let mut writer = match &a.out {
+        Some(out) => Some(
+            episode_writer(out, &cfg.episode, a.overwrite)
+                .with_context(|| format!("creating {}", out.display()))?,
+        ),
+        None => None,
+    };
     let pb = bar((tasks.len() * a.episodes) as u64, "rollouts");
     let mut results = Vec::new();
     for (ti, &task) in tasks.iter().enumerate() {
@@ -218,11 +232,17 @@ fn policy_rollout(a: RolloutArgs) -> Result<ExitCode> {
                 return Err(e.context(format!("{} episode {i}", task.name())));
             }
             r.add(&ep);
+            if let Some(w) = writer.as_mut() {
+                write_episode(w, &ep)?;
+            }
             pb.inc(1);
         }
         results.push(r);
     }
     pb.finish_and_clear();
+    if let Some(w) = writer {
+        w.finish()?;
+    }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&results)?);
     } else {

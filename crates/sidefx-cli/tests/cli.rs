@@ -376,6 +376,7 @@ fn policy_fail_detect_and_table_one() {
     let o = ok(&args);
     assert!(o.contains("trained the policy 4 steps"), "{o}");
     // closed loop in the simulator: a barely trained policy, honestly scored
+    let rollouts = dir.path().join("rollouts");
     let o = ok(&[
         "policy",
         "rollout",
@@ -388,11 +389,19 @@ fn policy_fail_detect_and_table_one() {
         "--max-steps",
         "30",
         "--json",
+        "--out",
+        p(&rollouts),
     ]);
     let v: serde_json::Value = serde_json::from_str(&o).unwrap();
     assert_eq!(v[0]["task"], "stack");
     assert_eq!(v[0]["episodes"], 1);
     assert!(v[0]["frames"].as_u64().unwrap() > 0);
+    // the rollouts are a valid labeled dataset of that many frames
+    let o = ok(&["dataset", "validate", p(&rollouts)]);
+    assert!(o.contains("valid"), "{o}");
+    let o = ok(&["dataset", "info", p(&rollouts), "--json"]);
+    let info: serde_json::Value = serde_json::from_str(&o).unwrap();
+    assert_eq!(info["frames"], v[0]["frames"], "{o}");
     let o = ok(&[
         "fail-detect",
         "--data",

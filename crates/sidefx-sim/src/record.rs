@@ -174,7 +174,9 @@ pub fn sidecar_line(index: usize, ep: &Episode) -> serde_json::Value {
     })
 }
 
-fn write_episode(w: &mut DatasetWriter, ep: &Episode) -> Result<(), DatasetError> {
+/// Appends one episode (cameras, state, action, labels, the subtask
+/// instruction as each frame's task) to a dataset of [`features`].
+pub fn write_episode(w: &mut DatasetWriter, ep: &Episode) -> Result<(), DatasetError> {
     w.begin_episode()?;
     for (t, f) in ep.frames.iter().enumerate() {
         let mut v = Values::new();
@@ -319,6 +321,24 @@ where
 
 /// Generates a dataset at `out`; `progress(episodes_done, frames_done)` is
 /// called after each episode is written.
+/// A dataset writer for episodes simulated under `cfg`.
+pub fn episode_writer(
+    out: &Path,
+    cfg: &EpisodeConfig,
+    overwrite: bool,
+) -> Result<DatasetWriter, DatasetError> {
+    DatasetWriter::create(
+        out,
+        &features(cfg.resolution),
+        WriterConfig {
+            fps: cfg.world.control_hz as f64,
+            robot_type: Some("ur5".into()),
+            overwrite,
+            ..WriterConfig::default()
+        },
+    )
+}
+
 pub fn generate(
     out: &Path,
     cfg: &GenerateConfig,
@@ -332,17 +352,7 @@ pub fn generate(
             return Err(GenerateError::DuplicateTask(t.name()));
         }
     }
-    let features = features(cfg.episode.resolution);
-    let mut writer = DatasetWriter::create(
-        out,
-        &features,
-        WriterConfig {
-            fps: cfg.episode.world.control_hz as f64,
-            robot_type: Some("ur5".into()),
-            overwrite: cfg.overwrite,
-            ..WriterConfig::default()
-        },
-    )?;
+    let mut writer = episode_writer(out, &cfg.episode, cfg.overwrite)?;
     let mut summary = GenerateSummary::default();
     let mut sidecar = Vec::new();
     run_ordered(cfg, |i, ep| -> Result<(), GenerateError> {
