@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 use sidefx_core::metrics::{ChunkEvaluation, ConfusionMatrix, DEFAULT_THRESHOLD};
 use sidefx_critic::checkpoint;
 use sidefx_critic::eval::{EvalConfig, EvalEpisodes, evaluate};
+use sidefx_critic::scoring::FlowStart;
 use sidefx_critic::train::{BEST, TrainObserver};
 use sidefx_dataset::canvas::Canvas;
 use sidefx_dataset::reader::Dataset;
@@ -40,6 +41,8 @@ pub struct TableRow {
     pub mcc: f64,
     pub confusion: ConfusionMatrix,
     pub roc_auc: Option<f64>,
+    /// Flow critics: where the sampler started.
+    pub flow_start: Option<FlowStart>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -74,6 +77,7 @@ fn row(method: &str, run: &Path, e: &ChunkEvaluation) -> TableRow {
         mcc: e.scores.mcc,
         confusion: e.confusion,
         roc_auc: e.roc_auc,
+        flow_start: None,
     }
 }
 
@@ -123,10 +127,18 @@ pub fn section(
         obs.loading(method, 0);
         let meta = checkpoint::read_meta(&file)?;
         same_split(&meta.split.test, &file)?;
+        // a flow critic is read the way its training validated it
+        let flow_start: FlowStart =
+            serde_json::from_value(meta.train["flow_start"].clone()).unwrap_or_default();
+        let ec = EvalConfig { flow_start, ..ec };
         let r = evaluate(&ds, &file, &ec, device, &|_, _, _| {})
             .map_err(|e| BaselineError::Config(e.to_string()))?;
         chunks = r.evaluation.chunks;
-        rows.push(row(method, &file, &r.evaluation));
+        let mut row = row(method, &file, &r.evaluation);
+        if r.head == "flow" {
+            row.flow_start = Some(flow_start);
+        }
+        rows.push(row);
     }
     if let Some(run) = &inputs.fail_detect {
         let file = in_dir(run, crate::faildetect::FAIL_DETECT_FILE);
@@ -222,6 +234,20 @@ pub fn markdown(t: &Table) -> String {
             }
         }
         m.push('\n');
+    }
+    let median: Vec<&str> = t
+        .sections
+        .iter()
+        .flat_map(|s| &s.rows)
+        .filter(|r| r.flow_start == Some(FlowStart::Median))
+        .map(|r| r.method.as_str())
+        .collect();
+    if !median.is_empty() {
+        let _ = writeln!(
+            m,
+            "\nFlow sampling starts at the noise median (as these runs were validated) for: {}.",
+            median.join(", ")
+        );
     }
     m
 }
