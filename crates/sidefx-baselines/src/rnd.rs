@@ -41,7 +41,10 @@ impl RndConfig {
             .init(device)
         };
         Rnd {
-            target: net(),
+            // frozen: no gradient is tracked through it at all (a detached
+            // but tracked forward would leave an orphaned autodiff graph
+            // behind every step, and sweeping those grows with the run)
+            target: net().no_grad(),
             predictor: net(),
             horizon: self.horizon,
             step_outputs: self.step_outputs,
