@@ -456,6 +456,9 @@ pub fn load_fail_detect(path: &Path, device: &Device) -> Result<FailDetect, Base
 pub struct Scored {
     /// Per window of the set, in its sample order.
     pub outcomes: Vec<ChunkOutcome>,
+    /// Per window: the score compared (the running sum in the cumulative
+    /// mode) and the threshold it was compared with.
+    pub compared: Vec<(f64, f64)>,
     /// Per episode of the set: the first flagged window, if any.
     pub first_crossing: Vec<Option<usize>>,
 }
@@ -490,6 +493,7 @@ pub fn score_episodes(
         |band: &FunctionalBand, cumulative: &CumulativeThreshold, pick: fn(&(f64, f64)) -> f64| {
             let n = set.episodes.len();
             let (mut k_in_ep, mut sum, mut first) = (vec![0usize; n], vec![0.0; n], vec![None; n]);
+            let mut compared = Vec::with_capacity(set.samples.len());
             let outcomes = set
                 .samples
                 .iter()
@@ -503,6 +507,7 @@ pub fn score_episodes(
                         Mode::Band => (pick(v), band.upper(k)),
                         Mode::Cumulative => (sum[e], cumulative.threshold),
                     };
+                    compared.push((score, upper));
                     if score >= upper && first[smp.episode].is_none() {
                         first[smp.episode] = Some(k);
                     }
@@ -511,6 +516,7 @@ pub fn score_episodes(
                 .collect();
             Scored {
                 outcomes,
+                compared,
                 first_crossing: first,
             }
         };

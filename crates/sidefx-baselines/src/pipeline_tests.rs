@@ -93,6 +93,20 @@ fn policy_and_fail_detect_train_calibrate_and_score_held_out_windows() {
         .iter()
         .map(|&e| (ds.episode(e).unwrap().length as usize).div_ceil(6))
         .sum();
+    // window k of an episode is judged against the band at k, and flagged
+    // exactly when its score reaches it
+    let mut at = 0;
+    for (i, &e) in split.test.iter().enumerate() {
+        let n = (ds.episode(e).unwrap().length as usize).div_ceil(6);
+        for k in 0..n {
+            let (score, upper) = lz.compared[at + k];
+            assert_eq!(upper, fd.meta.bands.logpzo.upper(k));
+            assert_eq!(lz.outcomes[at + k].score >= 0.5, score >= upper);
+        }
+        let first = (0..n).find(|&k| lz.compared[at + k].0 >= lz.compared[at + k].1);
+        assert_eq!(lz.first_crossing[i], first);
+        at += n;
+    }
     for s in [&lz, &rnd] {
         assert_eq!(s.outcomes.len(), expected);
         assert_eq!(s.first_crossing.len(), split.test.len());
