@@ -183,13 +183,7 @@ struct Windows {
 }
 
 /// Features (raw), normalised chunks and masks of every window of `set`.
-fn windows(
-    policy: &Policy,
-    meta: &PolicyMeta,
-    set: &ChunkSet,
-    device: &Device,
-    progress: &dyn Fn(usize),
-) -> Windows {
+fn windows(policy: &Policy, meta: &PolicyMeta, set: &ChunkSet, device: &Device) -> Windows {
     let base = &meta.config.base;
     let mut w = Windows {
         features: Vec::new(),
@@ -205,7 +199,6 @@ fn windows(
         let [b, h, a] = input.actions.dims();
         w.chunks.extend(vec(input.actions.reshape([b, h * a])));
         w.masks.extend(vec(mask));
-        progress(w.features.len() / meta.config.feature_dim());
     }
     w
 }
@@ -316,7 +309,7 @@ pub fn train_fail_detect(
     let (h, a, d) = (cfg.base.horizon, cfg.base.action_dim, cfg.feature_dim());
     obs.loading("fitting", fit.len());
     let fit_set = load_windows(ds, &pmeta.spec, cfg, &fit, fc.stride, fc.threads, obs)?;
-    let mut fw = windows(&policy, &pmeta, &fit_set, device, &|_| {});
+    let mut fw = windows(&policy, &pmeta, &fit_set, device);
     drop(fit_set);
     let fnorm = FeatureNorm::fit(&fw.features, d);
     fnorm.apply(&mut fw.features);
@@ -384,7 +377,7 @@ pub fn train_fail_detect(
         fc.threads,
         obs,
     )?;
-    let mut cw = windows(&policy, &pmeta, &cal_set, device, &|_| {});
+    let mut cw = windows(&policy, &pmeta, &cal_set, device);
     fnorm.apply(&mut cw.features);
     let s = scores(&nets, &cw, d, h, a, device);
     let (lz, rn) = (series(&cal_set, &s, |v| v.0), series(&cal_set, &s, |v| v.1));
@@ -486,7 +479,7 @@ pub fn score_episodes(
         m.config.threads,
         obs,
     )?;
-    let mut w = windows(&fd.policy, pm, &set, device, &|_| {});
+    let mut w = windows(&fd.policy, pm, &set, device);
     m.features.apply(&mut w.features);
     let s = scores(&fd.nets, &w, d, h, a, device);
     let judge =
