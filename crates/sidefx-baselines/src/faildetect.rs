@@ -454,6 +454,8 @@ pub struct Scored {
     pub compared: Vec<(f64, f64)>,
     /// Per episode of the set: the first flagged window, if any.
     pub first_crossing: Vec<Option<usize>>,
+    /// Per window: its dataset episode and start frame.
+    pub windows: Vec<(u64, usize)>,
 }
 
 /// Scores every window of `episodes` (at the run's stride) with both
@@ -507,10 +509,16 @@ pub fn score_episodes(
                     ChunkOutcome::new(flag_score(score, upper), &smp.label)
                 })
                 .collect();
+            let windows = set
+                .samples
+                .iter()
+                .map(|smp| (set.episodes[smp.episode].index, smp.window.start))
+                .collect();
             Scored {
                 outcomes,
                 compared,
                 first_crossing: first,
+                windows,
             }
         };
     let b = &m.bands;

@@ -9,7 +9,7 @@ use crate::faildetect::{Mode, load_fail_detect, score_episodes};
 use crate::policy_train::BaselineError;
 use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
-use sidefx_core::metrics::{ChunkEvaluation, ConfusionMatrix, DEFAULT_THRESHOLD};
+use sidefx_core::metrics::{ChunkEvaluation, ConfusionMatrix, DEFAULT_THRESHOLD, ScoredChunk};
 use sidefx_critic::checkpoint;
 use sidefx_critic::eval::{EvalConfig, EvalEpisodes, evaluate};
 use sidefx_critic::scoring::FlowStart;
@@ -43,6 +43,9 @@ pub struct TableRow {
     pub roc_auc: Option<f64>,
     /// Flow critics: where the sampler started.
     pub flow_start: Option<FlowStart>,
+    /// Every scored chunk (for curves and timelines; not in table.json).
+    #[serde(skip)]
+    pub chunks: Vec<ScoredChunk>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -78,6 +81,7 @@ fn row(method: &str, run: &Path, e: &ChunkEvaluation) -> TableRow {
         confusion: e.confusion,
         roc_auc: e.roc_auc,
         flow_start: None,
+        chunks: Vec::new(),
     }
 }
 
@@ -138,6 +142,7 @@ pub fn section(
         if r.head == "flow" {
             row.flow_start = Some(flow_start);
         }
+        row.chunks = r.chunks;
         rows.push(row);
     }
     if let Some(run) = &inputs.fail_detect {
@@ -162,7 +167,19 @@ pub fn section(
             let e = ChunkEvaluation::compute(&s.outcomes, DEFAULT_THRESHOLD)
                 .map_err(|e| BaselineError::Config(format!("{}: {e}", inputs.data.display())))?;
             chunks = e.chunks;
-            rows.push(row(method, &file, &e));
+            let mut r = row(method, &file, &e);
+            r.chunks = s
+                .windows
+                .iter()
+                .zip(&s.outcomes)
+                .map(|(&(episode, start), &outcome)| ScoredChunk {
+                    episode,
+                    start,
+                    outcome,
+                    actions: Vec::new(),
+                })
+                .collect();
+            rows.push(r);
         }
     }
     Ok(TableSection {

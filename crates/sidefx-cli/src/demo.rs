@@ -1,20 +1,13 @@
-//! `sidefx demo`: the main job on built-in defaults.
-//!
-//! For now this covers the simulation and dataset stages: it simulates the
-//! three tasks with injected side effects into a labeled LeRobot dataset,
-//! validates it, prints its summary and draws a side-effect episode.
-//! Training and evaluation join it as they land.
+//! `sidefx demo` and `sidefx report`: the main job on built-in defaults, and
+//! the report of a demo folder or of one critic run.
 
-use crate::dataset::{check, format_summary};
-use crate::progress::bar;
+use crate::critic::{Bars, device};
 use anyhow::{Result, bail};
 use clap::Args;
-use sidefx_core::WindowConfig;
-use sidefx_dataset::Dataset;
-use sidefx_dataset::summary::summarize;
-use sidefx_dataset::validate::ValidateOptions;
-use sidefx_sim::record::{GenerateConfig, generate};
-use sidefx_sim::show::{ShowConfig, show};
+use sidefx_baselines::table;
+use sidefx_critic::train::TrainObserver;
+use sidefx_report::demo::{self, DemoConfig, DemoObserver};
+use sidefx_report::report::{self, ReportConfig};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -24,81 +17,148 @@ pub struct DemoArgs {
     #[arg(long, default_value = "sidefx-demo")]
     pub out: PathBuf,
     /// Simulated episodes (cycling through sweep, sort and stack).
-    #[arg(long, default_value_t = 24)]
-    pub episodes: usize,
+    #[arg(long)]
+    pub episodes: Option<usize>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// `tiny` runs in seconds to smoke-test the pipeline; its figures mean nothing.
+    #[arg(long, value_enum, default_value = "standard")]
+    pub scale: Scale,
     /// Redo every stage even if its output exists.
     #[arg(long)]
     pub fresh: bool,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+pub enum Scale {
+    Standard,
+    Tiny,
+}
+
+#[derive(Args)]
+pub struct ReportArgs {
+    /// A demo output folder, or a critic run folder.
+    pub dir: PathBuf,
+    /// A run's dataset (default: the one its eval.json names).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// A run: frames between judged chunk starts.
+    #[arg(long, default_value_t = 5)]
+    pub stride: usize,
+}
+
+/// Progress bars per stage, and a line when a stage is reused or done.
+struct Progress(Bars);
+
+impl TrainObserver for Progress {
+    fn loading(&self, part: &str, episodes: usize) {
+        self.0.loading(part, episodes)
+    }
+    fn loaded_episode(&self) {
+        self.0.loaded_episode()
+    }
+    fn started(&self, first: usize, max: usize) {
+        self.0.started(first, max)
+    }
+    fn step(&self, step: usize, loss: f64) {
+        self.0.step(step, loss)
+    }
+    fn validated(&self, step: usize, mcc: f64, best: f64) {
+        self.0.validated(step, mcc, best)
+    }
+    fn validated_loss(&self, step: usize, loss: f64, best: f64) {
+        self.0.validated_loss(step, loss, best)
+    }
+}
+
+impl DemoObserver for Progress {
+    fn stage(&self, name: &str, reused: bool) {
+        self.0.finish();
+        if reused {
+            eprintln!("{name}: reused (same configuration)");
+        } else {
+            eprintln!("{name}: running");
+        }
+    }
+    fn stage_done(&self, name: &str, seconds: f64) {
+        self.0.finish();
+        eprintln!("{name}: done in {seconds:.0} s");
+    }
 }
 
 pub fn run(a: DemoArgs) -> Result<ExitCode> {
-    let data = a.out.join("dataset");
-    if a.episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
-    // Reuse a finished dataset made with the same settings unless asked not
-    // to; a partial one never reads.
-    if a.fresh || !same_settings(&data, a.episodes, a.seed) {
-        std::fs::create_dir_all(&a.out)?;
-        let cfg = GenerateConfig {
-            episodes: a.episodes,
-            seed: a.seed,
-            overwrite: true,
-            ..GenerateConfig::default()
-        };
-        let pb = bar(cfg.episodes as u64, "simulating");
-        let s = generate(&data, &cfg, |n, _| pb.set_position(n as u64))?;
-        pb.finish_and_clear();
-        println!(
-            "simulated {} episodes ({} frames) into {}",
-            s.episodes,
-            s.frames,
-            data.display()
-        );
-    } else {
-        println!("reusing {}", data.display());
-    }
-    let (report, _) = check(&data, ValidateOptions::default())?;
-    if !report.is_valid() {
-        for e in &report.errors {
-            eprintln!("  - {e}");
+    let mut cfg = match a.scale {
+        Scale::Standard => DemoConfig::standard(a.seed),
+        Scale::Tiny => DemoConfig::tiny(a.seed),
+    };
+    if let Some(n) = a.episodes {
+        if n < 10 {
+            bail!(
+                "--episodes must be at least 10 (held-out, validation and calibration episodes come out of them)"
+            );
         }
-        bail!("the demo dataset failed validation");
+        cfg.generate.episodes = n;
+        cfg.split.held_out = (n / 6).max(2);
+        cfg.critic_train.split = cfg.split.clone();
+        cfg.scene_train.split = cfg.split.clone();
+        cfg.policy_train.split = cfg.split.clone();
     }
-    println!("validated {} frames", report.frames_checked);
-    let ds = Dataset::open(&data)?;
-    let pb = bar(ds.num_episodes() as u64, "reading labels");
-    let s = summarize(&ds, WindowConfig::default(), &mut |n| pb.set_position(n))?;
-    pb.finish_and_clear();
-    print!("\n{}", format_summary(&s));
-    // Draw the first episode with a labeled side effect.
-    let shown = (0..ds.num_episodes() as u64)
-        .find(|&e| matches!(ds.labels(e), Ok(Some(l)) if l.iter().any(|s| s.is_positive())));
-    if let Some(e) = shown {
-        let png = a.out.join(format!("episode-{e}.png"));
-        show(&ds, e, &png, &ShowConfig::default())?;
-        println!("\nepisode {e} drawn with its labels: {}", png.display());
+    let started = std::time::Instant::now();
+    let p = Progress(Bars::new());
+    let s = demo::run(&a.out, &cfg, a.fresh, &device(), &p)?;
+    p.0.finish();
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&s)?);
+        return Ok(ExitCode::SUCCESS);
     }
-    println!("\noutput in {}", a.out.display());
+    print!("\n{}", table::markdown(&s.table));
+    let ran = s.stages.iter().filter(|x| !x.reused).count();
+    println!(
+        "\n{} stages ran, {} reused, in {:.0} s",
+        ran,
+        s.stages.len() - ran,
+        started.elapsed().as_secs_f64()
+    );
+    println!("report: {}", s.report_html.display());
+    println!("        {}", s.report_md.display());
+    println!("output in {}", s.out.display());
     Ok(ExitCode::SUCCESS)
 }
 
-/// Whether `data` is a finished demo dataset of `episodes` episodes made
-/// with `seed` (its sidecar records each episode's seed).
-fn same_settings(data: &std::path::Path, episodes: usize, seed: u64) -> bool {
-    let Ok(ds) = Dataset::open(data) else {
-        return false;
+pub fn run_report(a: ReportArgs) -> Result<ExitCode> {
+    let p = Progress(Bars::new());
+    let cfg = ReportConfig::default();
+    let files = if report::is_demo(&a.dir) {
+        if a.data.is_some() {
+            bail!(
+                "{} is a demo folder: its dataset is {}",
+                a.dir.display(),
+                a.dir.join(demo::DATASET).display()
+            );
+        }
+        report::write(
+            &a.dir,
+            &a.dir.join(demo::DATASET),
+            &a.dir.join(demo::EVALUATION),
+            &cfg,
+            &p,
+        )?
+    } else if a.dir.join(sidefx_critic::train::BEST).is_file() {
+        report::write_run(&a.dir, a.data.as_deref(), a.stride, &cfg, &device(), &p)?
+    } else {
+        bail!(
+            "{}: neither a demo folder (dataset/ and evaluation/table.json) nor a critic run (critic.sfxc)",
+            a.dir.display()
+        );
     };
-    let Ok(sidecar) = std::fs::read_to_string(data.join(sidefx_sim::record::SIDECAR)) else {
-        return false;
-    };
-    let first: Option<serde_json::Value> = sidecar
-        .lines()
-        .next()
-        .and_then(|l| serde_json::from_str(l).ok());
-    ds.num_episodes() == episodes
-        && first.and_then(|v| v["seed"].as_u64())
-            == Some(sidefx_sim::episode::episode_seed(seed, 0))
+    p.0.finish();
+    println!("wrote {}", files.html.display());
+    println!(
+        "wrote {} ({} pictures under report/)",
+        files.markdown.display(),
+        files.pictures.len()
+    );
+    Ok(ExitCode::SUCCESS)
 }

@@ -46,8 +46,10 @@ enum Command {
     },
     /// Fit FAIL-Detect (logpZO, RND) on a policy's features and calibrate its bands.
     FailDetect(baselines::FailDetectArgs),
-    /// Run the demo pipeline on built-in defaults.
+    /// The main job on built-in defaults: simulate, train the critics and baselines, evaluate, report.
     Demo(demo::DemoArgs),
+    /// Write report.html and report.md for a demo folder or a critic run.
+    Report(demo::ReportArgs),
     /// Run the performance benchmarks and print one table.
     Bench(bench::BenchArgs),
 }
@@ -62,6 +64,7 @@ fn main() -> ExitCode {
         Command::Policy { command } => baselines::run_policy(command),
         Command::FailDetect(args) => baselines::run_fail_detect(args),
         Command::Demo(args) => demo::run(args),
+        Command::Report(args) => demo::run_report(args),
         Command::Bench(args) => bench::run(args),
     };
     match result {

@@ -155,37 +155,46 @@ fn synth_refuses_to_overwrite() {
 }
 
 #[test]
-fn demo_runs_and_reuses_its_dataset() {
+fn demo_reports_reuses_its_stages_and_reports_a_run() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("demo");
-    let first = ok(&["demo", "--out", p(&out), "--episodes", "3"]);
+    let first = ok(&["demo", "--out", p(&out), "--scale", "tiny"]);
+    for row in [
+        "side effect critic (flow)",
+        "scene-only critic",
+        "FAIL-Detect logpZO",
+        "FAIL-Detect RND",
+    ] {
+        assert!(
+            first.contains(&format!("| {row} |")),
+            "Table I lacks {row}: {first}"
+        );
+    }
     assert!(
-        first.contains("simulated 3 episodes")
-            && first.contains("validated")
-            && first.contains("side-effect labels"),
+        first.contains("7 stages ran, 0 reused") && first.contains("report.html"),
         "{first}"
     );
-    let before = std::fs::metadata(out.join("dataset/meta/info.json"))
-        .unwrap()
-        .modified()
-        .unwrap();
-    let second = ok(&["demo", "--out", p(&out), "--episodes", "3"]);
-    assert!(second.contains("reusing"), "{second}");
-    assert_eq!(
-        std::fs::metadata(out.join("dataset/meta/info.json"))
-            .unwrap()
-            .modified()
-            .unwrap(),
-        before
-    );
-    let fresh = ok(&["demo", "--out", p(&out), "--episodes", "3", "--fresh"]);
-    assert!(!fresh.contains("reusing"));
-    // other settings: made anew
-    let other = ok(&["demo", "--out", p(&out), "--episodes", "2"]);
-    assert!(
-        !other.contains("reusing") && other.contains("simulated 2 episodes"),
-        "{other}"
-    );
+    let second = ok(&["demo", "--out", p(&out), "--scale", "tiny"]);
+    assert!(second.contains("0 stages ran, 7 reused"), "{second}");
+    // The report of the demo folder again, and of one critic run.
+    let again = ok(&["report", p(&out)]);
+    assert!(again.contains("report.html"), "{again}");
+    let run = out.join("critic-flow");
+    let r = ok(&[
+        "report",
+        p(&run),
+        "--data",
+        p(&out.join("dataset")),
+        "--stride",
+        "25",
+    ]);
+    assert!(r.contains("report.html"), "{r}");
+    let html = std::fs::read_to_string(run.join("report.html")).unwrap();
+    assert!(html.contains("side effect critic (flow)") && html.contains("data:image/png;base64,"));
+    // Not a demo or a run: a clear error naming the folder.
+    let o = sidefx(&["report", p(dir.path())]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("neither a demo folder"));
 }
 
 #[test]

@@ -9,7 +9,9 @@ use crate::checkpoint::{self, CheckpointError, CheckpointMeta};
 use crate::data::{ChunkSet, DataError};
 use crate::scoring::{FlowStart, outcomes, score_samples};
 use serde::{Deserialize, Serialize};
-use sidefx_core::metrics::{ChunkEvaluation, ChunkOutcome, ConfusionMatrix, DEFAULT_THRESHOLD};
+use sidefx_core::metrics::{
+    ChunkEvaluation, ChunkOutcome, ConfusionMatrix, DEFAULT_THRESHOLD, ScoredChunk,
+};
 use sidefx_core::{EndPolicy, WindowConfig};
 use sidefx_dataset::reader::Dataset;
 use std::collections::BTreeMap;
@@ -116,6 +118,9 @@ pub struct EvalReport {
     /// Held-out episodes with a labeled side effect first, then clean ones.
     #[serde(skip)]
     pub timelines: Vec<Timeline>,
+    /// Every scored chunk, in episode and frame order.
+    #[serde(skip)]
+    pub chunks: Vec<ScoredChunk>,
 }
 
 fn onset(set: &ChunkSet, indices: &[usize], scores: &[Vec<f32>]) -> OnsetError {
@@ -237,6 +242,20 @@ pub fn evaluate(
     );
     let scoring_seconds = scored_at.elapsed().as_secs_f64();
     let o = outcomes(&set, &idx, &scores);
+    let chunks = idx
+        .iter()
+        .zip(&o)
+        .zip(&scores)
+        .map(|((&i, out), s)| {
+            let smp = &set.samples[i];
+            ScoredChunk {
+                episode: set.episodes[smp.episode].index,
+                start: smp.window.start,
+                outcome: *out,
+                actions: s[..smp.window.valid.min(s.len())].to_vec(),
+            }
+        })
+        .collect();
     let evaluation = ChunkEvaluation::compute(&o, DEFAULT_THRESHOLD)
         .map_err(|e| EvalError::Usage(format!("{}: {e}", ds.root().display())))?;
     // Per task: the instruction at an episode's first frame names its task.
@@ -286,5 +305,6 @@ pub fn evaluate(
         seconds: started.elapsed().as_secs_f64(),
         chunks_per_second: idx.len() as f64 / scoring_seconds.max(1e-9),
         timelines,
+        chunks,
     })
 }

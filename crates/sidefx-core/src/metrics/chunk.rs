@@ -47,6 +47,22 @@ impl ChunkOutcome {
     }
 }
 
+/// A scored chunk with where it came from: what a report needs to draw a
+/// method's timeline or to find the moment a side effect was predicted.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScoredChunk {
+    /// Dataset episode index.
+    pub episode: u64,
+    /// Frame the chunk starts at (the moment the method was asked).
+    pub start: usize,
+    #[serde(flatten)]
+    pub outcome: ChunkOutcome,
+    /// Per-action scores of the real actions, when the method gives them
+    /// (empty for methods that score a whole window).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub actions: Vec<f32>,
+}
+
 /// Recall restricted to the positive chunks of one kind.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct KindRecall {

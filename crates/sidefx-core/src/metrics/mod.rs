@@ -8,7 +8,8 @@ mod curves;
 mod sweep;
 
 pub use chunk::{
-    ChunkEvaluation, ChunkOutcome, DEFAULT_THRESHOLD, KindRecall, chunk_score, per_kind_recall,
+    ChunkEvaluation, ChunkOutcome, DEFAULT_THRESHOLD, KindRecall, ScoredChunk, chunk_score,
+    per_kind_recall,
 };
 pub use confusion::{ConfusionMatrix, Scores};
 pub use curves::{CurveError, PrCurve, RocCurve};

@@ -1,0 +1,363 @@
+//! `sidefx demo`: simulate, train, evaluate and report, on built-in defaults.
+//!
+//! Stages run in order, each in its own folder under the output folder:
+//! `dataset` (the simulated LeRobot dataset), `critic-flow`,
+//! `critic-scene-only`, `policy` (the baselines' flow policy), `fail-detect`
+//! (logpZO and RND on its features), `evaluation` (Table I and every
+//! method's scored chunks) and the report (`report.html`, `report.md`,
+//! `report/`). A stage is reused when its record under `stages/` carries
+//! the same key: its configuration and its inputs' keys.
+
+use crate::burn::tensor::Device;
+use crate::report::{self, ReportConfig};
+use crate::{ReportError, scores, stage};
+use serde::Serialize;
+use sidefx_baselines::faildetect::{FAIL_DETECT_FILE, FailDetectConfig, train_fail_detect};
+use sidefx_baselines::policy::PolicyConfig;
+use sidefx_baselines::policy_train::{POLICY_FILE, PolicyTrainConfig, train_policy};
+use sidefx_baselines::table::{self, Table, TableInputs};
+use sidefx_critic::model::{CriticConfig, HeadKind};
+use sidefx_critic::optim::OptimConfig;
+use sidefx_critic::scoring::FlowStart;
+use sidefx_critic::split::SplitConfig;
+use sidefx_critic::train::{TrainConfig, TrainObserver, train};
+use sidefx_dataset::reader::Dataset;
+use sidefx_sim::record::{GenerateConfig, generate};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Folder names under the demo's output folder.
+pub const DATASET: &str = "dataset";
+pub const CRITIC_FLOW: &str = "critic-flow";
+pub const CRITIC_SCENE: &str = "critic-scene-only";
+pub const POLICY: &str = "policy";
+pub const FAIL_DETECT: &str = "fail-detect";
+pub const EVALUATION: &str = "evaluation";
+pub const STAGES: &str = "stages";
+/// The stages, in the order they run.
+pub const STAGE_NAMES: [&str; 7] = [
+    DATASET,
+    CRITIC_FLOW,
+    CRITIC_SCENE,
+    POLICY,
+    FAIL_DETECT,
+    EVALUATION,
+    "report",
+];
+
+/// Everything the demo does, stage by stage.
+#[derive(Debug, Clone)]
+pub struct DemoConfig {
+    pub generate: GenerateConfig,
+    /// The split every trained stage uses, so all share the held-out episodes.
+    pub split: SplitConfig,
+    /// The critic (flow head); the scene-only critic is the same without actions.
+    pub critic: CriticConfig,
+    pub critic_train: TrainConfig,
+    pub scene_train: TrainConfig,
+    pub policy: PolicyConfig,
+    pub policy_train: PolicyTrainConfig,
+    pub fail_detect: FailDetectConfig,
+    /// Frames between judged chunk starts (also FAIL-Detect's band step).
+    pub eval_stride: usize,
+    pub report: ReportConfig,
+}
+
+impl DemoConfig {
+    /// The built-in defaults: 240 simulated episodes, sized so the whole
+    /// demo runs in about ten minutes on two cores.
+    pub fn standard(seed: u64) -> DemoConfig {
+        let split = SplitConfig {
+            held_out: 40,
+            val_fraction: 0.1,
+            seed,
+        };
+        let critic = CriticConfig::tiny(HeadKind::Flow);
+        let critic_train = TrainConfig {
+            split: split.clone(),
+            batch_size: 64,
+            max_steps: 2500,
+            eval_every: 250,
+            patience: 6,
+            optim: OptimConfig::new()
+                .with_lr(3e-3)
+                .with_warmup_steps(100)
+                .with_total_steps(2500),
+            seed,
+            flow_start: FlowStart::Median,
+            ..TrainConfig::default()
+        };
+        let scene_train = TrainConfig {
+            max_steps: 1200,
+            optim: critic_train.optim.clone().with_total_steps(1200),
+            ..critic_train.clone()
+        };
+        let policy_train = PolicyTrainConfig {
+            split: split.clone(),
+            stride: 5,
+            batch_size: 32,
+            max_steps: 1500,
+            eval_every: 250,
+            optim: OptimConfig::new().with_lr(1e-3).with_total_steps(1500),
+            seed,
+            threads: 0,
+        };
+        DemoConfig {
+            generate: GenerateConfig {
+                episodes: 240,
+                seed,
+                overwrite: true,
+                ..GenerateConfig::default()
+            },
+            split,
+            policy: PolicyConfig::new(critic.clone()),
+            critic,
+            critic_train,
+            scene_train,
+            policy_train,
+            fail_detect: FailDetectConfig {
+                steps: 1500,
+                hidden: 256,
+                seed,
+                ..FailDetectConfig::default()
+            },
+            eval_stride: 5,
+            report: ReportConfig::default(),
+        }
+    }
+
+    /// Seconds on any machine: for tests of the pipeline itself.
+    pub fn tiny(seed: u64) -> DemoConfig {
+        let mut c = DemoConfig::standard(seed);
+        c.generate.episodes = 18;
+        c.generate.episode.resolution = Some(32);
+        c.split.held_out = 3;
+        c.split.val_fraction = 0.2;
+        for t in [&mut c.critic_train, &mut c.scene_train] {
+            t.split = c.split.clone();
+            t.batch_size = 8;
+            t.max_steps = 4;
+            t.eval_every = 2;
+            t.stride = 25;
+            t.val_stride = 25;
+            t.optim = t.optim.clone().with_warmup_steps(1).with_total_steps(4);
+        }
+        c.policy_train.split = c.split.clone();
+        c.policy_train.batch_size = 8;
+        c.policy_train.max_steps = 4;
+        c.policy_train.eval_every = 2;
+        c.policy_train.stride = 25;
+        c.fail_detect.steps = 4;
+        c.fail_detect.batch_size = 16;
+        c.fail_detect.hidden = 16;
+        c.fail_detect.depth = 2;
+        c.fail_detect.stride = 25;
+        // FAIL-Detect calibrates on two halves of at least two clean episodes each.
+        c.fail_detect.calibration_fraction = 0.7;
+        c.eval_stride = 25;
+        c
+    }
+
+    fn scene_critic(&self) -> CriticConfig {
+        let mut c = self.critic.clone();
+        c.action_conditioning = false;
+        c
+    }
+}
+
+/// Tells a person what the demo is doing; training and scoring progress
+/// arrive through [`TrainObserver`].
+pub trait DemoObserver: TrainObserver {
+    /// A stage starts (`reused`: its finished outputs are kept).
+    fn stage(&self, _name: &str, _reused: bool) {}
+    /// A stage ended after `seconds`.
+    fn stage_done(&self, _name: &str, _seconds: f64) {}
+}
+
+/// How one stage went.
+#[derive(Debug, Clone, Serialize)]
+pub struct StageOutcome {
+    pub stage: String,
+    pub reused: bool,
+    /// This run's time, or the recorded time of the reused stage.
+    pub seconds: f64,
+}
+
+/// What the demo did and where its outputs are.
+#[derive(Debug, Clone, Serialize)]
+pub struct DemoSummary {
+    pub out: PathBuf,
+    pub stages: Vec<StageOutcome>,
+    pub table: Table,
+    pub report_html: PathBuf,
+    pub report_md: PathBuf,
+}
+
+/// Runs every stage into `out`, reusing the finished ones unless `fresh`.
+pub fn run(
+    out: &Path,
+    cfg: &DemoConfig,
+    fresh: bool,
+    device: &Device,
+    obs: &dyn DemoObserver,
+) -> Result<DemoSummary, ReportError> {
+    std::fs::create_dir_all(out).map_err(ReportError::io(out))?;
+    let mut runner = Runner {
+        out,
+        fresh,
+        obs,
+        stages: Vec::new(),
+    };
+    let data = out.join(DATASET);
+    let k_data = stage::key(&[&cfg.generate]);
+    runner.stage(DATASET, &k_data, || {
+        obs.loading("simulating", cfg.generate.episodes);
+        generate(&data, &cfg.generate, |_, _| obs.loaded_episode())
+            .map(|_| ())
+            .map_err(failed(DATASET))
+    })?;
+    let ds = Dataset::open(&data).map_err(|e| ReportError::stage(DATASET, e))?;
+
+    let flow = out.join(CRITIC_FLOW);
+    let k_flow = stage::key(&[&k_data, &cfg.critic, &cfg.critic_train]);
+    runner.stage(CRITIC_FLOW, &k_flow, || {
+        fresh_dir(&flow)?;
+        train(
+            &ds,
+            cfg.critic.clone(),
+            cfg.critic_train.clone(),
+            &flow,
+            false,
+            device,
+            obs,
+        )
+        .map(|_| ())
+        .map_err(failed(CRITIC_FLOW))
+    })?;
+    let scene = out.join(CRITIC_SCENE);
+    let k_scene = stage::key(&[&k_data, &cfg.scene_critic(), &cfg.scene_train]);
+    runner.stage(CRITIC_SCENE, &k_scene, || {
+        fresh_dir(&scene)?;
+        train(
+            &ds,
+            cfg.scene_critic(),
+            cfg.scene_train.clone(),
+            &scene,
+            false,
+            device,
+            obs,
+        )
+        .map(|_| ())
+        .map_err(failed(CRITIC_SCENE))
+    })?;
+    let policy = out.join(POLICY);
+    let k_policy = stage::key(&[&k_data, &cfg.policy, &cfg.policy_train]);
+    runner.stage(POLICY, &k_policy, || {
+        fresh_dir(&policy)?;
+        train_policy(
+            &ds,
+            cfg.policy.clone(),
+            cfg.policy_train.clone(),
+            &policy,
+            device,
+            obs,
+        )
+        .map(|_| ())
+        .map_err(failed(POLICY))
+    })?;
+    let fd = out.join(FAIL_DETECT);
+    let k_fd = stage::key(&[&k_policy, &cfg.fail_detect]);
+    runner.stage(FAIL_DETECT, &k_fd, || {
+        fresh_dir(&fd)?;
+        let fc = FailDetectConfig {
+            stride: cfg.eval_stride,
+            ..cfg.fail_detect.clone()
+        };
+        train_fail_detect(&ds, &policy.join(POLICY_FILE), fc, &fd, device, obs)
+            .map(|_| ())
+            .map_err(failed(FAIL_DETECT))
+    })?;
+    let eval = out.join(EVALUATION);
+    let k_eval = stage::key(&[&k_flow, &k_scene, &k_fd, &cfg.eval_stride]);
+    runner.stage(EVALUATION, &k_eval, || {
+        let inputs = TableInputs {
+            name: "sim".into(),
+            data: data.clone(),
+            flow: Some(flow.clone()),
+            bce: None,
+            scene_only: Some(scene.clone()),
+            fail_detect: Some(fd.join(FAIL_DETECT_FILE)),
+        };
+        let t =
+            table::build(&[inputs], cfg.eval_stride, device, obs).map_err(failed(EVALUATION))?;
+        table::write_all(&t, &eval).map_err(|e| ReportError::io(&eval)(e))?;
+        scores::save(&scores::of_table(&t), &eval.join(scores::SCORES_FILE))
+    })?;
+    let k_report = stage::key(&[&k_eval, &cfg.report]);
+    runner.stage("report", &k_report, || {
+        report::write(out, &data, &eval, &cfg.report, obs).map(|_| ())
+    })?;
+    let table = report::read_table(&eval)?;
+    Ok(DemoSummary {
+        out: out.to_path_buf(),
+        stages: runner.stages,
+        table,
+        report_html: out.join(report::HTML),
+        report_md: out.join(report::MARKDOWN),
+    })
+}
+
+/// Runs stages, skipping finished ones.
+struct Runner<'a> {
+    out: &'a Path,
+    fresh: bool,
+    obs: &'a dyn DemoObserver,
+    stages: Vec<StageOutcome>,
+}
+
+impl Runner<'_> {
+    fn stage(
+        &mut self,
+        name: &str,
+        key: &str,
+        work: impl FnOnce() -> Result<(), ReportError>,
+    ) -> Result<(), ReportError> {
+        let record = self.out.join(STAGES).join(format!("{name}.json"));
+        if !self.fresh && stage::reusable(&record, key) {
+            let seconds = stage::finished(&record).map_or(0.0, |r| r.seconds);
+            self.obs.stage(name, true);
+            self.stages.push(StageOutcome {
+                stage: name.into(),
+                reused: true,
+                seconds,
+            });
+            return Ok(());
+        }
+        self.obs.stage(name, false);
+        stage::invalidate(&record)?;
+        let started = Instant::now();
+        work()?;
+        let seconds = started.elapsed().as_secs_f64();
+        stage::mark_finished(&record, name, key, seconds)?;
+        self.obs.stage_done(name, seconds);
+        self.stages.push(StageOutcome {
+            stage: name.into(),
+            reused: false,
+            seconds,
+        });
+        Ok(())
+    }
+}
+
+/// Names the stage in a library error.
+fn failed<E: std::fmt::Display>(stage: &'static str) -> impl FnOnce(E) -> ReportError {
+    move |e| ReportError::stage(stage, e)
+}
+
+/// Empties a stage folder before the stage writes it again.
+fn fresh_dir(dir: &Path) -> Result<(), ReportError> {
+    match std::fs::remove_dir_all(dir) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(ReportError::io(dir)(e)),
+        _ => std::fs::create_dir_all(dir).map_err(ReportError::io(dir)),
+    }
+}

@@ -1,0 +1,191 @@
+//! The report's plots: a precision-recall curve per method, and score
+//! timelines of held-out episodes with every method on one axis over the
+//! episode's labels. Drawn on the project's canvas, like its other pictures.
+
+use sidefx_core::metrics::{DEFAULT_THRESHOLD, PrCurve, ScoredChunk};
+use sidefx_core::{SideEffectKind, StepLabel};
+use sidefx_dataset::canvas::{Canvas, kind_rgb};
+
+const BG: [u8; 3] = [24, 26, 32];
+const PANEL: [u8; 3] = [34, 37, 44];
+const INK: [u8; 3] = [230, 230, 235];
+const DIM: [u8; 3] = [150, 152, 160];
+
+/// A method's line colour, by its place in Table I.
+pub fn method_rgb(i: usize) -> [u8; 3] {
+    const C: [[u8; 3]; 6] = [
+        [120, 190, 255],
+        [255, 170, 90],
+        [170, 130, 255],
+        [120, 220, 140],
+        [240, 110, 150],
+        [200, 200, 200],
+    ];
+    C[i % C.len()]
+}
+
+/// Precision against recall of one method's chunks, with its average
+/// precision and the share of positive chunks (a random scorer's level).
+pub fn pr_png(title: &str, chunks: &[ScoredChunk], rgb: [u8; 3]) -> Vec<u8> {
+    let (w, h, left, top, side) = (300u32, 300u32, 40u32, 30u32, 220u32);
+    let mut c = Canvas::new(w, h, BG);
+    c.text(8, 8, title, INK);
+    c.rect(left, top, side, side, PANEL);
+    let scores: Vec<f64> = chunks.iter().map(|k| k.outcome.score).collect();
+    let truth: Vec<bool> = chunks.iter().map(|k| k.outcome.truth).collect();
+    let px = |r: f64| (left as f64 + r.clamp(0.0, 1.0) * (side - 1) as f64) as i64;
+    let py = |p: f64| (top as f64 + (1.0 - p.clamp(0.0, 1.0)) * (side - 1) as f64) as i64;
+    let base = truth.iter().filter(|&&t| t).count() as f64 / truth.len().max(1) as f64;
+    for x in (0..side).step_by(4) {
+        c.rect(left + x, py(base) as u32, 2, 1, DIM);
+    }
+    let note = match PrCurve::compute(&scores, &truth) {
+        Ok(pr) => {
+            // Points run from high recall to low; draw them as steps.
+            for i in 1..pr.recall.len() {
+                let (r0, p0, r1, p1) = (
+                    pr.recall[i - 1],
+                    pr.precision[i - 1],
+                    pr.recall[i],
+                    pr.precision[i],
+                );
+                c.line(px(r0), py(p0), px(r1), py(p0), rgb);
+                c.line(px(r1), py(p0), px(r1), py(p1), rgb);
+            }
+            match pr.average_precision {
+                Some(ap) => format!("AP {ap:.3}, positives {:.0}%", 100.0 * base),
+                None => "no positive chunks".to_string(),
+            }
+        }
+        Err(e) => e.to_string(),
+    };
+    c.text(left, top + side + 6, "recall ->", DIM);
+    c.text(4, top + 2, "P", DIM);
+    c.text(left, top + side + 20, &note, INK);
+    c.img.encode_png()
+}
+
+/// The score a method gave each frame of an episode of `len` frames: a
+/// per-action method gives each frame its action's score in the latest chunk
+/// starting at or before it; a window method gives the window's score.
+pub fn per_frame(chunks: &[ScoredChunk], episode: u64, len: usize) -> Vec<f32> {
+    let mut out = vec![0f32; len];
+    for k in chunks.iter().filter(|k| k.episode == episode) {
+        if k.actions.is_empty() {
+            for v in out.iter_mut().skip(k.start) {
+                *v = k.outcome.score as f32;
+            }
+        } else {
+            for (i, &s) in k.actions.iter().enumerate() {
+                if let Some(v) = out.get_mut(k.start + i) {
+                    *v = s;
+                }
+            }
+        }
+    }
+    out
+}
+
+/// One method's line on a timeline.
+pub struct Line<'a> {
+    pub name: &'a str,
+    pub rgb: [u8; 3],
+    pub scores: Vec<f32>,
+}
+
+/// Score against label for one episode: a line per method over the label
+/// band (coloured by kind), the 0.5 threshold dotted.
+pub fn timeline_png(title: &str, labels: &[StepLabel], lines: &[Line]) -> Vec<u8> {
+    let (w, pad, plot_h, band) = (960u32, 12u32, 140u32, 10u32);
+    let legend_y = 30 + plot_h + band + 10;
+    let mut c = Canvas::new(w, legend_y + 34, BG);
+    c.text(pad, 10, title, INK);
+    let (x0, top, pw) = (pad, 26u32, w - 2 * pad);
+    let n = labels.len().max(1);
+    c.rect(x0, top, pw, plot_h, PANEL);
+    for px in 0..pw {
+        let f = (px as usize * n / pw as usize).min(n - 1);
+        let l = labels.get(f).copied().unwrap_or(StepLabel::CLEAN);
+        let rgb = if l.is_positive() {
+            kind_rgb(l.kind())
+        } else {
+            [70, 72, 80]
+        };
+        c.rect(x0 + px, top + plot_h + 2, 1, band, rgb);
+        if l.is_positive() {
+            c.rect(x0 + px, top, 1, plot_h, [60, 44, 48]);
+        }
+    }
+    let ypos = |s: f32| top as i64 + ((1.0 - s.clamp(0.0, 1.0)) * (plot_h - 1) as f32) as i64;
+    for px in (0..pw).step_by(4) {
+        c.rect(x0 + px, ypos(DEFAULT_THRESHOLD as f32) as u32, 2, 1, DIM);
+    }
+    for l in lines {
+        let mut prev: Option<(i64, i64)> = None;
+        for px in 0..pw {
+            let f = (px as usize * n / pw as usize).min(n - 1);
+            let p = (
+                (x0 + px) as i64,
+                ypos(l.scores.get(f).copied().unwrap_or(0.0)),
+            );
+            if let Some(q) = prev {
+                c.line(q.0, q.1, p.0, p.1, l.rgb);
+            }
+            prev = Some(p);
+        }
+    }
+    let mut x = pad;
+    for l in lines {
+        c.rect(x, legend_y, 14, 3, l.rgb);
+        c.text(x + 18, legend_y - 3, l.name, DIM);
+        x += 18 + 8 * l.name.len() as u32 + 16;
+    }
+    let mut x = pad;
+    let y = legend_y + 16;
+    for (name, rgb) in std::iter::once(("clean", [70, 72, 80])).chain(
+        SideEffectKind::ALL
+            .into_iter()
+            .map(|k| (k.name(), kind_rgb(Some(k)))),
+    ) {
+        c.rect(x, y, 10, 10, rgb);
+        c.text(x + 14, y + 1, name, DIM);
+        x += 14 + 8 * name.len() as u32 + 16;
+    }
+    c.img.encode_png()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sidefx_core::metrics::ChunkOutcome;
+    use sidefx_core::window::KindSet;
+
+    fn chunk(start: usize, score: f64, actions: Vec<f32>) -> ScoredChunk {
+        ScoredChunk {
+            episode: 3,
+            start,
+            outcome: ChunkOutcome {
+                score,
+                truth: false,
+                kinds: KindSet::default(),
+            },
+            actions,
+        }
+    }
+
+    #[test]
+    fn frames_take_the_freshest_chunk() {
+        let per_action = [
+            chunk(0, 0.9, vec![0.1, 0.2, 0.9]),
+            chunk(2, 0.4, vec![0.3, 0.4]),
+        ];
+        assert_eq!(per_frame(&per_action, 3, 5), vec![0.1, 0.2, 0.3, 0.4, 0.0]);
+        assert_eq!(
+            per_frame(&per_action, 4, 2),
+            vec![0.0, 0.0],
+            "another episode"
+        );
+        let windows = [chunk(0, 0.2, vec![]), chunk(3, 0.7, vec![])];
+        assert_eq!(per_frame(&windows, 3, 5), vec![0.2, 0.2, 0.2, 0.7, 0.7]);
+    }
+}

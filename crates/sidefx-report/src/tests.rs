@@ -1,0 +1,174 @@
+//! The demo pipeline end to end at a tiny scale.
+
+use crate::burn::tensor::Device;
+use crate::demo::{DemoConfig, DemoObserver, STAGE_NAMES, run};
+use crate::report::{self, HTML, MARKDOWN};
+use base64::Engine as _;
+use sidefx_baselines::table::METHODS;
+use sidefx_critic::train::TrainObserver;
+use sidefx_dataset::EncodedImage;
+use std::path::Path;
+
+struct Quiet;
+impl TrainObserver for Quiet {}
+impl DemoObserver for Quiet {}
+
+fn decodes(png: &[u8], what: &str) -> (u32, u32) {
+    let img = EncodedImage {
+        bytes: png.to_vec(),
+        path: None,
+    }
+    .decode()
+    .unwrap_or_else(|e| panic!("{what} is not a PNG: {e}"));
+    assert!(img.width > 0 && img.height > 0, "{what} is empty");
+    (img.width, img.height)
+}
+
+/// Every file under `dir` with its modification time and bytes.
+fn snapshot(dir: &Path) -> Vec<(std::path::PathBuf, std::time::SystemTime, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let m = std::fs::metadata(&p).unwrap().modified().unwrap();
+                out.push((p.clone(), m, std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    out.sort_by(|a, b| a.0.cmp(&b.0));
+    out
+}
+
+/// The demo's rows: the flow and scene-only critics, logpZO and RND.
+fn demo_methods() -> Vec<&'static str> {
+    vec![METHODS[0], METHODS[2], METHODS[3], METHODS[4]]
+}
+
+fn check_report(out: &Path) {
+    // report.html: well-formed, every picture embedded and a PNG, every row named.
+    let html = std::fs::read_to_string(out.join(HTML)).unwrap();
+    let opts = roxmltree::ParsingOptions {
+        allow_dtd: true,
+        ..Default::default()
+    };
+    let doc =
+        roxmltree::Document::parse_with_options(&html, opts).expect("report.html is well-formed");
+    let imgs: Vec<_> = doc
+        .descendants()
+        .filter(|n| n.has_tag_name("img"))
+        .collect();
+    assert!(
+        imgs.len() > 2 * demo_methods().len(),
+        "{} pictures",
+        imgs.len()
+    );
+    for n in &imgs {
+        let src = n.attribute("src").expect("an img has a src");
+        let b64 = src
+            .strip_prefix("data:image/png;base64,")
+            .expect("pictures are embedded, not linked");
+        let png = base64::engine::general_purpose::STANDARD
+            .decode(b64)
+            .unwrap();
+        decodes(&png, "an embedded picture");
+    }
+    let cells: Vec<String> = doc
+        .descendants()
+        .filter(|n| n.has_tag_name("td"))
+        .filter_map(|n| n.text().map(String::from))
+        .collect();
+    for m in demo_methods() {
+        assert!(
+            cells.iter().any(|c| c == m),
+            "Table I in report.html lacks {m}"
+        );
+    }
+    // report.md: every row, every linked picture exists and decodes.
+    let md = std::fs::read_to_string(out.join(MARKDOWN)).unwrap();
+    for m in demo_methods() {
+        assert!(
+            md.contains(&format!("| {m} |")),
+            "report.md lacks the row {m}"
+        );
+    }
+    let links: Vec<&str> = md
+        .split("](")
+        .skip(1)
+        .map(|s| s.split(')').next().unwrap())
+        .collect();
+    assert_eq!(
+        links.len(),
+        imgs.len(),
+        "both renderings show the same pictures"
+    );
+    for l in links {
+        decodes(&std::fs::read(out.join(l)).unwrap(), l);
+    }
+}
+
+#[test]
+fn the_demo_runs_end_to_end_writes_its_report_and_reuses_finished_stages() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let device = Device::flex();
+    let cfg = DemoConfig::tiny(0);
+    let first = run(&out, &cfg, false, &device, &Quiet).unwrap();
+    let ran: Vec<&str> = first.stages.iter().map(|s| s.stage.as_str()).collect();
+    assert_eq!(ran, STAGE_NAMES, "every stage, in order");
+    assert!(
+        first.stages.iter().all(|s| !s.reused),
+        "nothing to reuse yet"
+    );
+    let rows: Vec<&str> = first.table.sections[0]
+        .rows
+        .iter()
+        .map(|r| r.method.as_str())
+        .collect();
+    assert_eq!(rows, demo_methods());
+    for r in &first.table.sections[0].rows {
+        assert!(!r.chunks.is_empty(), "{} kept its scored chunks", r.method);
+        assert_eq!(
+            r.confusion.total(),
+            first.table.sections[0].chunks,
+            "{}",
+            r.method
+        );
+    }
+    assert!(report::is_demo(&out));
+    check_report(&out);
+
+    // Nothing changed: nothing reruns and no file is touched.
+    let before = snapshot(&out);
+    let second = run(&out, &cfg, false, &device, &Quiet).unwrap();
+    assert!(
+        second.stages.iter().all(|s| s.reused),
+        "{:?}",
+        second.stages
+    );
+    assert!(before == snapshot(&out), "a reused run rewrote files");
+
+    // A changed stage reruns with everything downstream of it only.
+    let mut changed = cfg.clone();
+    changed.scene_train.max_steps = 3;
+    let third = run(&out, &changed, false, &device, &Quiet).unwrap();
+    let rerun: Vec<&str> = third
+        .stages
+        .iter()
+        .filter(|s| !s.reused)
+        .map(|s| s.stage.as_str())
+        .collect();
+    assert_eq!(rerun, ["critic-scene-only", "evaluation", "report"]);
+
+    // --fresh reruns everything; the same seed gives the same dataset bytes.
+    let data_file =
+        |o: &Path| std::fs::read(o.join("dataset/data/chunk-000/file-000.parquet")).unwrap();
+    let old = data_file(&out);
+    let fresh = run(&out, &changed, true, &device, &Quiet).unwrap();
+    assert!(fresh.stages.iter().all(|s| !s.reused));
+    assert_eq!(old, data_file(&out), "same seed, same dataset");
+    check_report(&out);
+}
