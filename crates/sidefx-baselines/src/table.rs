@@ -128,15 +128,16 @@ pub fn section(
     for (method, run) in METHODS.iter().zip(critics) {
         let Some(run) = run else { continue };
         let file = in_dir(run, BEST);
-        obs.loading(method, 0);
         let meta = checkpoint::read_meta(&file)?;
         same_split(&meta.split.test, &file)?;
         // a flow critic is read the way its training validated it
         let flow_start: FlowStart =
             serde_json::from_value(meta.train["flow_start"].clone()).unwrap_or_default();
         let ec = EvalConfig { flow_start, ..ec };
-        let r = evaluate(&ds, &file, &ec, device, &|_, _, _| {})
-            .map_err(|e| BaselineError::Config(e.to_string()))?;
+        let r = evaluate(&ds, &file, &ec, device, &|what, done, total| {
+            obs.progress(&format!("{method}: {what}"), done, total)
+        })
+        .map_err(|e| BaselineError::Config(e.to_string()))?;
         chunks = r.evaluation.chunks;
         let mut row = row(method, &file, &r.evaluation);
         if r.head == "flow" {

@@ -1,21 +1,28 @@
-//! `sidefx bench`: the performance benchmarks, printed as one table.
+//! `sidefx bench`: the project's performance benchmarks on small fixed
+//! workloads, printed as one table (median and spread over repetitions).
 
 use crate::progress::bar;
 use anyhow::Result;
 use clap::Args;
 use serde::Serialize;
-use sidefx_dataset::bench::{DatasetBenchConfig, run as run_dataset};
+use sidefx_critic::bench::{CriticBench, CriticBenchConfig, Timing};
+use sidefx_dataset::bench::{DatasetBench, DatasetBenchConfig, run as run_dataset};
+use sidefx_sim::bench::{SimBench, SimBenchConfig};
 use std::process::ExitCode;
 
 #[derive(Args)]
 pub struct BenchArgs {
-    /// Frames written per repetition.
+    /// Frames written per dataset repetition.
     #[arg(long, default_value_t = 20_000, value_parser = clap::value_parser!(u64).range(1..))]
     pub frames: u64,
-    /// Repetitions (median and spread are reported).
+    /// Simulated episodes per task per repetition.
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u64).range(1..))]
+    pub sim_episodes: u64,
+    /// Repetitions of the simulator, dataset and training measurements
+    /// (critic latencies repeat 20 times each).
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..))]
     pub repeat: u64,
-    /// Which benchmarks: the dataset I/O, the critic (small config), or both.
+    /// Which benchmarks.
     #[arg(long, value_enum, default_value = "all")]
     pub suite: Suite,
     #[arg(long)]
@@ -24,6 +31,7 @@ pub struct BenchArgs {
 
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Suite {
+    Sim,
     Dataset,
     Critic,
     All,
@@ -31,17 +39,17 @@ pub enum Suite {
 
 #[derive(Serialize)]
 struct Row {
-    name: &'static str,
+    name: String,
     unit: &'static str,
     median: f64,
     min: f64,
     max: f64,
 }
 
-fn row(name: &'static str, unit: &'static str, mut xs: Vec<f64>) -> Row {
+fn row(name: impl Into<String>, unit: &'static str, mut xs: Vec<f64>) -> Row {
     xs.sort_by(f64::total_cmp);
     Row {
-        name,
+        name: name.into(),
         unit,
         median: xs[xs.len() / 2],
         min: xs[0],
@@ -49,76 +57,60 @@ fn row(name: &'static str, unit: &'static str, mut xs: Vec<f64>) -> Row {
     }
 }
 
-fn timing(name: &'static str, t: sidefx_critic::bench::Timing) -> Row {
+fn spread(name: &str, unit: &'static str, t: Timing) -> Row {
     Row {
-        name,
-        unit: "ms",
-        median: t.median_ms,
-        min: t.min_ms,
-        max: t.max_ms,
+        name: name.into(),
+        unit,
+        median: t.median,
+        min: t.min,
+        max: t.max,
     }
 }
 
-fn one(name: &'static str, unit: &'static str, v: f64) -> Row {
-    row(name, unit, vec![v])
-}
-
-/// The critic rows: the `small` flow critic on this machine's CPU.
-fn critic_rows() -> Result<(Vec<Row>, sidefx_critic::bench::CriticBench)> {
-    use sidefx_critic::model::{CriticConfig, HeadKind};
-    let cfg = CriticConfig::small(HeadKind::Flow);
-    let pb = indicatif::ProgressBar::new_spinner();
-    let b = sidefx_critic::bench::run(
-        &cfg,
-        &Default::default(),
-        &crate::critic::device(),
-        &|stage| pb.set_message(format!("critic: {stage}")),
-    );
+/// The simulator: per task, labeled frames/s end to end on every core, and
+/// physics with labeling on one core.
+fn sim_rows(a: &BenchArgs) -> Result<(Vec<Row>, Vec<SimBench>)> {
+    let cfg = SimBenchConfig {
+        episodes_per_task: a.sim_episodes as usize,
+        ..SimBenchConfig::default()
+    };
+    let mut runs = Vec::new();
+    let pb = bar(a.repeat, "simulator");
+    for _ in 0..a.repeat {
+        let dir = tempfile::tempdir()?;
+        runs.push(sidefx_sim::bench::run(dir.path(), &cfg, |stage| {
+            pb.set_message(format!("sim: {stage}"))
+        })?);
+        pb.inc(1);
+    }
     pb.finish_and_clear();
-    let rows = vec![
-        timing("critic: score 1 chunk (H=50, 10 flow steps)", b.one_chunk),
-        timing("critic: score K=16 candidate chunks", b.k_chunks),
-        timing(
-            "critic: 1 chunk, prefix recomputed per step",
-            b.one_chunk_uncached,
-        ),
-        one("critic: prefix cache speed-up", "x", b.cache_speedup),
-        one(
-            "critic: training (batch 32)",
-            "samples/s",
-            b.train_samples_per_s,
-        ),
-        one(
-            "critic: peak RSS",
-            "MiB",
-            b.peak_rss_mib.unwrap_or(f64::NAN),
-        ),
-    ];
-    Ok((rows, b))
+    let mut rows = Vec::new();
+    let tasks: Vec<String> = runs[0].end_to_end.iter().map(|t| t.name.clone()).collect();
+    for (i, task) in tasks.iter().enumerate() {
+        rows.push(row(
+            format!("sim {task}: labeled frames, end to end"),
+            "frames/s",
+            runs.iter().map(|r| r.end_to_end[i].frames_per_s).collect(),
+        ));
+        rows.push(row(
+            format!("sim {task}: physics + labels, 1 core"),
+            "frames/s",
+            runs.iter()
+                .map(|r| r.physics_only[i].frames_per_s)
+                .collect(),
+        ));
+        rows.push(row(
+            format!("sim {task}: physics steps, 1 core"),
+            "steps/s",
+            runs.iter()
+                .map(|r| r.physics_only[i].physics_steps_per_s)
+                .collect(),
+        ));
+    }
+    Ok((rows, runs))
 }
 
-pub fn run(a: BenchArgs) -> Result<ExitCode> {
-    let mut rows = Vec::new();
-    let mut critic = None;
-    if a.suite != Suite::Dataset {
-        let (r, b) = critic_rows()?;
-        rows.extend(r);
-        critic = Some(b);
-    }
-    if a.suite == Suite::Critic {
-        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-        if a.json {
-            println!(
-                "{}",
-                serde_json::to_string_pretty(
-                    &serde_json::json!({"cores": cores, "rows": rows, "critic": critic})
-                )?
-            );
-        } else {
-            print_table(cores, &rows);
-        }
-        return Ok(ExitCode::SUCCESS);
-    }
+fn dataset_rows(a: &BenchArgs) -> Result<(Vec<Row>, Vec<DatasetBench>)> {
     let cfg = DatasetBenchConfig {
         frames: a.frames,
         ..Default::default()
@@ -135,22 +127,27 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         pb.finish_and_clear();
         runs.push(res);
     }
-    let col =
-        |f: fn(&sidefx_dataset::bench::DatasetBench) -> f64| runs.iter().map(f).collect::<Vec<_>>();
-    let dataset_rows = vec![
-        row("dataset write", "frames/s", col(|r| r.write_frames_per_s)),
+    let col = |f: fn(&DatasetBench) -> f64| runs.iter().map(f).collect::<Vec<_>>();
+    let name = |s: &str| {
+        format!(
+            "dataset {s} ({}x{} x2 + 7-D)",
+            cfg.image_size, cfg.image_size
+        )
+    };
+    let rows = vec![
+        row(name("write"), "frames/s", col(|r| r.write_frames_per_s)),
         row(
-            "dataset sequential read",
+            name("sequential read"),
             "frames/s",
             col(|r| r.sequential_read_frames_per_s),
         ),
         row(
-            "dataset sequential read + PNG decode",
+            name("read + PNG decode"),
             "frames/s",
             col(|r| r.sequential_read_decoded_frames_per_s),
         ),
         row(
-            "dataset random read (all columns)",
+            name("random read"),
             "frames/s",
             col(|r| r.random_read_frames_per_s),
         ),
@@ -165,50 +162,99 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
             col(|r| r.bytes_on_disk as f64 / r.frames as f64),
         ),
         row(
-            "write peak RSS",
+            "dataset write peak RSS",
             "MiB",
             col(|r| r.write_peak_rss_mib.last().map_or(f64::NAN, |x| x.1)),
         ),
     ];
-    let critic_rows = std::mem::take(&mut rows);
-    rows = dataset_rows;
-    rows.extend(critic_rows);
+    Ok((rows, runs))
+}
+
+/// The critic: the `small` flow critic on this machine's CPU (or GPU).
+fn critic_rows(a: &BenchArgs) -> Result<(Vec<Row>, CriticBench)> {
+    use sidefx_critic::model::{CriticConfig, HeadKind};
+    let cfg = CriticConfig::small(HeadKind::Flow);
+    let bc = CriticBenchConfig {
+        train_repeat: a.repeat as usize,
+        ..CriticBenchConfig::default()
+    };
+    let pb = indicatif::ProgressBar::new_spinner();
+    let b = sidefx_critic::bench::run(&cfg, &bc, &crate::critic::device(), &|stage| {
+        pb.set_message(format!("critic: {stage}"))
+    });
+    pb.finish_and_clear();
+    let k = b.candidates;
+    let rows = vec![
+        spread("critic: 1 chunk (H=50, 10 flow steps)", "ms", b.one_chunk),
+        spread(
+            "critic: 1 chunk, no prefix cache",
+            "ms",
+            b.one_chunk_uncached,
+        ),
+        spread(&format!("critic: {k} candidate chunks"), "ms", b.k_chunks),
+        spread(
+            &format!("critic: {k} candidates, no prefix cache"),
+            "ms",
+            b.k_chunks_uncached,
+        ),
+        row(
+            "critic: prefix cache speed-up, 1 chunk",
+            "x",
+            vec![b.cache_speedup],
+        ),
+        spread(
+            &format!("critic: training (batch {})", bc.train_batch),
+            "samples/s",
+            b.train_samples_per_s,
+        ),
+        row(
+            "critic: peak RSS",
+            "MiB",
+            vec![b.peak_rss_mib.unwrap_or(f64::NAN)],
+        ),
+    ];
+    Ok((rows, b))
+}
+
+pub fn run(a: BenchArgs) -> Result<ExitCode> {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let mut rows = Vec::new();
+    let mut detail = serde_json::Map::new();
+    let on = |s: Suite| a.suite == s || a.suite == Suite::All;
+    if on(Suite::Sim) {
+        let (r, runs) = sim_rows(&a)?;
+        rows.extend(r);
+        detail.insert("sim".into(), serde_json::to_value(&runs)?);
+    }
+    if on(Suite::Dataset) {
+        let (r, runs) = dataset_rows(&a)?;
+        rows.extend(r);
+        detail.insert("dataset".into(), serde_json::to_value(&runs)?);
+    }
+    if on(Suite::Critic) {
+        let (r, b) = critic_rows(&a)?;
+        rows.extend(r);
+        detail.insert("critic".into(), serde_json::to_value(&b)?);
+    }
     if a.json {
-        let out = serde_json::json!({"cores": cores, "frames": cfg.frames, "repeat": a.repeat, "rows": rows, "critic": critic, "write_peak_rss_mib": runs.last().map(|r| &r.write_peak_rss_mib)});
+        let out =
+            serde_json::json!({"cores": cores, "repeat": a.repeat, "rows": rows, "detail": detail});
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
         println!(
-            "sidefx bench: {cores} cores, {} frames of 2 x {}x{} RGB + 7-D state and action, {} runs",
-            cfg.frames, cfg.image_size, cfg.image_size, a.repeat
+            "sidefx bench: {cores} cores, {} repetitions (critic latencies: 20)",
+            a.repeat
         );
-        print_rows(&rows);
-        if let Some(last) = runs.last() {
-            let trace: Vec<String> = last
-                .write_peak_rss_mib
-                .iter()
-                .map(|(n, m)| format!("{n} frames: {m:.0} MiB"))
-                .collect();
-            println!("peak RSS while writing: {}", trace.join(", "));
+        println!(
+            "{:46} {:>12} {:>12} {:>12}  unit",
+            "benchmark", "median", "min", "max"
+        );
+        for r in &rows {
+            println!(
+                "{:46} {:>12.1} {:>12.1} {:>12.1}  {}",
+                r.name, r.median, r.min, r.max, r.unit
+            );
         }
     }
     Ok(ExitCode::SUCCESS)
-}
-
-fn print_rows(rows: &[Row]) {
-    println!(
-        "{:46} {:>12} {:>12} {:>12}  unit",
-        "benchmark", "median", "min", "max"
-    );
-    for r in rows {
-        println!(
-            "{:46} {:>12.1} {:>12.1} {:>12.1}  {}",
-            r.name, r.median, r.min, r.max, r.unit
-        );
-    }
-}
-
-fn print_table(cores: usize, rows: &[Row]) {
-    println!("sidefx bench: {cores} cores");
-    print_rows(rows);
 }

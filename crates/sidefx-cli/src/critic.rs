@@ -273,6 +273,18 @@ impl TrainObserver for Bars {
             "step {step}: validation MCC {mcc:.3}, best {best:.3}"
         ));
     }
+    fn progress(&self, part: &str, done: usize, total: usize) {
+        let same = self
+            .current
+            .lock()
+            .expect("bar")
+            .as_ref()
+            .is_some_and(|pb| pb.message() == part && pb.length() == Some(total as u64));
+        if !same {
+            self.replace(bar(total as u64, part));
+        }
+        self.with(|pb| pb.set_position(done as u64));
+    }
     fn validated_loss(&self, step: usize, loss: f64, best: f64) {
         *self.last_val.lock().expect("val") = format!(" val loss {loss:.4} (best {best:.4})");
         self.line(&format!(

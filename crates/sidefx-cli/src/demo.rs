@@ -71,6 +71,9 @@ impl TrainObserver for Progress {
     fn validated_loss(&self, step: usize, loss: f64, best: f64) {
         self.0.validated_loss(step, loss, best)
     }
+    fn progress(&self, part: &str, done: usize, total: usize) {
+        self.0.progress(part, done, total)
+    }
 }
 
 impl DemoObserver for Progress {

@@ -210,6 +210,37 @@ fn bench_prints_every_row() {
         "{o}"
     );
     assert!(v["cores"].as_u64().unwrap() >= 1);
+    let o = ok(&[
+        "bench",
+        "--suite",
+        "sim",
+        "--sim-episodes",
+        "1",
+        "--repeat",
+        "2",
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&o).unwrap();
+    let rows = v["rows"].as_array().unwrap();
+    // Per task: end to end, physics with labels, physics steps.
+    assert_eq!(rows.len(), 9, "{o}");
+    for r in rows {
+        let (lo, mid, hi) = (
+            r["min"].as_f64().unwrap(),
+            r["median"].as_f64().unwrap(),
+            r["max"].as_f64().unwrap(),
+        );
+        assert!(lo > 0.0 && lo <= mid && mid <= hi, "{r}");
+    }
+    for task in ["sweep", "sort", "stack"] {
+        assert!(
+            rows.iter().any(|r| r["name"]
+                .as_str()
+                .unwrap()
+                .starts_with(&format!("sim {task}:"))),
+            "{task}"
+        );
+    }
 }
 
 #[test]

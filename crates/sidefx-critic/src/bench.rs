@@ -16,6 +16,8 @@ pub struct CriticBenchConfig {
     pub repeat: usize,
     pub candidates: usize,
     pub train_steps: usize,
+    /// Timed windows of `train_steps` steps each.
+    pub train_repeat: usize,
     pub train_batch: usize,
 }
 
@@ -25,26 +27,27 @@ impl Default for CriticBenchConfig {
             repeat: 20,
             candidates: 16,
             train_steps: 10,
+            train_repeat: 3,
             train_batch: 32,
         }
     }
 }
 
-/// Median, min and max of one measurement, in milliseconds.
+/// Median, min and max of one measurement (milliseconds for timings).
 #[derive(Debug, Clone, Copy, Serialize)]
 pub struct Timing {
-    pub median_ms: f64,
-    pub min_ms: f64,
-    pub max_ms: f64,
+    pub median: f64,
+    pub min: f64,
+    pub max: f64,
 }
 
 impl Timing {
     fn of(mut xs: Vec<f64>) -> Timing {
         xs.sort_by(f64::total_cmp);
         Timing {
-            median_ms: xs[xs.len() / 2],
-            min_ms: xs[0],
-            max_ms: xs[xs.len() - 1],
+            median: xs[xs.len() / 2],
+            min: xs[0],
+            max: xs[xs.len() - 1],
         }
     }
 }
@@ -59,8 +62,11 @@ pub struct CriticBench {
     pub k_chunks: Timing,
     /// One chunk, recomputing the prefix at every flow step.
     pub one_chunk_uncached: Timing,
+    /// K candidates, recomputing their prefixes at every flow step.
+    pub k_chunks_uncached: Timing,
     pub cache_speedup: f64,
-    pub train_samples_per_s: f64,
+    /// Training samples per second, per timed window.
+    pub train_samples_per_s: Timing,
     pub peak_rss_mib: Option<f64>,
 }
 
@@ -131,6 +137,16 @@ pub fn run(
     let k_chunks = time(bc.repeat.div_ceil(2), || {
         sync(critic.score_candidates(&obs, cands.clone(), nk.clone()))
     });
+    progress("K candidates uncached");
+    let batched = CriticInput {
+        images: obs.images.clone().repeat_dim(0, k),
+        text: obs.text.clone().repeat_dim(0, k),
+        state: obs.state.clone().repeat_dim(0, k),
+        actions: cands.clone(),
+    };
+    let k_chunks_uncached = time(bc.repeat.div_ceil(4), || {
+        sync(critic.scores_uncached(&batched, nk.clone()))
+    });
 
     progress("training");
     let ad = device.clone().autodiff();
@@ -160,23 +176,28 @@ pub fn run(
     let warm = batch(&mut rng);
     model = trainer.step(model, &warm).0;
     let steps = bc.train_steps.max(1);
-    let t = Instant::now();
-    for _ in 0..steps {
-        let bt = batch(&mut rng);
-        model = trainer.step(model, &bt).0;
+    let mut rates = Vec::new();
+    for _ in 0..bc.train_repeat.max(1) {
+        let t = Instant::now();
+        for _ in 0..steps {
+            let bt = batch(&mut rng);
+            model = trainer.step(model, &bt).0;
+        }
+        rates.push((steps * b) as f64 / t.elapsed().as_secs_f64());
     }
-    let train_samples_per_s = (steps * b) as f64 / t.elapsed().as_secs_f64();
+    let train_samples_per_s = Timing::of(rates);
     drop(model);
 
     CriticBench {
         parameters: burn::module::Module::num_params(&critic),
         prefix_tokens: cfg.prefix_len(),
         flow_steps: cfg.flow_steps,
-        cache_speedup: one_chunk_uncached.median_ms / one_chunk.median_ms,
+        cache_speedup: one_chunk_uncached.median / one_chunk.median,
         one_chunk,
         candidates: k,
         k_chunks,
         one_chunk_uncached,
+        k_chunks_uncached,
         train_samples_per_s,
         peak_rss_mib: sidefx_dataset::bench::peak_rss_mib(),
     }

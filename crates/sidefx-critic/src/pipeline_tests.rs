@@ -421,6 +421,7 @@ fn the_benchmark_measures_every_figure() {
             repeat: 2,
             candidates: 3,
             train_steps: 1,
+            train_repeat: 2,
             train_batch: 2,
         },
         &Device::flex(),
@@ -429,8 +430,14 @@ fn the_benchmark_measures_every_figure() {
     assert_eq!(b.candidates, 3);
     assert_eq!(b.prefix_tokens, tiny().prefix_len());
     assert!(b.parameters > 1000);
-    for t in [b.one_chunk, b.k_chunks, b.one_chunk_uncached] {
-        assert!(t.min_ms > 0.0 && t.min_ms <= t.median_ms && t.median_ms <= t.max_ms);
+    for t in [
+        b.one_chunk,
+        b.k_chunks,
+        b.one_chunk_uncached,
+        b.k_chunks_uncached,
+        b.train_samples_per_s,
+    ] {
+        assert!(t.min > 0.0 && t.min <= t.median && t.median <= t.max);
     }
-    assert!(b.cache_speedup > 0.0 && b.train_samples_per_s > 0.0);
+    assert!(b.cache_speedup > 0.0);
 }

@@ -110,6 +110,8 @@ pub trait TrainObserver: Sync {
     fn validated(&self, _step: usize, _mcc: f64, _best: f64) {}
     /// Models validated by a loss instead (lower is better).
     fn validated_loss(&self, _step: usize, _loss: f64, _best: f64) {}
+    /// Other long work (scoring, evaluating): `done` of `total` in `part`.
+    fn progress(&self, _part: &str, _done: usize, _total: usize) {}
     /// Asked after each checkpoint; `true` ends the run there, resumable.
     fn should_stop(&self) -> bool {
         false
