@@ -322,10 +322,10 @@ pub fn train_fail_detect(
         .with_depth(fc.depth);
     let ad = device.clone().autodiff();
     ad.seed(fc.seed);
-    let mut nets = Nets {
+    let mut nets = sidefx_critic::checkpoint::number_params(Nets {
         logpzo: lz_cfg.init(&ad),
         rnd: rnd_cfg.init(&ad),
-    };
+    });
     // Adam at a constant rate, as FAIL-Detect trains (no warm-up, no decay).
     let optim = OptimConfig::new()
         .with_lr(fc.lr)

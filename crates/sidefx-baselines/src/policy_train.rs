@@ -260,7 +260,7 @@ pub fn train_policy(
     let norm = train_set.fit_normalizer(&spec)?;
     let ad = device.clone().autodiff();
     ad.seed(tc.seed);
-    let mut policy = cfg.init(&ad);
+    let mut policy = sidefx_critic::checkpoint::number_params(cfg.init(&ad));
     let mut trainer = Trainer::new(tc.optim.clone().with_total_steps(tc.max_steps));
     let mut meta = PolicyMeta {
         config: cfg.clone(),

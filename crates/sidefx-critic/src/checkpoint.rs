@@ -154,16 +154,56 @@ pub fn weights_of<M: Module>(path: &Path, module: &M) -> Result<Vec<u8>, Checkpo
         .to_vec())
 }
 
+/// Numbers a module's parameters 0, 1, 2, … in traversal order. Burn draws
+/// parameter ids at random and burnpack stores them, so without this the
+/// same seed would give checkpoints that differ in their id bytes.
+pub fn number_params<M: Module>(module: M) -> M {
+    struct Numbering(u64);
+    impl Numbering {
+        fn next(&mut self) -> burn::module::ParamId {
+            self.0 += 1;
+            burn::module::ParamId::from(self.0 - 1)
+        }
+    }
+    impl burn::module::ModuleMapper for Numbering {
+        fn map_float<const D: usize>(
+            &mut self,
+            mut p: burn::module::Param<burn::tensor::Tensor<D>>,
+        ) -> burn::module::Param<burn::tensor::Tensor<D>> {
+            p.id = self.next();
+            p
+        }
+        fn map_int<const D: usize>(
+            &mut self,
+            mut p: burn::module::Param<burn::tensor::Tensor<D, burn::tensor::Int>>,
+        ) -> burn::module::Param<burn::tensor::Tensor<D, burn::tensor::Int>> {
+            p.id = self.next();
+            p
+        }
+        fn map_bool<const D: usize>(
+            &mut self,
+            mut p: burn::module::Param<burn::tensor::Tensor<D, burn::tensor::Bool>>,
+        ) -> burn::module::Param<burn::tensor::Tensor<D, burn::tensor::Bool>> {
+            p.id = self.next();
+            p
+        }
+    }
+    module.map(&mut Numbering(0))
+}
+
 /// Loads burnpack `weights` into `module`, refusing partial matches.
 pub fn load_weights<M: Module>(
     path: &Path,
-    mut module: M,
+    module: M,
     weights: &[u8],
 ) -> Result<M, CheckpointError> {
     let corrupt = |detail: String| CheckpointError::Corrupt {
         path: path.to_path_buf(),
         detail,
     };
+    // Numbered like a fresh training run's module, so optimizer state saved
+    // with it finds its parameters again.
+    let mut module = number_params(module);
     let mut store = BurnpackStore::from_bytes(Some(Bytes::from_bytes_vec(weights.to_vec())));
     let applied = module
         .load_from(&mut store)

@@ -287,7 +287,7 @@ pub fn train(
         }
         None => {
             ad.seed(tc.seed);
-            let critic = cfg.init(&ad);
+            let critic = crate::checkpoint::number_params(cfg.init(&ad));
             let progress = Progress {
                 step: 0,
                 best_mcc: f64::NEG_INFINITY,

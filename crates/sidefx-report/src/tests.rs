@@ -166,9 +166,25 @@ fn the_demo_runs_end_to_end_writes_its_report_and_reuses_finished_stages() {
     // --fresh reruns everything; the same seed gives the same dataset bytes.
     let data_file =
         |o: &Path| std::fs::read(o.join("dataset/data/chunk-000/file-000.parquet")).unwrap();
-    let old = data_file(&out);
+    let outputs = |o: &Path| {
+        [
+            "critic-flow/critic.sfxc",
+            "policy/policy.sfxp",
+            "fail-detect/fail_detect.sfxf",
+            "evaluation/table.json",
+            "evaluation/scores.json",
+        ]
+        .map(|f| std::fs::read(o.join(f)).unwrap())
+    };
+    let (old, old_outputs) = (data_file(&out), outputs(&out));
     let fresh = run(&out, &changed, true, &device, &Quiet).unwrap();
     assert!(fresh.stages.iter().all(|s| !s.reused));
     assert_eq!(old, data_file(&out), "same seed, same dataset");
+    for (i, (a, b)) in old_outputs.iter().zip(outputs(&out)).enumerate() {
+        assert!(
+            *a == b,
+            "output {i} differs after a fresh run with the same seed"
+        );
+    }
     check_report(&out);
 }
