@@ -25,6 +25,9 @@ pub struct BenchArgs {
     /// Which benchmarks.
     #[arg(long, value_enum, default_value = "all")]
     pub suite: Suite,
+    /// The critic preset timed (`tiny` is the demo's).
+    #[arg(long, value_enum, default_value = "small")]
+    pub critic: crate::critic::Preset,
     #[arg(long)]
     pub json: bool,
 }
@@ -170,10 +173,14 @@ fn dataset_rows(a: &BenchArgs) -> Result<(Vec<Row>, Vec<DatasetBench>)> {
     Ok((rows, runs))
 }
 
-/// The critic: the `small` flow critic on this machine's CPU (or GPU).
+/// The critic: the chosen preset's flow critic on this machine's CPU (or GPU).
 fn critic_rows(a: &BenchArgs) -> Result<(Vec<Row>, CriticBench)> {
+    use crate::critic::Preset;
     use sidefx_critic::model::{CriticConfig, HeadKind};
-    let cfg = CriticConfig::small(HeadKind::Flow);
+    let cfg = match a.critic {
+        Preset::Tiny => CriticConfig::tiny(HeadKind::Flow),
+        Preset::Small => CriticConfig::small(HeadKind::Flow),
+    };
     let bc = CriticBenchConfig {
         train_repeat: a.repeat as usize,
         ..CriticBenchConfig::default()
@@ -237,13 +244,13 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         detail.insert("critic".into(), serde_json::to_value(&b)?);
     }
     if a.json {
-        let out =
-            serde_json::json!({"cores": cores, "repeat": a.repeat, "rows": rows, "detail": detail});
+        let out = serde_json::json!({"cores": cores, "repeat": a.repeat, "critic_preset": a.critic.name(), "rows": rows, "detail": detail});
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
         println!(
-            "sidefx bench: {cores} cores, {} repetitions (critic latencies: 20)",
-            a.repeat
+            "sidefx bench: {cores} cores, {} repetitions (critic latencies: 20), critic preset {}",
+            a.repeat,
+            a.critic.name()
         );
         println!(
             "{:46} {:>12} {:>12} {:>12}  unit",

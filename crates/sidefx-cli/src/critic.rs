@@ -19,10 +19,19 @@ use std::sync::Mutex;
 
 #[derive(Clone, Copy, ValueEnum)]
 pub enum Preset {
-    /// Seconds to train; for tests and smoke runs.
+    /// Seconds to train; for tests, smoke runs and the demo.
     Tiny,
     /// The CPU default.
     Small,
+}
+
+impl Preset {
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Tiny => "tiny",
+            Preset::Small => "small",
+        }
+    }
 }
 
 #[derive(Clone, Copy, ValueEnum)]

@@ -124,6 +124,10 @@ pub fn markdown(r: &Report) -> String {
         if let Some(l) = leader(&s.rows) {
             let _ = writeln!(m, "Highest MCC: **{}** ({:.3}).\n", l.method, l.mcc);
         }
+        for r in &s.rows {
+            let _ = writeln!(m, "- {}: `{}`", r.method, r.run.display());
+        }
+        m.push('\n');
     }
     m.push_str("## Per method\n\n");
     for (name, confusion, pr) in &r.methods {
@@ -231,6 +235,16 @@ pub fn html(r: &Report) -> String {
         );
         let lead = leader(&s.rows).and_then(|l| s.rows.iter().position(|x| x.method == l.method));
         html_table(&mut h, TABLE_HEAD, &table_rows(&s.rows), lead);
+        h.push_str("<ul>");
+        for r in &s.rows {
+            let _ = write!(
+                h,
+                "<li>{}: <code>{}</code></li>",
+                esc(&r.method),
+                esc(&r.run.display().to_string())
+            );
+        }
+        h.push_str("</ul>\n");
     }
     h.push_str("<h2>Per method</h2>\n");
     for (name, confusion, pr) in &r.methods {
