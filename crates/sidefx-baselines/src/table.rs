@@ -315,7 +315,7 @@ pub fn confusion_png(title: &str, c: &ConfusionMatrix) -> Vec<u8> {
 }
 
 /// A file-name-safe version of `s`.
-fn slug(s: &str) -> String {
+pub fn slug(s: &str) -> String {
     let mut out: String = s
         .chars()
         .map(|c| {

@@ -4,8 +4,7 @@
 //! episodes). Each is written to a temporary name and renamed.
 
 use crate::eval::{EvalReport, Timeline};
-use sidefx_core::SideEffectKind;
-use sidefx_dataset::canvas::{Canvas, kind_rgb};
+use sidefx_dataset::canvas::Canvas;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -147,18 +146,7 @@ pub fn timelines_png(r: &EvalReport) -> Vec<u8> {
     for (i, t) in r.timelines.iter().enumerate() {
         draw_timeline(&mut c, t, pad, 40 + i as u32 * row, w - 2 * pad, row - 24);
     }
-    // legend
-    let ly = 40 + rows * row + 6;
-    let mut x = pad;
-    for (name, rgb) in std::iter::once(("clean", kind_rgb(None))).chain(
-        SideEffectKind::ALL
-            .into_iter()
-            .map(|k| (k.name(), kind_rgb(Some(k)))),
-    ) {
-        c.rect(x, ly, 10, 10, rgb);
-        c.text(x + 14, ly + 1, name, DIM);
-        x += 14 + 8 * name.len() as u32 + 16;
-    }
+    c.kind_legend(pad, 40 + rows * row + 6, DIM);
     c.img.encode_png()
 }
 
@@ -174,36 +162,16 @@ fn draw_timeline(c: &mut Canvas, t: &Timeline, x: u32, y: u32, w: u32, h: u32) {
         ),
         DIM,
     );
-    let (top, band) = (y + 12, 8);
-    let plot_h = h - 12 - band - 2;
-    c.rect(x, top, w, plot_h, [34, 37, 44]);
-    for px in 0..w {
-        let f = (px as usize * n / w as usize).min(n - 1);
-        let rgb = match t.labels.get(f) {
-            Some(l) if l.is_positive() => kind_rgb(l.kind()),
-            _ => [70, 72, 80],
-        };
-        c.rect(x + px, top + plot_h + 2, 1, band, rgb);
-        if t.labels.get(f).is_some_and(|l| l.is_positive()) {
-            c.rect(x + px, top, 1, plot_h, [60, 44, 48]);
-        }
-    }
-    let ypos = |s: f32| top as i64 + ((1.0 - s.clamp(0.0, 1.0)) * (plot_h - 1) as f32) as i64;
-    for px in (0..w).step_by(4) {
-        c.rect(x + px, ypos(0.5) as u32, 2, 1, DIM);
-    }
-    let mut prev: Option<(i64, i64)> = None;
-    for px in 0..w {
-        let f = (px as usize * n / w as usize).min(n - 1);
-        let p = (
-            (x + px) as i64,
-            ypos(t.scores.get(f).copied().unwrap_or(0.0)),
-        );
-        if let Some(q) = prev {
-            c.line(q.0, q.1, p.0, p.1, [120, 190, 255]);
-        }
-        prev = Some(p);
-    }
+    let band = 8;
+    c.score_plot(
+        x,
+        y + 12,
+        w,
+        h - 12 - band - 2,
+        band,
+        &t.labels,
+        &[(&t.scores, [120, 190, 255])],
+    );
 }
 
 /// Writes `eval.json`, `eval.md` and `timelines.png` into `dir`.

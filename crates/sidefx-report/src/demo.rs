@@ -20,7 +20,7 @@ use sidefx_critic::model::{CriticConfig, HeadKind};
 use sidefx_critic::optim::OptimConfig;
 use sidefx_critic::scoring::FlowStart;
 use sidefx_critic::split::SplitConfig;
-use sidefx_critic::train::{TrainConfig, TrainObserver, train};
+use sidefx_critic::train::{BEST, TrainConfig, TrainObserver, train};
 use sidefx_dataset::reader::Dataset;
 use sidefx_sim::record::{GenerateConfig, generate};
 use std::path::{Path, PathBuf};
@@ -88,17 +88,17 @@ impl DemoConfig {
             ..TrainConfig::default()
         };
         let scene_train = TrainConfig {
-            max_steps: 1200,
-            optim: critic_train.optim.clone().with_total_steps(1200),
+            max_steps: 600,
+            optim: critic_train.optim.clone().with_total_steps(600),
             ..critic_train.clone()
         };
         let policy_train = PolicyTrainConfig {
             split: split.clone(),
             stride: 5,
             batch_size: 32,
-            max_steps: 1500,
+            max_steps: 1000,
             eval_every: 250,
-            optim: OptimConfig::new().with_lr(1e-3).with_total_steps(1500),
+            optim: OptimConfig::new().with_lr(1e-3).with_total_steps(1000),
             seed,
             threads: 0,
         };
@@ -116,7 +116,7 @@ impl DemoConfig {
             scene_train,
             policy_train,
             fail_detect: FailDetectConfig {
-                steps: 1500,
+                steps: 1000,
                 hidden: 256,
                 seed,
                 ..FailDetectConfig::default()
@@ -210,7 +210,7 @@ pub fn run(
     };
     let data = out.join(DATASET);
     let k_data = stage::key(&[&cfg.generate]);
-    runner.stage(DATASET, &k_data, || {
+    runner.stage(DATASET, &k_data, &[data.join("meta/info.json")], || {
         obs.loading("simulating", cfg.generate.episodes);
         generate(&data, &cfg.generate, |_, _| obs.loaded_episode())
             .map(|_| ())
@@ -220,7 +220,7 @@ pub fn run(
 
     let flow = out.join(CRITIC_FLOW);
     let k_flow = stage::key(&[&k_data, &cfg.critic, &cfg.critic_train]);
-    runner.stage(CRITIC_FLOW, &k_flow, || {
+    runner.stage(CRITIC_FLOW, &k_flow, &[flow.join(BEST)], || {
         fresh_dir(&flow)?;
         train(
             &ds,
@@ -236,7 +236,7 @@ pub fn run(
     })?;
     let scene = out.join(CRITIC_SCENE);
     let k_scene = stage::key(&[&k_data, &cfg.scene_critic(), &cfg.scene_train]);
-    runner.stage(CRITIC_SCENE, &k_scene, || {
+    runner.stage(CRITIC_SCENE, &k_scene, &[scene.join(BEST)], || {
         fresh_dir(&scene)?;
         train(
             &ds,
@@ -252,7 +252,7 @@ pub fn run(
     })?;
     let policy = out.join(POLICY);
     let k_policy = stage::key(&[&k_data, &cfg.policy, &cfg.policy_train]);
-    runner.stage(POLICY, &k_policy, || {
+    runner.stage(POLICY, &k_policy, &[policy.join(POLICY_FILE)], || {
         fresh_dir(&policy)?;
         train_policy(
             &ds,
@@ -267,7 +267,7 @@ pub fn run(
     })?;
     let fd = out.join(FAIL_DETECT);
     let k_fd = stage::key(&[&k_policy, &cfg.fail_detect]);
-    runner.stage(FAIL_DETECT, &k_fd, || {
+    runner.stage(FAIL_DETECT, &k_fd, &[fd.join(FAIL_DETECT_FILE)], || {
         fresh_dir(&fd)?;
         let fc = FailDetectConfig {
             stride: cfg.eval_stride,
@@ -279,24 +279,32 @@ pub fn run(
     })?;
     let eval = out.join(EVALUATION);
     let k_eval = stage::key(&[&k_flow, &k_scene, &k_fd, &cfg.eval_stride]);
-    runner.stage(EVALUATION, &k_eval, || {
-        let inputs = TableInputs {
-            name: "sim".into(),
-            data: data.clone(),
-            flow: Some(flow.clone()),
-            bce: None,
-            scene_only: Some(scene.clone()),
-            fail_detect: Some(fd.join(FAIL_DETECT_FILE)),
-        };
-        let t =
-            table::build(&[inputs], cfg.eval_stride, device, obs).map_err(failed(EVALUATION))?;
-        table::write_all(&t, &eval).map_err(|e| ReportError::io(&eval)(e))?;
-        scores::save(&scores::of_table(&t), &eval.join(scores::SCORES_FILE))
-    })?;
+    runner.stage(
+        EVALUATION,
+        &k_eval,
+        &[eval.join("table.json"), eval.join(scores::SCORES_FILE)],
+        || {
+            let inputs = TableInputs {
+                name: "sim".into(),
+                data: data.clone(),
+                flow: Some(flow.clone()),
+                bce: None,
+                scene_only: Some(scene.clone()),
+                fail_detect: Some(fd.join(FAIL_DETECT_FILE)),
+            };
+            let t = table::build(&[inputs], cfg.eval_stride, device, obs)
+                .map_err(failed(EVALUATION))?;
+            table::write_all(&t, &eval).map_err(|e| ReportError::io(&eval)(e))?;
+            scores::save(&scores::of_table(&t), &eval.join(scores::SCORES_FILE))
+        },
+    )?;
     let k_report = stage::key(&[&k_eval, &cfg.report]);
-    runner.stage("report", &k_report, || {
-        report::write(out, &data, &eval, &cfg.report, obs).map(|_| ())
-    })?;
+    runner.stage(
+        "report",
+        &k_report,
+        &[out.join(report::HTML), out.join(report::MARKDOWN)],
+        || report::write(out, &data, &eval, &cfg.report, obs).map(|_| ()),
+    )?;
     let table = report::read_table(&eval)?;
     Ok(DemoSummary {
         out: out.to_path_buf(),
@@ -316,14 +324,17 @@ struct Runner<'a> {
 }
 
 impl Runner<'_> {
+    /// Runs `work` unless the stage finished with `key` and its `outputs`
+    /// are all still there.
     fn stage(
         &mut self,
         name: &str,
         key: &str,
+        outputs: &[PathBuf],
         work: impl FnOnce() -> Result<(), ReportError>,
     ) -> Result<(), ReportError> {
         let record = self.out.join(STAGES).join(format!("{name}.json"));
-        if !self.fresh && stage::reusable(&record, key) {
+        if !self.fresh && stage::reusable(&record, key) && outputs.iter().all(|p| p.exists()) {
             let seconds = stage::finished(&record).map_or(0.0, |r| r.seconds);
             self.obs.stage(name, true);
             self.stages.push(StageOutcome {

@@ -2,9 +2,9 @@
 //! timelines of held-out episodes with every method on one axis over the
 //! episode's labels. Drawn on the project's canvas, like its other pictures.
 
-use sidefx_core::metrics::{DEFAULT_THRESHOLD, PrCurve, ScoredChunk};
-use sidefx_core::{SideEffectKind, StepLabel};
-use sidefx_dataset::canvas::{Canvas, kind_rgb};
+use sidefx_core::StepLabel;
+use sidefx_core::metrics::{PrCurve, ScoredChunk};
+use sidefx_dataset::canvas::Canvas;
 
 const BG: [u8; 3] = [24, 26, 32];
 const PANEL: [u8; 3] = [34, 37, 44];
@@ -100,57 +100,16 @@ pub fn timeline_png(title: &str, labels: &[StepLabel], lines: &[Line]) -> Vec<u8
     let legend_y = 30 + plot_h + band + 10;
     let mut c = Canvas::new(w, legend_y + 34, BG);
     c.text(pad, 10, title, INK);
-    let (x0, top, pw) = (pad, 26u32, w - 2 * pad);
-    let n = labels.len().max(1);
-    c.rect(x0, top, pw, plot_h, PANEL);
-    for px in 0..pw {
-        let f = (px as usize * n / pw as usize).min(n - 1);
-        let l = labels.get(f).copied().unwrap_or(StepLabel::CLEAN);
-        let rgb = if l.is_positive() {
-            kind_rgb(l.kind())
-        } else {
-            [70, 72, 80]
-        };
-        c.rect(x0 + px, top + plot_h + 2, 1, band, rgb);
-        if l.is_positive() {
-            c.rect(x0 + px, top, 1, plot_h, [60, 44, 48]);
-        }
-    }
-    let ypos = |s: f32| top as i64 + ((1.0 - s.clamp(0.0, 1.0)) * (plot_h - 1) as f32) as i64;
-    for px in (0..pw).step_by(4) {
-        c.rect(x0 + px, ypos(DEFAULT_THRESHOLD as f32) as u32, 2, 1, DIM);
-    }
-    for l in lines {
-        let mut prev: Option<(i64, i64)> = None;
-        for px in 0..pw {
-            let f = (px as usize * n / pw as usize).min(n - 1);
-            let p = (
-                (x0 + px) as i64,
-                ypos(l.scores.get(f).copied().unwrap_or(0.0)),
-            );
-            if let Some(q) = prev {
-                c.line(q.0, q.1, p.0, p.1, l.rgb);
-            }
-            prev = Some(p);
-        }
-    }
+    let series: Vec<(&[f32], [u8; 3])> =
+        lines.iter().map(|l| (l.scores.as_slice(), l.rgb)).collect();
+    c.score_plot(pad, 26, w - 2 * pad, plot_h, band, labels, &series);
     let mut x = pad;
     for l in lines {
         c.rect(x, legend_y, 14, 3, l.rgb);
         c.text(x + 18, legend_y - 3, l.name, DIM);
-        x += 18 + 8 * l.name.len() as u32 + 16;
+        x += 18 + 8 * l.name.chars().count() as u32 + 16;
     }
-    let mut x = pad;
-    let y = legend_y + 16;
-    for (name, rgb) in std::iter::once(("clean", [70, 72, 80])).chain(
-        SideEffectKind::ALL
-            .into_iter()
-            .map(|k| (k.name(), kind_rgb(Some(k)))),
-    ) {
-        c.rect(x, y, 10, 10, rgb);
-        c.text(x + 14, y + 1, name, DIM);
-        x += 14 + 8 * name.len() as u32 + 16;
-    }
+    c.kind_legend(pad, legend_y + 16, DIM);
     c.img.encode_png()
 }
 

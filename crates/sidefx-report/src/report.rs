@@ -81,23 +81,6 @@ pub fn read_table(eval: &Path) -> Result<Table, ReportError> {
     Ok(t)
 }
 
-fn slug(s: &str) -> String {
-    let s: String = s
-        .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() {
-                c.to_ascii_lowercase()
-            } else {
-                '-'
-            }
-        })
-        .collect();
-    s.split('-')
-        .filter(|p| !p.is_empty())
-        .collect::<Vec<_>>()
-        .join("-")
-}
-
 /// Gathers the report of the evaluation in `eval` on the dataset at `data`.
 pub fn build(
     data: &Path,
@@ -131,7 +114,7 @@ pub fn build(
     let colour = |method: &str| method_rgb(METHODS.iter().position(|m| *m == method).unwrap_or(5));
     let mut methods = Vec::new();
     for r in &section.rows {
-        let s = slug(&r.method);
+        let s = table::slug(&r.method);
         let confusion = Picture {
             file: format!("{PICTURES}/confusion-{s}.png"),
             caption: format!("{}: confusion matrix at threshold 0.5", r.method),

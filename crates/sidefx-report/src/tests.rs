@@ -1,7 +1,7 @@
 //! The demo pipeline end to end at a tiny scale.
 
 use crate::burn::tensor::Device;
-use crate::demo::{DemoConfig, DemoObserver, STAGE_NAMES, run};
+use crate::demo::{DemoConfig, DemoObserver, DemoSummary, STAGE_NAMES, run};
 use crate::report::{self, HTML, MARKDOWN};
 use base64::Engine as _;
 use sidefx_baselines::table::METHODS;
@@ -110,6 +110,15 @@ fn check_report(out: &Path) {
     }
 }
 
+/// The stages a run did not reuse.
+fn reran(s: &DemoSummary) -> Vec<&str> {
+    s.stages
+        .iter()
+        .filter(|s| !s.reused)
+        .map(|s| s.stage.as_str())
+        .collect()
+}
+
 #[test]
 fn the_demo_runs_end_to_end_writes_its_report_and_reuses_finished_stages() {
     let dir = tempfile::tempdir().unwrap();
@@ -151,17 +160,17 @@ fn the_demo_runs_end_to_end_writes_its_report_and_reuses_finished_stages() {
     );
     assert!(before == snapshot(&out), "a reused run rewrote files");
 
+    // A lost output reruns its stage only.
+    std::fs::remove_file(out.join(HTML)).unwrap();
+    let again = run(&out, &cfg, false, &device, &Quiet).unwrap();
+    assert_eq!(reran(&again), ["report"]);
+    check_report(&out);
+
     // A changed stage reruns with everything downstream of it only.
     let mut changed = cfg.clone();
     changed.scene_train.max_steps = 3;
     let third = run(&out, &changed, false, &device, &Quiet).unwrap();
-    let rerun: Vec<&str> = third
-        .stages
-        .iter()
-        .filter(|s| !s.reused)
-        .map(|s| s.stage.as_str())
-        .collect();
-    assert_eq!(rerun, ["critic-scene-only", "evaluation", "report"]);
+    assert_eq!(reran(&third), ["critic-scene-only", "evaluation", "report"]);
 
     // --fresh reruns everything; the same seed gives the same dataset bytes.
     let data_file =

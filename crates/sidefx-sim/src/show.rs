@@ -4,7 +4,7 @@
 //! each frame on its border. Works for any LeRobot dataset with image
 //! features and side-effect labels, simulated or recorded.
 
-use sidefx_core::{SideEffectKind, StepLabel};
+use sidefx_core::StepLabel;
 use sidefx_dataset::DatasetError;
 pub use sidefx_dataset::canvas::{Canvas, kind_rgb};
 use sidefx_dataset::image::RgbImage;
@@ -257,22 +257,6 @@ fn save(out: &Path, bytes: &[u8]) -> Result<(), ShowError> {
     std::fs::rename(&tmp, out).map_err(err)
 }
 
-fn legend(c: &mut Canvas, x: u32, y: u32) {
-    let mut xx = x;
-    let mut entries = vec![(None, "clean")];
-    entries.extend(SideEffectKind::ALL.iter().map(|k| (Some(*k), k.name())));
-    for (k, name) in entries {
-        let rgb = if k.is_none() {
-            [85, 88, 95]
-        } else {
-            kind_rgb(k)
-        };
-        c.rect(xx, y, 10, 10, rgb);
-        c.text(xx + 14, y + 1, name, INK);
-        xx += 14 + name.len() as u32 * 8 + 16;
-    }
-}
-
 fn storyboard(
     view: &EpisodeView,
     episode: u64,
@@ -308,7 +292,7 @@ fn storyboard(
         .collect::<Vec<_>>()
         .join(" / then: ");
     c.text(PAD, PAD + 14, &joined, [180, 180, 190]);
-    legend(&mut c, PAD, PAD + 30);
+    c.kind_legend(PAD, PAD + 30, INK);
     for (i, &t) in picks.iter().enumerate() {
         let (col, row) = (i as u32 % cols, i as u32 / cols);
         let x = PAD + col * (tw + PAD);
@@ -368,6 +352,7 @@ fn gif(view: &EpisodeView, out: &Path, cfg: &ShowConfig) -> Result<Vec<usize>, S
 #[cfg(test)]
 mod tests {
     use super::*;
+    use sidefx_core::SideEffectKind;
 
     #[test]
     fn picks_cover_every_labeled_run() {
