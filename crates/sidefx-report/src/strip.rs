@@ -165,7 +165,7 @@ pub fn strip_png(ds: &Dataset, c: &Caught, method: &str) -> Result<Vec<u8>, Repo
     let cols = picks.len() as u32;
     let (pad, head) = (8u32, 40u32);
     let w = pad + cols * (tw + pad);
-    let h = head + cams.len() as u32 * (th + 4) + 40;
+    let h = head + cams.len() as u32 * (th + 4) + 48;
     let mut cv = Canvas::new(w.max(520), h, [24, 26, 32]);
     let kind = c.kind.map_or("side effect", |k| k.name());
     cv.text(
@@ -205,19 +205,17 @@ pub fn strip_png(ds: &Dataset, c: &Caught, method: &str) -> Result<Vec<u8>, Repo
         for (j, img) in row.iter().enumerate() {
             cv.blit(img, x, head + j as u32 * (th + 4), scale);
         }
-        let cap = if t == c.asked {
-            format!("t={t} asked")
+        // Two lines: a kind's name is wider than a tile.
+        let below = head + cams.len() as u32 * (th + 4) + 6;
+        cv.text(x, below, &format!("t={t}"), [230, 230, 235]);
+        let what = if t == c.asked {
+            "asked"
         } else if t == c.onset {
-            format!("t={t} {kind}")
+            kind
         } else {
-            format!("t={t}")
+            ""
         };
-        cv.text(
-            x,
-            head + cams.len() as u32 * (th + 4) + 6,
-            &cap,
-            [230, 230, 235],
-        );
+        cv.text(x, below + 12, what, [150, 152, 160]);
     }
     Ok(cv.img.encode_png())
 }
