@@ -218,38 +218,20 @@ pub fn run(
     })?;
     let ds = Dataset::open(&data).map_err(|e| ReportError::stage(DATASET, e))?;
 
-    let flow = out.join(CRITIC_FLOW);
-    let k_flow = stage::key(&[&k_data, &cfg.critic, &cfg.critic_train]);
-    runner.stage(CRITIC_FLOW, &k_flow, &[flow.join(BEST)], || {
-        fresh_dir(&flow)?;
-        train(
-            &ds,
-            cfg.critic.clone(),
-            cfg.critic_train.clone(),
-            &flow,
-            false,
-            device,
-            obs,
-        )
-        .map(|_| ())
-        .map_err(failed(CRITIC_FLOW))
-    })?;
-    let scene = out.join(CRITIC_SCENE);
-    let k_scene = stage::key(&[&k_data, &cfg.scene_critic(), &cfg.scene_train]);
-    runner.stage(CRITIC_SCENE, &k_scene, &[scene.join(BEST)], || {
-        fresh_dir(&scene)?;
-        train(
-            &ds,
-            cfg.scene_critic(),
-            cfg.scene_train.clone(),
-            &scene,
-            false,
-            device,
-            obs,
-        )
-        .map(|_| ())
-        .map_err(failed(CRITIC_SCENE))
-    })?;
+    // The two critics differ only in their configuration.
+    let mut critic = |name: &str, c: CriticConfig, tc: &TrainConfig| {
+        let dir = out.join(name);
+        let key = stage::key(&[&k_data, &c, tc]);
+        runner.stage(name, &key, &[dir.join(BEST)], || {
+            fresh_dir(&dir)?;
+            train(&ds, c.clone(), tc.clone(), &dir, false, device, obs)
+                .map(|_| ())
+                .map_err(|e| ReportError::stage(name, e))
+        })?;
+        Ok::<_, ReportError>((dir, key))
+    };
+    let (flow, k_flow) = critic(CRITIC_FLOW, cfg.critic.clone(), &cfg.critic_train)?;
+    let (scene, k_scene) = critic(CRITIC_SCENE, cfg.scene_critic(), &cfg.scene_train)?;
     let policy = out.join(POLICY);
     let k_policy = stage::key(&[&k_data, &cfg.policy, &cfg.policy_train]);
     runner.stage(POLICY, &k_policy, &[policy.join(POLICY_FILE)], || {
