@@ -184,7 +184,6 @@ struct Windows {
 
 /// Features (raw), normalised chunks and masks of every window of `set`.
 fn windows(policy: &Policy, meta: &PolicyMeta, set: &ChunkSet, device: &Device) -> Windows {
-    let base = &meta.config.base;
     let mut w = Windows {
         features: Vec::new(),
         chunks: Vec::new(),
@@ -192,8 +191,9 @@ fn windows(policy: &Policy, meta: &PolicyMeta, set: &ChunkSet, device: &Device) 
         n: set.samples.len(),
     };
     let all: Vec<usize> = (0..set.samples.len()).collect();
+    let processor = meta.processor();
     for part in all.chunks(64) {
-        let (input, _, mask) = set.batch(part, base, &meta.norm, device);
+        let (input, _, mask) = set.batch(part, &processor, device);
         let vec = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().expect("floats");
         w.features.extend(vec(policy.features(&input)));
         let [b, h, a] = input.actions.dims();
@@ -321,10 +321,11 @@ pub fn train_fail_detect(
         .with_hidden(fc.hidden)
         .with_depth(fc.depth);
     let ad = device.clone().autodiff();
-    ad.seed(fc.seed);
-    let mut nets = sidefx_critic::checkpoint::number_params(Nets {
-        logpzo: lz_cfg.init(&ad),
-        rnd: rnd_cfg.init(&ad),
+    let mut nets = sidefx_critic::seeding::seeded(&ad, fc.seed, || {
+        sidefx_critic::checkpoint::number_params(Nets {
+            logpzo: lz_cfg.init(&ad),
+            rnd: rnd_cfg.init(&ad),
+        })
     });
     // Adam at a constant rate, as FAIL-Detect trains (no warm-up, no decay).
     let optim = OptimConfig::new()

@@ -30,6 +30,7 @@ pub struct LogpZoConfig {
 
 impl LogpZoConfig {
     pub fn init(&self, device: &Device) -> LogpZo {
+        let _hold = sidefx_critic::seeding::hold();
         LogpZo {
             net: MlpConfig::new(self.features + self.time_dim, self.features)
                 .with_hidden(self.hidden)

@@ -22,6 +22,7 @@ pub struct MlpConfig {
 
 impl MlpConfig {
     pub fn init(&self, device: &Device) -> Mlp {
+        let _hold = sidefx_critic::seeding::hold();
         let mut widths = vec![self.input];
         widths.extend(std::iter::repeat_n(self.hidden, self.depth));
         widths.push(self.output);

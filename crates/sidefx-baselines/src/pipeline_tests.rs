@@ -167,10 +167,10 @@ fn policy_and_fail_detect_train_calibrate_and_score_held_out_windows() {
     let t = table::build(std::slice::from_ref(&inputs), 6, &device, &Quiet).unwrap();
     let sec = &t.sections[0];
     assert_eq!(sec.held_out_episodes, split.test.len());
-    let methods: Vec<&str> = sec.rows.iter().map(|r| r.method.as_str()).collect();
+    let methods: Vec<&str> = sec.rows.iter().map(|r| r.method()).collect();
     assert_eq!(methods, table::METHODS);
     for r in &sec.rows {
-        assert_eq!(r.confusion.total() as usize, expected, "{}", r.method);
+        assert_eq!(r.confusion.total() as usize, expected, "{}", r.method());
     }
     let out = dir.path().join("table");
     let files = table::write_all(&t, &out).unwrap();

@@ -35,6 +35,7 @@ impl PolicyConfig {
     }
 
     pub fn init(&self, device: &Device) -> Policy {
+        let _hold = sidefx_critic::seeding::hold();
         let b = &self.base;
         let ds = b.backbone.suffix_width();
         let lin = |i, o| LinearConfig::new(i, o).init(device);

@@ -23,6 +23,7 @@ use sidefx_critic::checkpoint::{
 };
 use sidefx_critic::data::{ChunkSet, DataError, DataSpec, Normalizer};
 use sidefx_critic::optim::{OptimConfig, Trainer, flow_time, normals};
+use sidefx_critic::processor::Processor;
 use sidefx_critic::split::{Split, SplitConfig, SplitError};
 use sidefx_critic::train::TrainObserver;
 use sidefx_dataset::reader::Dataset;
@@ -78,6 +79,13 @@ pub struct PolicyMeta {
     pub best_val_loss: f64,
     /// `(step, train loss, validation loss)`.
     pub history: Vec<(usize, f64, f64)>,
+}
+
+impl PolicyMeta {
+    /// How the policy turns raw observations into model input.
+    pub fn processor(&self) -> Processor {
+        Processor::new(&self.config.base, &self.spec, self.norm.clone())
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -174,13 +182,12 @@ fn draws(seed: u64, n: usize, b: usize, per: usize) -> (Vec<usize>, Vec<f32>, Ve
 fn batch_loss(
     policy: &Policy,
     set: &ChunkSet,
-    cfg: &PolicyConfig,
-    norm: &Normalizer,
+    p: &Processor,
     (idx, t, noise): (&[usize], Vec<f32>, Vec<f32>),
     device: &Device,
 ) -> Tensor<1> {
-    let (h, a, b) = (cfg.base.horizon, cfg.base.action_dim, idx.len());
-    let (input, _, mask) = set.batch(idx, &cfg.base, norm, device);
+    let (h, a, b) = (p.horizon, p.action_dim, idx.len());
+    let (input, _, mask) = set.batch(idx, p, device);
     policy.loss(
         &input,
         mask,
@@ -193,17 +200,16 @@ fn batch_loss(
 fn validation_loss(
     policy: &Policy,
     set: &ChunkSet,
-    cfg: &PolicyConfig,
-    norm: &Normalizer,
+    p: &Processor,
     seed: u64,
     device: &Device,
 ) -> f64 {
-    let per = cfg.base.horizon * cfg.base.action_dim;
+    let per = p.horizon * p.action_dim;
     let all: Vec<usize> = (0..set.samples.len()).collect();
     let (mut sum, mut n) = (0.0, 0usize);
     for (k, part) in all.chunks(64).enumerate() {
         let (_, t, noise) = draws(seed ^ 0xA5A5 ^ k as u64, set.samples.len(), part.len(), per);
-        let l = batch_loss(policy, set, cfg, norm, (part, t, noise), device);
+        let l = batch_loss(policy, set, p, (part, t, noise), device);
         sum += l.into_scalar::<f32>() as f64 * part.len() as f64;
         n += part.len();
     }
@@ -258,9 +264,11 @@ pub fn train_policy(
     obs.loading("validation", clean_val.len());
     let val_set = load_windows(ds, &spec, &cfg, &clean_val, tc.stride * 2, tc.threads, obs)?;
     let norm = train_set.fit_normalizer(&spec)?;
+    let processor = Processor::new(&cfg.base, &spec, norm.clone());
     let ad = device.clone().autodiff();
-    ad.seed(tc.seed);
-    let mut policy = sidefx_critic::checkpoint::number_params(cfg.init(&ad));
+    let mut policy = sidefx_critic::seeding::seeded(&ad, tc.seed, || {
+        sidefx_critic::checkpoint::number_params(cfg.init(&ad))
+    });
     let mut trainer = Trainer::new(tc.optim.clone().with_total_steps(tc.max_steps));
     let mut meta = PolicyMeta {
         config: cfg.clone(),
@@ -281,7 +289,7 @@ pub fn train_policy(
     for step in 0..tc.max_steps {
         let seed = tc.seed ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
         let (idx, t, noise) = draws(seed, train_set.samples.len(), tc.batch_size, per);
-        let loss = batch_loss(&policy, &train_set, &cfg, &norm, (&idx, t, noise), &ad);
+        let loss = batch_loss(&policy, &train_set, &processor, (&idx, t, noise), &ad);
         let (p, l) = trainer.step_module(policy, loss);
         policy = p;
         loss_sum += l as f64;
@@ -289,7 +297,7 @@ pub fn train_policy(
         obs.step(step + 1, l as f64);
         if (step + 1) % tc.eval_every == 0 || step + 1 == tc.max_steps {
             let plain = policy.valid();
-            let val = validation_loss(&plain, &val_set, &cfg, &norm, tc.seed, device);
+            let val = validation_loss(&plain, &val_set, &processor, tc.seed, device);
             meta.history
                 .push((step + 1, loss_sum / loss_n.max(1) as f64, val));
             (loss_sum, loss_n) = (0.0, 0);

@@ -31,6 +31,7 @@ pub struct RndConfig {
 
 impl RndConfig {
     pub fn init(&self, device: &Device) -> Rnd {
+        let _hold = sidefx_critic::seeding::hold();
         let net = || {
             MlpConfig::new(
                 self.features + self.horizon * self.action_dim,

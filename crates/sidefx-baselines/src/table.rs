@@ -10,9 +10,9 @@ use crate::policy_train::BaselineError;
 use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
 use sidefx_core::metrics::{ChunkEvaluation, ConfusionMatrix, DEFAULT_THRESHOLD, ScoredChunk};
+use sidefx_core::{EvaluationRecord, FlowStart};
 use sidefx_critic::checkpoint;
 use sidefx_critic::eval::{EvalConfig, EvalEpisodes, evaluate};
-use sidefx_critic::scoring::FlowStart;
 use sidefx_critic::train::{BEST, TrainObserver};
 use sidefx_dataset::canvas::Canvas;
 use sidefx_dataset::reader::Dataset;
@@ -32,20 +32,22 @@ pub struct TableInputs {
     pub fail_detect: Option<PathBuf>,
 }
 
+/// One method's row: its metrics and the evaluation record they come from
+/// (the method, how it was read, and every scored chunk).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct TableRow {
-    pub method: String,
-    pub run: PathBuf,
     pub recall: f64,
     pub balanced_accuracy: f64,
     pub mcc: f64,
     pub confusion: ConfusionMatrix,
     pub roc_auc: Option<f64>,
-    /// Flow critics: where the sampler started.
-    pub flow_start: Option<FlowStart>,
-    /// Every scored chunk (for curves and timelines; not in table.json).
-    #[serde(skip)]
-    pub chunks: Vec<ScoredChunk>,
+    pub record: EvaluationRecord,
+}
+
+impl TableRow {
+    pub fn method(&self) -> &str {
+        &self.record.method
+    }
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -54,6 +56,8 @@ pub struct TableSection {
     pub data: PathBuf,
     pub held_out_episodes: usize,
     pub chunks: u64,
+    /// Actions per chunk (H) of every row.
+    pub horizon: usize,
     pub stride: usize,
     pub rows: Vec<TableRow>,
 }
@@ -61,6 +65,20 @@ pub struct TableSection {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Table {
     pub sections: Vec<TableSection>,
+}
+
+impl Table {
+    /// The table with each record's chunks left out: the figures alone,
+    /// small enough to print.
+    pub fn figures(&self) -> Table {
+        let mut t = self.clone();
+        for s in &mut t.sections {
+            for r in &mut s.rows {
+                r.record.chunks.clear();
+            }
+        }
+        t
+    }
 }
 
 pub const METHODS: [&str; 5] = [
@@ -71,25 +89,14 @@ pub const METHODS: [&str; 5] = [
     "FAIL-Detect RND",
 ];
 
-fn row(method: &str, run: &Path, e: &ChunkEvaluation) -> TableRow {
+fn row(e: &ChunkEvaluation, record: EvaluationRecord) -> TableRow {
     TableRow {
-        method: method.to_string(),
-        run: run.to_path_buf(),
         recall: e.scores.recall,
         balanced_accuracy: e.scores.balanced_accuracy,
         mcc: e.scores.mcc,
         confusion: e.confusion,
         roc_auc: e.roc_auc,
-        flow_start: None,
-        chunks: Vec::new(),
-    }
-}
-
-fn in_dir(path: &Path, file: &str) -> PathBuf {
-    if path.is_dir() {
-        path.join(file)
-    } else {
-        path.to_path_buf()
+        record,
     }
 }
 
@@ -124,30 +131,39 @@ pub fn section(
         Ok(())
     };
     let mut chunks = 0;
+    let mut horizon = None;
+    let mut same_horizon = |h: usize, run: &Path| -> Result<(), BaselineError> {
+        match horizon {
+            Some(first) if first != h => Err(BaselineError::Config(format!(
+                "{} scores chunks of {h} actions, the other runs of {} chunks of {first}",
+                run.display(),
+                inputs.data.display()
+            ))),
+            _ => {
+                horizon = Some(h);
+                Ok(())
+            }
+        }
+    };
     let critics = [&inputs.flow, &inputs.bce, &inputs.scene_only];
     for (method, run) in METHODS.iter().zip(critics) {
         let Some(run) = run else { continue };
-        let file = in_dir(run, BEST);
+        let file = checkpoint::run_file(run, BEST);
         let meta = checkpoint::read_meta(&file)?;
         same_split(&meta.split.test, &file)?;
-        // a flow critic is read the way its training validated it
-        let flow_start: FlowStart =
-            serde_json::from_value(meta.train["flow_start"].clone()).unwrap_or_default();
-        let ec = EvalConfig { flow_start, ..ec };
+        same_horizon(meta.config.horizon, &file)?;
+        // `flow_start: None`: a flow critic is read the way its training validated it
         let r = evaluate(&ds, &file, &ec, device, &|what, done, total| {
             obs.progress(&format!("{method}: {what}"), done, total)
         })
         .map_err(|e| BaselineError::Config(e.to_string()))?;
         chunks = r.evaluation.chunks;
-        let mut row = row(method, &file, &r.evaluation);
-        if r.head == "flow" {
-            row.flow_start = Some(flow_start);
-        }
-        row.chunks = r.chunks;
-        rows.push(row);
+        let mut record = r.record;
+        record.method = method.to_string();
+        rows.push(row(&r.evaluation, record));
     }
     if let Some(run) = &inputs.fail_detect {
-        let file = in_dir(run, crate::faildetect::FAIL_DETECT_FILE);
+        let file = checkpoint::run_file(run, crate::faildetect::FAIL_DETECT_FILE);
         let fd = load_fail_detect(&file, device)?;
         fd.policy_meta
             .dataset
@@ -163,24 +179,36 @@ pub fn section(
         }
         let test = fd.policy_meta.split.test.clone();
         same_split(&test, &file)?;
+        let h = fd.policy_meta.config.base.horizon;
+        same_horizon(h, &file)?;
         let (lz, rnd) = score_episodes(&fd, &ds, &test, Mode::Band, device, obs)?;
         for (method, s) in METHODS[3..].iter().zip([lz, rnd]) {
             let e = ChunkEvaluation::compute(&s.outcomes, DEFAULT_THRESHOLD)
                 .map_err(|e| BaselineError::Config(format!("{}: {e}", inputs.data.display())))?;
             chunks = e.chunks;
-            let mut r = row(method, &file, &e);
-            r.chunks = s
-                .windows
-                .iter()
-                .zip(&s.outcomes)
-                .map(|(&(episode, start), &outcome)| ScoredChunk {
-                    episode,
-                    start,
-                    outcome,
-                    actions: Vec::new(),
-                })
-                .collect();
-            rows.push(r);
+            let record = EvaluationRecord {
+                method: method.to_string(),
+                run: file.clone(),
+                dataset: inputs.data.clone(),
+                horizon: h,
+                stride,
+                threshold: DEFAULT_THRESHOLD,
+                flow_start: None,
+                split: EvalEpisodes::HeldOut,
+                episodes: test.clone(),
+                chunks: s
+                    .windows
+                    .iter()
+                    .zip(&s.outcomes)
+                    .map(|(&(episode, start), &outcome)| ScoredChunk {
+                        episode,
+                        start,
+                        outcome,
+                        actions: Vec::new(),
+                    })
+                    .collect(),
+            };
+            rows.push(row(&e, record));
         }
     }
     Ok(TableSection {
@@ -188,6 +216,7 @@ pub fn section(
         data: inputs.data.clone(),
         held_out_episodes: held_out.map_or(0, |(h, _)| h.len()),
         chunks,
+        horizon: horizon.unwrap_or(sidefx_core::DEFAULT_HORIZON),
         stride,
         rows,
     })
@@ -213,11 +242,12 @@ pub fn markdown(t: &Table) -> String {
     for s in &t.sections {
         let _ = writeln!(
             m,
-            "- **{}** (`{}`): {} held-out episodes, {} chunks of H = 50 starting every {} frames; a chunk is predicted positive when any action scores ≥ 0.5 (FAIL-Detect: when its score reaches the conformal band).",
+            "- **{}** (`{}`): {} held-out episodes, {} chunks of H = {} starting every {} frames; a chunk is predicted positive when any action scores ≥ 0.5 (FAIL-Detect: when its score reaches the conformal band).",
             s.name,
             s.data.display(),
             s.held_out_episodes,
             s.chunks,
+            s.horizon,
             s.stride
         );
     }
@@ -234,13 +264,13 @@ pub fn markdown(t: &Table) -> String {
         if !t
             .sections
             .iter()
-            .any(|s| s.rows.iter().any(|r| r.method == method))
+            .any(|s| s.rows.iter().any(|r| r.method() == method))
         {
             continue;
         }
         let _ = write!(m, "| {method} |");
         for s in &t.sections {
-            match s.rows.iter().find(|r| r.method == method) {
+            match s.rows.iter().find(|r| r.method() == method) {
                 Some(r) => {
                     let _ = write!(
                         m,
@@ -257,8 +287,8 @@ pub fn markdown(t: &Table) -> String {
         .sections
         .iter()
         .flat_map(|s| &s.rows)
-        .filter(|r| r.flow_start == Some(FlowStart::Median))
-        .map(|r| r.method.as_str())
+        .filter(|r| r.record.flow_start == Some(FlowStart::Median))
+        .map(|r| r.method())
         .collect();
     if !median.is_empty() {
         let _ = writeln!(
@@ -340,23 +370,21 @@ pub fn write_all(t: &Table, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
         ("table.md".into(), markdown(t).into_bytes()),
         (
             "table.json".into(),
-            serde_json::to_vec_pretty(t).map_err(std::io::Error::other)?,
+            serde_json::to_vec(t).map_err(std::io::Error::other)?,
         ),
     ];
     for s in &t.sections {
         for r in &s.rows {
             files.push((
-                format!("confusion-{}-{}.png", slug(&s.name), slug(&r.method)),
-                confusion_png(&format!("{}: {}", s.name, r.method), &r.confusion),
+                format!("confusion-{}-{}.png", slug(&s.name), slug(r.method())),
+                confusion_png(&format!("{}: {}", s.name, r.method()), &r.confusion),
             ));
         }
     }
     let mut out = Vec::new();
     for (name, bytes) in files {
         let path = dir.join(&name);
-        let tmp = dir.join(format!(".{name}.partial"));
-        std::fs::write(&tmp, bytes)?;
-        std::fs::rename(&tmp, &path)?;
+        sidefx_core::write_atomic(&path, &bytes).map_err(|(_, e)| e)?;
         out.push(path);
     }
     Ok(out)

@@ -1,23 +1,23 @@
 //! `sidefx policy train`, `sidefx fail-detect` and `sidefx eval --table`:
 //! the baselines the critic is compared with, and the paper's Table I.
 
-use crate::critic::{Bars, Preset, device, preset_for};
-use crate::progress::bar;
+use crate::args::{Preset, device};
+use crate::progress::Bars;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use sidefx_baselines::faildetect::{FAIL_DETECT_FILE, FailDetectConfig, train_fail_detect};
 use sidefx_baselines::policy::PolicyConfig;
-use sidefx_baselines::policy_train::{POLICY_FILE, PolicyTrainConfig, load_policy, train_policy};
-use sidefx_baselines::runner::PolicyRunner;
+use sidefx_baselines::policy_train::{POLICY_FILE, PolicyTrainConfig, train_policy};
 use sidefx_baselines::table::{self, TableInputs};
 use sidefx_core::conformal::{BandConfig, QuantileRule};
+use sidefx_critic::checkpoint::run_file;
+use sidefx_critic::data::DataSpec;
 use sidefx_critic::model::HeadKind;
 use sidefx_critic::optim::OptimConfig;
 use sidefx_critic::split::SplitConfig;
 use sidefx_dataset::Dataset;
-use sidefx_sim::closed_loop::{ChunkPolicy, Observation, RolloutConfig, TaskResults, rollout};
-use sidefx_sim::episode::{EpisodeConfig, episode_seed};
-use sidefx_sim::record::{episode_writer, write_episode};
+use sidefx_report::rollout::{RolloutPlan, rollouts};
+use sidefx_sim::closed_loop::RolloutConfig;
 use sidefx_sim::tasks::TaskKind;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -39,17 +39,17 @@ pub struct RolloutArgs {
     #[arg(long, default_value = "all")]
     pub task: String,
     /// Episodes per task.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = RolloutPlan::default().episodes)]
     pub episodes: usize,
     /// Layout seed (episode i of a task uses a seed derived from it; keep
     /// it apart from the training data's).
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = RolloutPlan::default().seed)]
     pub seed: u64,
     /// Actions of each chunk executed before the policy is asked again.
-    #[arg(long, default_value_t = 25)]
+    #[arg(long, default_value_t = RolloutConfig::default().execute)]
     pub execute: usize,
     /// Control steps a subtask may take.
-    #[arg(long, default_value_t = 600)]
+    #[arg(long, default_value_t = RolloutConfig::default().max_steps)]
     pub max_steps: usize,
     /// Also write the rollouts, labeled, as a LeRobot dataset here (for
     /// `sim show`, or to judge a critic on the policy's own episodes).
@@ -71,25 +71,25 @@ pub struct PolicyTrainArgs {
     #[arg(long, default_value = "sidefx-policy")]
     pub out: PathBuf,
     /// Split settings: keep them equal to the critic's to share its held-out episodes.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = PolicyTrainConfig::default().split.held_out)]
     pub held_out: usize,
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = PolicyTrainConfig::default().split.val_fraction)]
     pub val_fraction: f64,
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = PolicyTrainConfig::default().split.seed)]
     pub split_seed: u64,
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = PolicyTrainConfig::default().stride)]
     pub stride: usize,
-    #[arg(long, default_value_t = 32)]
+    #[arg(long, default_value_t = PolicyTrainConfig::default().batch_size)]
     pub batch: usize,
-    #[arg(long, default_value_t = 2000)]
+    #[arg(long, default_value_t = PolicyTrainConfig::default().max_steps)]
     pub steps: usize,
-    #[arg(long, default_value_t = 250)]
+    #[arg(long, default_value_t = PolicyTrainConfig::default().eval_every)]
     pub eval_every: usize,
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = PolicyTrainConfig::default().optim.lr)]
     pub lr: f64,
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = PolicyTrainConfig::default().seed)]
     pub seed: u64,
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = PolicyTrainConfig::default().threads)]
     pub threads: usize,
     #[arg(long)]
     pub json: bool,
@@ -106,29 +106,29 @@ pub struct FailDetectArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Frames between scored windows (the band's time step).
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = FailDetectConfig::default().stride)]
     pub stride: usize,
-    #[arg(long, default_value_t = 3000)]
+    #[arg(long, default_value_t = FailDetectConfig::default().steps)]
     pub steps: usize,
-    #[arg(long, default_value_t = 128)]
+    #[arg(long, default_value_t = FailDetectConfig::default().batch_size)]
     pub batch: usize,
-    #[arg(long, default_value_t = 1e-4)]
+    #[arg(long, default_value_t = FailDetectConfig::default().lr)]
     pub lr: f64,
-    #[arg(long, default_value_t = 512)]
+    #[arg(long, default_value_t = FailDetectConfig::default().hidden)]
     pub hidden: usize,
     /// Band miscoverage α (FAIL-Detect's flow-policy setting by default).
-    #[arg(long, default_value_t = sidefx_core::conformal::DEFAULT_ALPHA)]
+    #[arg(long, default_value_t = FailDetectConfig::default().band.alpha)]
     pub alpha: f64,
     /// Share of the clean training episodes kept for calibration.
-    #[arg(long, default_value_t = 0.25)]
+    #[arg(long, default_value_t = FailDetectConfig::default().calibration_fraction)]
     pub calibration_fraction: f64,
     /// Take the band's quantile at split conformal's (n + 1) rank instead
     /// of FAIL-Detect's interpolated one.
     #[arg(long)]
     pub conformal_rank: bool,
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = FailDetectConfig::default().seed)]
     pub seed: u64,
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = FailDetectConfig::default().threads)]
     pub threads: usize,
     #[arg(long)]
     pub json: bool,
@@ -155,94 +155,28 @@ pub fn run_policy(c: PolicyCommand) -> Result<ExitCode> {
     }
 }
 
-/// The learned policy as the simulator's closed-loop driver.
-struct Driver {
-    runner: PolicyRunner,
-    error: Option<anyhow::Error>,
-}
-
-impl ChunkPolicy for Driver {
-    fn act(&mut self, obs: &Observation) -> Vec<[f64; 7]> {
-        match self.runner.act(obs.images, &obs.state, obs.instruction) {
-            Ok(chunk) => chunk
-                .iter()
-                .map(|a| std::array::from_fn(|i| a.get(i).copied().unwrap_or(0.0) as f64))
-                .collect(),
-            Err(e) => {
-                // an empty chunk ends the subtask; the error is reported after
-                self.error.get_or_insert(e.into());
-                Vec::new()
-            }
-        }
-    }
-}
-
 fn policy_rollout(a: RolloutArgs) -> Result<ExitCode> {
-    let file = if a.policy.is_dir() {
-        a.policy.join(POLICY_FILE)
-    } else {
-        a.policy.clone()
-    };
-    let dev = device();
-    let (meta, policy) = load_policy(&file, &dev)?;
-    let b = &meta.config.base;
-    if b.state_dim != 7 || b.action_dim != 7 {
-        bail!(
-            "{}: the simulator's arm has 7-D state and action; this policy takes {} and {}",
-            file.display(),
-            b.state_dim,
-            b.action_dim
-        );
-    }
+    let file = run_file(&a.policy, POLICY_FILE);
     let tasks: Vec<TaskKind> = if a.task == "all" {
         TaskKind::ALL.to_vec()
     } else {
         vec![TaskKind::parse(&a.task).with_context(|| format!("unknown task {:?}", a.task))?]
     };
-    let cfg = RolloutConfig {
-        episode: EpisodeConfig {
-            resolution: Some(b.image_size as u32),
-            ..EpisodeConfig::default()
+    let plan = RolloutPlan {
+        tasks,
+        episodes: a.episodes,
+        seed: a.seed,
+        config: RolloutConfig {
+            execute: a.execute,
+            max_steps: a.max_steps,
+            ..RolloutConfig::default()
         },
-        execute: a.execute,
-        max_steps: a.max_steps,
+        out: a.out.clone(),
+        overwrite: a.overwrite,
     };
-    let mut driver = Driver {
-        runner: PolicyRunner::new(meta, policy, dev, a.seed),
-        error: None,
-    };
-    let mut writer = match &a.out {
-        Some(out) => Some(
-            episode_writer(out, &cfg.episode, a.overwrite)
-                .with_context(|| format!("creating {}", out.display()))?,
-        ),
-        None => None,
-    };
-    let pb = bar((tasks.len() * a.episodes) as u64, "rollouts");
-    let mut results = Vec::new();
-    for (ti, &task) in tasks.iter().enumerate() {
-        let mut r = TaskResults {
-            task: task.name().to_string(),
-            ..TaskResults::default()
-        };
-        for i in 0..a.episodes {
-            let seed = episode_seed(a.seed, (ti * a.episodes + i) as u64);
-            let ep = rollout(task, seed, &cfg, &mut driver);
-            if let Some(e) = driver.error.take() {
-                return Err(e.context(format!("{} episode {i}", task.name())));
-            }
-            r.add(&ep);
-            if let Some(w) = writer.as_mut() {
-                write_episode(w, &ep)?;
-            }
-            pb.inc(1);
-        }
-        results.push(r);
-    }
-    pb.finish_and_clear();
-    if let Some(w) = writer {
-        w.finish()?;
-    }
+    let bars = Bars::new();
+    let results = rollouts(&file, &plan, &device(), &bars)?;
+    bars.finish();
     if a.json {
         println!("{}", serde_json::to_string_pretty(&results)?);
     } else {
@@ -265,7 +199,7 @@ fn policy_rollout(a: RolloutArgs) -> Result<ExitCode> {
 
 fn policy_train(a: PolicyTrainArgs) -> Result<ExitCode> {
     let ds = Dataset::open(&a.data).with_context(|| format!("opening {}", a.data.display()))?;
-    let cfg = PolicyConfig::new(preset_for(&ds, a.config, HeadKind::Flow));
+    let cfg = PolicyConfig::new(DataSpec::sized_for(&ds, a.config.config(HeadKind::Flow)));
     let tc = PolicyTrainConfig {
         split: SplitConfig {
             held_out: a.held_out,
@@ -307,11 +241,7 @@ fn policy_train(a: PolicyTrainArgs) -> Result<ExitCode> {
 
 pub fn run_fail_detect(a: FailDetectArgs) -> Result<ExitCode> {
     let ds = Dataset::open(&a.data).with_context(|| format!("opening {}", a.data.display()))?;
-    let policy_file = if a.policy.is_dir() {
-        a.policy.join(POLICY_FILE)
-    } else {
-        a.policy.clone()
-    };
+    let policy_file = run_file(&a.policy, POLICY_FILE);
     let out = a
         .out
         .clone()
@@ -374,7 +304,7 @@ pub fn run_table(a: TableArgs) -> Result<ExitCode> {
     let files = table::write_all(&t, &a.out)
         .with_context(|| format!("writing the table into {}", a.out.display()))?;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&t)?);
+        println!("{}", serde_json::to_string_pretty(&t.figures())?);
     } else {
         print!("{}", table::markdown(&t));
         for f in files {

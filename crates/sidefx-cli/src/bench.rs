@@ -27,7 +27,7 @@ pub struct BenchArgs {
     pub suite: Suite,
     /// The critic preset timed (`tiny` is the demo's).
     #[arg(long, value_enum, default_value = "small")]
-    pub critic: crate::critic::Preset,
+    pub critic: crate::args::Preset,
     #[arg(long)]
     pub json: bool,
 }
@@ -175,18 +175,13 @@ fn dataset_rows(a: &BenchArgs) -> Result<(Vec<Row>, Vec<DatasetBench>)> {
 
 /// The critic: the chosen preset's flow critic on this machine's CPU (or GPU).
 fn critic_rows(a: &BenchArgs) -> Result<(Vec<Row>, CriticBench)> {
-    use crate::critic::Preset;
-    use sidefx_critic::model::{CriticConfig, HeadKind};
-    let cfg = match a.critic {
-        Preset::Tiny => CriticConfig::tiny(HeadKind::Flow),
-        Preset::Small => CriticConfig::small(HeadKind::Flow),
-    };
+    let cfg = a.critic.config(sidefx_critic::model::HeadKind::Flow);
     let bc = CriticBenchConfig {
         train_repeat: a.repeat as usize,
         ..CriticBenchConfig::default()
     };
     let pb = indicatif::ProgressBar::new_spinner();
-    let b = sidefx_critic::bench::run(&cfg, &bc, &crate::critic::device(), &|stage| {
+    let b = sidefx_critic::bench::run(&cfg, &bc, &crate::args::device(), &|stage| {
         pb.set_message(format!("critic: {stage}"))
     });
     pb.finish_and_clear();

@@ -1,38 +1,23 @@
 //! `sidefx train` and `sidefx eval`: the side effect critic on a labeled
 //! LeRobot dataset.
 
-use crate::progress::bar;
+use crate::args::{Preset, device};
+use crate::progress::{Bars, bar};
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use indicatif::ProgressBar;
-use sidefx_critic::burn::tensor::Device;
+use sidefx_critic::checkpoint::run_file;
+use sidefx_critic::data::DataSpec;
 use sidefx_critic::eval::{EvalConfig, EvalEpisodes, evaluate};
-use sidefx_critic::model::{CriticConfig, HeadKind};
+use sidefx_critic::model::HeadKind;
 use sidefx_critic::optim::OptimConfig;
 use sidefx_critic::scoring::FlowStart;
 use sidefx_critic::split::SplitConfig;
-use sidefx_critic::train::{BEST, TrainConfig, TrainObserver, train};
+use sidefx_critic::train::{BEST, TrainConfig, train};
 use sidefx_dataset::Dataset;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Mutex;
-
-#[derive(Clone, Copy, ValueEnum)]
-pub enum Preset {
-    /// Seconds to train; for tests, smoke runs and the demo.
-    Tiny,
-    /// The CPU default.
-    Small,
-}
-
-impl Preset {
-    pub fn name(self) -> &'static str {
-        match self {
-            Preset::Tiny => "tiny",
-            Preset::Small => "small",
-        }
-    }
-}
 
 #[derive(Clone, Copy, ValueEnum)]
 pub enum Head {
@@ -63,44 +48,44 @@ pub struct TrainArgs {
     #[arg(long)]
     pub resume: bool,
     /// Episodes held out for evaluation, never trained on.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = TrainConfig::default().split.held_out)]
     pub held_out: usize,
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = TrainConfig::default().split.val_fraction)]
     pub val_fraction: f64,
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = TrainConfig::default().split.seed)]
     pub split_seed: u64,
     /// Frames between training chunk starts.
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = TrainConfig::default().stride)]
     pub stride: usize,
     /// Frames between validation chunk starts.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = TrainConfig::default().val_stride)]
     pub val_stride: usize,
-    #[arg(long, default_value_t = 32)]
+    #[arg(long, default_value_t = TrainConfig::default().batch_size)]
     pub batch: usize,
-    #[arg(long, default_value_t = 2000)]
+    #[arg(long, default_value_t = TrainConfig::default().max_steps)]
     pub steps: usize,
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = TrainConfig::default().eval_every)]
     pub eval_every: usize,
     /// Validations without improvement before stopping early.
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = TrainConfig::default().patience)]
     pub patience: usize,
     /// Share of positive chunks in a batch (0 = sample uniformly).
-    #[arg(long, default_value_t = 0.25)]
+    #[arg(long, default_value_t = TrainConfig::default().positive_fraction)]
     pub positive_fraction: f64,
     /// BCE weight of positive actions, on top of the sampling.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = TrainConfig::default().pos_weight)]
     pub pos_weight: f64,
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = TrainConfig::default().optim.lr)]
     pub lr: f64,
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = TrainConfig::default().optim.warmup_steps)]
     pub warmup: usize,
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = TrainConfig::default().seed)]
     pub seed: u64,
     /// How validation reads the flow head.
     #[arg(long, value_enum, default_value = "noise")]
     pub flow_start: Start,
     /// Threads reading the dataset (0 = all cores).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = TrainConfig::default().threads)]
     pub threads: usize,
     #[arg(long)]
     pub json: bool,
@@ -166,140 +151,25 @@ pub struct EvalArgs {
     #[arg(long, requires = "table", conflicts_with = "data")]
     pub sections: Option<PathBuf>,
     /// Frames between chunk starts.
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = EvalConfig::default().stride)]
     pub stride: usize,
     #[arg(long, value_enum, default_value = "held-out")]
     pub episodes: Which,
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = EvalConfig::default().batch_size)]
     pub batch: usize,
     /// Seed of the flow noise.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = EvalConfig::default().seed)]
     pub seed: u64,
-    #[arg(long, value_enum, default_value = "noise")]
-    pub flow_start: Start,
+    /// Where the flow head's sampler starts (default: as the run was validated).
+    #[arg(long, value_enum)]
+    pub flow_start: Option<Start>,
     /// Folder for eval.json, eval.md and timelines.png (default: the run folder).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = EvalConfig::default().threads)]
     pub threads: usize,
     #[arg(long)]
     pub json: bool,
-}
-
-/// A preset sized to the dataset's state and action.
-pub fn preset_for(ds: &Dataset, preset: Preset, head: HeadKind) -> CriticConfig {
-    let mut cfg = match preset {
-        Preset::Tiny => CriticConfig::tiny(head),
-        Preset::Small => CriticConfig::small(head),
-    };
-    if let Some(f) = ds.features().get(sidefx_dataset::features::STATE) {
-        cfg.state_dim = f.numel();
-    }
-    if let Some(f) = ds.features().get(sidefx_dataset::features::ACTION) {
-        cfg.action_dim = f.numel();
-    }
-    cfg
-}
-
-/// The compute device: the GPU when built with `--features cuda`.
-pub fn device() -> Device {
-    #[cfg(feature = "cuda")]
-    {
-        Device::cuda(0)
-    }
-    #[cfg(not(feature = "cuda"))]
-    {
-        Device::flex()
-    }
-}
-
-/// Progress bars for training.
-pub struct Bars {
-    current: Mutex<Option<ProgressBar>>,
-    last_val: Mutex<String>,
-}
-
-impl Bars {
-    pub fn new() -> Bars {
-        Bars {
-            current: Mutex::new(None),
-            last_val: Mutex::new(String::new()),
-        }
-    }
-
-    /// Clears the bar on screen.
-    pub fn finish(&self) {
-        if let Some(pb) = self.current.lock().expect("bar").take() {
-            pb.finish_and_clear();
-        }
-    }
-
-    /// A line above the bar (or on stderr when the bar is hidden, e.g. a log file).
-    fn line(&self, line: &str) {
-        let cur = self.current.lock().expect("bar");
-        match cur.as_ref() {
-            // A hidden bar prints nothing: write the line itself so a
-            // logged run shows progress.
-            Some(pb) if !pb.is_hidden() => pb.println(line),
-            _ => eprintln!("{line}"),
-        }
-    }
-
-    fn replace(&self, pb: ProgressBar) {
-        if let Some(old) = self.current.lock().expect("bar").replace(pb) {
-            old.finish_and_clear();
-        }
-    }
-    fn with(&self, f: impl FnOnce(&ProgressBar)) {
-        if let Some(pb) = self.current.lock().expect("bar").as_ref() {
-            f(pb);
-        }
-    }
-}
-
-impl TrainObserver for Bars {
-    fn loading(&self, part: &str, episodes: usize) {
-        self.replace(bar(episodes as u64, part));
-    }
-    fn loaded_episode(&self) {
-        self.with(|pb| pb.inc(1));
-    }
-    fn started(&self, first: usize, max: usize) {
-        let pb = bar(max as u64, "training");
-        pb.set_position(first as u64);
-        self.replace(pb);
-    }
-    fn step(&self, step: usize, loss: f64) {
-        let val = self.last_val.lock().expect("val").clone();
-        self.with(|pb| {
-            pb.set_position(step as u64);
-            pb.set_message(format!("loss {loss:.4}{val}"));
-        });
-    }
-    fn validated(&self, step: usize, mcc: f64, best: f64) {
-        *self.last_val.lock().expect("val") = format!(" val MCC {mcc:.3} (best {best:.3})");
-        self.line(&format!(
-            "step {step}: validation MCC {mcc:.3}, best {best:.3}"
-        ));
-    }
-    fn progress(&self, part: &str, done: usize, total: usize) {
-        let same = self
-            .current
-            .lock()
-            .expect("bar")
-            .as_ref()
-            .is_some_and(|pb| pb.message() == part && pb.length() == Some(total as u64));
-        if !same {
-            self.replace(bar(total as u64, part));
-        }
-        self.with(|pb| pb.set_position(done as u64));
-    }
-    fn validated_loss(&self, step: usize, loss: f64, best: f64) {
-        *self.last_val.lock().expect("val") = format!(" val loss {loss:.4} (best {best:.4})");
-        self.line(&format!(
-            "step {step}: validation loss {loss:.4}, best {best:.4}"
-        ));
-    }
 }
 
 pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
@@ -308,7 +178,7 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
         Head::Flow => HeadKind::Flow,
         Head::Bce => HeadKind::Bce,
     };
-    let mut cfg = preset_for(&ds, a.config, head);
+    let mut cfg = DataSpec::sized_for(&ds, a.config.config(head));
     cfg.action_conditioning = !a.scene_only;
     cfg.flow_predicts_score = a.flow_predicts_score;
     let tc = TrainConfig {
@@ -374,39 +244,17 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn checkpoint_file(run: &Path) -> PathBuf {
-    if run.is_dir() {
-        run.join(BEST)
-    } else {
-        run.to_path_buf()
-    }
-}
-
 pub fn run_eval(a: EvalArgs) -> Result<ExitCode> {
-    if a.table {
-        return crate::baselines::run_table(crate::baselines::TableArgs {
-            data: a.data,
-            name: a.name,
-            flow: a.flow,
-            bce: a.bce,
-            scene_only: a.scene_only,
-            fail_detect: a.fail_detect,
-            sections: a.sections,
-            stride: a.stride,
-            out: a.out.unwrap_or_else(|| PathBuf::from("sidefx-table")),
-            json: a.json,
-        });
-    }
     let (Some(run), Some(data)) = (a.run.clone(), a.data.clone()) else {
         bail!("give --run and --data (or --table)");
     };
     let ds = Dataset::open(&data).with_context(|| format!("opening {}", data.display()))?;
-    let file = checkpoint_file(&run);
+    let file = run_file(&run, BEST);
     let ec = EvalConfig {
         stride: a.stride,
         batch_size: a.batch,
         seed: a.seed,
-        flow_start: a.flow_start.into(),
+        flow_start: a.flow_start.map(Into::into),
         episodes: match a.episodes {
             Which::HeldOut => EvalEpisodes::HeldOut,
             Which::All => EvalEpisodes::All,

@@ -67,15 +67,15 @@ pub struct SynthArgs {
     /// Output dataset folder (must not exist unless --overwrite).
     #[arg(long)]
     pub out: PathBuf,
-    #[arg(long, default_value_t = 12)]
+    #[arg(long, default_value_t = SyntheticConfig::default().episodes)]
     pub episodes: usize,
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = SyntheticConfig::default().seed)]
     pub seed: u64,
     /// Image height and width in pixels.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = SyntheticConfig::default().image_height)]
     pub resolution: usize,
     /// Fraction of episodes with a side effect.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = SyntheticConfig::default().side_effect_rate)]
     pub side_effect_rate: f64,
     #[arg(long)]
     pub overwrite: bool,

@@ -1,7 +1,8 @@
 //! `sidefx demo` and `sidefx report`: the main job on built-in defaults, and
 //! the report of a demo folder or of one critic run.
 
-use crate::critic::{Bars, device};
+use crate::args::device;
+use crate::progress::Bars;
 use anyhow::{Result, bail};
 use clap::Args;
 use sidefx_baselines::table;

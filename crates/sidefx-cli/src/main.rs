@@ -1,6 +1,7 @@
 //! `sidefx`: the command-line front end. Parsing, progress bars and printing
 //! only; the work happens in the library crates.
 
+mod args;
 mod baselines;
 mod bench;
 mod critic;
@@ -60,6 +61,7 @@ fn main() -> ExitCode {
         Command::Dataset { command } => dataset::run(command),
         Command::Sim { command } => sim::run(command),
         Command::Train(args) => critic::run_train(args),
+        Command::Eval(args) if args.table => baselines::run_table(table_args(args)),
         Command::Eval(args) => critic::run_eval(args),
         Command::Policy { command } => baselines::run_policy(command),
         Command::FailDetect(args) => baselines::run_fail_detect(args),
@@ -73,5 +75,23 @@ fn main() -> ExitCode {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE
         }
+    }
+}
+
+/// `sidefx eval --table`'s arguments, for the table command.
+fn table_args(a: critic::EvalArgs) -> crate::baselines::TableArgs {
+    crate::baselines::TableArgs {
+        data: a.data,
+        name: a.name,
+        flow: a.flow,
+        bce: a.bce,
+        scene_only: a.scene_only,
+        fail_detect: a.fail_detect,
+        sections: a.sections,
+        stride: a.stride,
+        out: a
+            .out
+            .unwrap_or_else(|| std::path::PathBuf::from("sidefx-table")),
+        json: a.json,
     }
 }

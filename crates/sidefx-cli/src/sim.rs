@@ -44,28 +44,28 @@ pub struct GenerateArgs {
     /// sweep, sort, stack, or all (episodes cycle through the three).
     #[arg(long, default_value = "all")]
     pub task: String,
-    #[arg(long, default_value_t = 30)]
+    #[arg(long, default_value_t = GenerateConfig::default().episodes)]
     pub episodes: usize,
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = GenerateConfig::default().seed)]
     pub seed: u64,
     /// Dataset folder to create.
     #[arg(long, default_value = "sidefx-sim-data")]
     pub out: PathBuf,
     /// Camera image size in pixels (square); 0 records no images.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = GenerateConfig::default().episode.resolution.unwrap_or(0))]
     pub resolution: u32,
     /// Fraction of episodes perturbed into a side effect.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = GenerateConfig::default().episode.injection.rate)]
     pub side_effect_rate: f64,
     /// Comma-separated kinds the injector may choose (default: every kind the task supports).
     #[arg(long)]
     pub kinds: Option<String>,
     /// Worker threads (0 = all cores). The output does not depend on it.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = GenerateConfig::default().threads)]
     pub threads: usize,
-    #[arg(long, default_value_t = 240)]
+    #[arg(long, default_value_t = GenerateConfig::default().episode.world.physics_hz)]
     pub physics_hz: u32,
-    #[arg(long, default_value_t = 30)]
+    #[arg(long, default_value_t = GenerateConfig::default().episode.world.control_hz)]
     pub control_hz: u32,
     /// Replace an existing dataset at --out.
     #[arg(long)]
@@ -130,31 +130,6 @@ fn kinds(arg: &Option<String>) -> Result<Vec<SideEffectKind>> {
 }
 
 pub fn config(a: &GenerateArgs) -> Result<GenerateConfig> {
-    if !(0.0..=1.0).contains(&a.side_effect_rate) {
-        bail!(
-            "--side-effect-rate must be within 0..1, got {}",
-            a.side_effect_rate
-        );
-    }
-    if a.control_hz == 0
-        || a.physics_hz < a.control_hz
-        || !a.physics_hz.is_multiple_of(a.control_hz)
-    {
-        bail!(
-            "--physics-hz ({}) must be a positive multiple of --control-hz ({})",
-            a.physics_hz,
-            a.control_hz
-        );
-    }
-    if a.physics_hz > 10_000 {
-        bail!("--physics-hz {} is over 10000", a.physics_hz);
-    }
-    if a.episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
-    if a.resolution > 1024 {
-        bail!("--resolution {} is over 1024", a.resolution);
-    }
     let mut cfg = GenerateConfig {
         tasks: tasks(&a.task)?,
         episodes: a.episodes,
@@ -168,25 +143,8 @@ pub fn config(a: &GenerateArgs) -> Result<GenerateConfig> {
     cfg.episode.injection.kinds = kinds(&a.kinds)?;
     cfg.episode.world.physics_hz = a.physics_hz;
     cfg.episode.world.control_hz = a.control_hz;
-    let kinds = &cfg.episode.injection.kinds;
-    if !kinds.is_empty()
-        && cfg
-            .tasks
-            .iter()
-            .all(|t| cfg.episode.injection.allowed(*t).is_empty())
-    {
-        let supported: Vec<String> = cfg
-            .tasks
-            .iter()
-            .map(|t| {
-                let k: Vec<_> = t.injectable().iter().map(|k| k.name()).collect();
-                format!("{}: {}", t.name(), k.join(", "))
-            })
-            .collect();
-        bail!(
-            "--kinds: none of the chosen tasks can be perturbed into these ({})",
-            supported.join("; ")
-        );
+    if let Err(e) = cfg.check() {
+        bail!("--{}: {}", e.setting, e.detail);
     }
     Ok(cfg)
 }

@@ -25,6 +25,7 @@ pub struct AttentionConfig {
 
 impl AttentionConfig {
     pub fn init(&self, device: &Device) -> Attention {
+        let _hold = crate::seeding::hold();
         assert!(
             self.n_kv_heads > 0 && self.n_heads.is_multiple_of(self.n_kv_heads),
             "n_heads ({}) must be a multiple of n_kv_heads ({})",
@@ -44,6 +45,7 @@ impl AttentionConfig {
 
     /// Only the key/value side (see [`crate::block::KvBlock`]).
     pub fn init_kv(&self, device: &Device) -> KvProjection {
+        let _hold = crate::seeding::hold();
         let lin = |i, o| LinearConfig::new(i, o).with_bias(false).init(device);
         KvProjection {
             k: lin(self.d_model, self.n_kv_heads * self.head_dim),

@@ -27,6 +27,7 @@ pub struct BackboneConfig {
 
 impl BackboneConfig {
     pub fn init(&self, device: &Device) -> Backbone {
+        let _hold = crate::seeding::hold();
         let norm = |b: &BlockConfig| {
             RmsNormConfig::new(b.attention.d_model)
                 .with_epsilon(b.norm_eps)

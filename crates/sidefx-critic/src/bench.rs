@@ -113,8 +113,7 @@ pub fn run(
     progress: &dyn Fn(&str),
 ) -> CriticBench {
     let mut rng = ChaCha8Rng::seed_from_u64(0);
-    device.seed(0);
-    let critic = cfg.init(device);
+    let critic = crate::seeding::seeded(device, 0, || cfg.init(device));
     let h = cfg.horizon;
     let noise = |rng: &mut ChaCha8Rng, k: usize| {
         Tensor::<2>::from_data(TensorData::new(normals(rng, k * h), [k, h]), device)

@@ -19,6 +19,7 @@ pub struct BlockConfig {
 
 impl BlockConfig {
     pub fn init(&self, device: &Device) -> Block {
+        let _hold = crate::seeding::hold();
         let d = self.attention.d_model;
         let lin = |i, o| LinearConfig::new(i, o).with_bias(false).init(device);
         let norm = || {
@@ -38,6 +39,7 @@ impl BlockConfig {
 
     /// The key/value side of a block only.
     pub fn init_kv(&self, device: &Device) -> KvBlock {
+        let _hold = crate::seeding::hold();
         KvBlock {
             norm: RmsNormConfig::new(self.attention.d_model)
                 .with_epsilon(self.norm_eps)

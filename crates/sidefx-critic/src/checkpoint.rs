@@ -17,7 +17,6 @@ use burn::store::{BurnpackStore, ModuleSnapshot};
 use burn::tensor::{Bytes, Device};
 use serde::{Deserialize, Serialize};
 use sidefx_core::WindowConfig;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 pub const MAGIC: &[u8; 8] = b"SFXCRIT\0";
@@ -81,9 +80,16 @@ pub struct CheckpointMeta {
     pub window: WindowConfig,
     pub split: Split,
     pub dataset: DatasetFingerprint,
-    /// The training settings, as given (opaque here).
-    pub train: serde_json::Value,
+    /// The training settings, as given.
+    pub train: crate::train::TrainConfig,
     pub progress: Progress,
+}
+
+impl CheckpointMeta {
+    /// How the run turns raw observations and chunks into model input.
+    pub fn processor(&self) -> crate::processor::Processor {
+        crate::processor::Processor::new(&self.config, &self.spec, self.norm.clone())
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -105,6 +111,16 @@ pub enum CheckpointError {
     },
     #[error("{path}: {detail}")]
     Corrupt { path: PathBuf, detail: String },
+}
+
+/// A model file given as itself or as the run folder holding it under
+/// the name `file` (`critic.sfxc`, `policy.sfxp`, `fail_detect.sfxf`).
+pub fn run_file(path: &Path, file: &str) -> PathBuf {
+    if path.is_dir() {
+        path.join(file)
+    } else {
+        path.to_path_buf()
+    }
 }
 
 /// A loaded checkpoint.
@@ -230,9 +246,7 @@ pub fn write_container(
     weights: &[u8],
     optimizer: &[u8],
 ) -> Result<(), CheckpointError> {
-    let tmp = path.with_extension("partial");
-    let write = || -> std::io::Result<()> {
-        let mut f = std::io::BufWriter::new(std::fs::File::create(&tmp)?);
+    sidefx_core::atomic::write_atomic_with(path, |f| {
         f.write_all(kind.magic)?;
         f.write_all(&kind.version.to_le_bytes())?;
         for len in [json.len(), weights.len(), optimizer.len()] {
@@ -240,11 +254,9 @@ pub fn write_container(
         }
         f.write_all(json)?;
         f.write_all(weights)?;
-        f.write_all(optimizer)?;
-        f.into_inner().map_err(|e| e.into_error())?.sync_all()
-    };
-    write().map_err(io(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(io(path))
+        f.write_all(optimizer)
+    })
+    .map_err(|(path, source)| CheckpointError::Io { path, source })
 }
 
 /// Writes a checkpoint to `path` atomically.

@@ -9,8 +9,10 @@
 //! episode's end repeat the last action (what a robot holding still would
 //! do), are masked out of the loss and are never labeled positive.
 
-use crate::model::{CriticConfig, CriticInput, text_ids};
+use crate::model::{CriticConfig, CriticInput};
 use crate::normalize::{NormError, QuantileNorm};
+pub use crate::processor::{Normalizer, resize};
+use crate::processor::{Processor, push_chw};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 use sidefx_core::{ChunkLabel, ChunkWindow, StepLabel, WindowConfig};
@@ -79,6 +81,18 @@ impl DataSpec {
             state: STATE.to_string(),
             action: ACTION.to_string(),
         })
+    }
+
+    /// `cfg` with the state and action sizes of the dataset's standard
+    /// features (`observation.state`, `action`), so a preset fits any robot.
+    pub fn sized_for(ds: &Dataset, mut cfg: CriticConfig) -> CriticConfig {
+        if let Some(f) = ds.features().get(STATE) {
+            cfg.state_dim = f.numel();
+        }
+        if let Some(f) = ds.features().get(ACTION) {
+            cfg.action_dim = f.numel();
+        }
+        cfg
     }
 
     /// Checks that the dataset has these features with the sizes of `cfg`
@@ -186,30 +200,6 @@ pub struct ChunkSet {
     pub cameras: usize,
     pub state_dim: usize,
     pub action_dim: usize,
-}
-
-/// State and action normalisation, fitted on training episodes.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Normalizer {
-    pub state: QuantileNorm,
-    pub action: QuantileNorm,
-}
-
-/// Nearest-texel resize is not good enough for shrinking camera images
-/// (aliasing); a triangle filter is what image pipelines use.
-pub fn resize(rgb: sidefx_dataset::RgbImage, size: usize) -> Vec<u8> {
-    if rgb.width as usize == size && rgb.height as usize == size {
-        return rgb.pixels;
-    }
-    let img = image::RgbImage::from_raw(rgb.width, rgb.height, rgb.pixels)
-        .expect("decoded image has width × height × 3 bytes");
-    let out = image::imageops::resize(
-        &img,
-        size as u32,
-        size as u32,
-        image::imageops::FilterType::Triangle,
-    );
-    out.into_raw()
 }
 
 fn numbers(
@@ -424,19 +414,20 @@ impl ChunkSet {
         self.tasks.get(t).map_or("", String::as_str)
     }
 
-    /// Model inputs for `indices` of [`ChunkSet::samples`], normalised, with
-    /// labels `[b, H]` and the mask of real actions `[b, H]` (1.0 / 0.0).
+    /// Model inputs for `indices` of [`ChunkSet::samples`] through the
+    /// processor `p`, with labels `[b, H]` and the mask of real actions
+    /// `[b, H]` (1.0 / 0.0).
     pub fn batch(
         &self,
         indices: &[usize],
-        cfg: &CriticConfig,
-        norm: &Normalizer,
+        p: &Processor,
         device: &Device,
     ) -> (CriticInput, Tensor<2>, Tensor<2>) {
-        let (b, h, s) = (indices.len(), cfg.horizon, cfg.image_size);
-        let (sd, ad) = (cfg.state_dim, cfg.action_dim);
-        let mut images = Vec::with_capacity(b * cfg.cameras * 3 * s * s);
-        let mut text = Vec::with_capacity(b * cfg.text_len);
+        let (b, h, s) = (indices.len(), p.horizon, p.image_size);
+        let (sd, ad) = (p.state_dim, p.action_dim);
+        let cameras = p.cameras.len();
+        let mut images = Vec::with_capacity(b * cameras * 3 * s * s);
+        let mut text = Vec::with_capacity(b * p.text_len);
         let mut state = Vec::with_capacity(b * sd);
         let mut actions = Vec::with_capacity(b * h * ad);
         let mut labels = Vec::with_capacity(b * h);
@@ -445,30 +436,24 @@ impl ChunkSet {
             let smp = &self.samples[i];
             let e = &self.episodes[smp.episode];
             let w = smp.window;
-            let bytes = &e.images[&w.start];
-            // Stored HWC per camera; the model takes CHW in [0, 1].
-            for cam in bytes.chunks_exact(s * s * 3) {
-                for c in 0..3 {
-                    images.extend(cam.iter().skip(c).step_by(3).map(|&v| v as f32 / 255.0));
-                }
+            // Stored HWC per camera at the model's size.
+            for cam in e.images[&w.start].chunks_exact(s * s * 3) {
+                push_chw(cam, &mut images);
             }
-            text.extend(text_ids(self.instruction(smp), cfg.text_len));
-            let mut st = e.state[w.start * sd..(w.start + 1) * sd].to_vec();
-            norm.state.apply(&mut st);
-            state.extend(st);
+            p.push_text(self.instruction(smp), &mut text);
+            p.push_state(&e.state[w.start * sd..(w.start + 1) * sd], &mut state);
+            // Past the episode's end the last action is held, as a live chunk is padded.
             let last = w.start + w.valid.max(1) - 1;
             for j in 0..h {
                 let f = (w.start + j).min(last);
-                let mut a = e.actions[f * ad..(f + 1) * ad].to_vec();
-                norm.action.apply(&mut a);
-                actions.extend(a);
+                p.push_action(&e.actions[f * ad..(f + 1) * ad], &mut actions);
             }
             labels.extend(smp.label.y.iter().map(|&y| y as u8 as f32));
             mask.extend(smp.label.mask.iter().map(|&m| m as u8 as f32));
         }
         let input = CriticInput {
-            images: Tensor::from_data(TensorData::new(images, [b, cfg.cameras, 3, s, s]), device),
-            text: Tensor::<2, Int>::from_data(TensorData::new(text, [b, cfg.text_len]), device),
+            images: Tensor::from_data(TensorData::new(images, [b, cameras, 3, s, s]), device),
+            text: Tensor::<2, Int>::from_data(TensorData::new(text, [b, p.text_len]), device),
             state: Tensor::from_data(TensorData::new(state, [b, sd]), device),
             actions: Tensor::from_data(TensorData::new(actions, [b, h, ad]), device),
         };

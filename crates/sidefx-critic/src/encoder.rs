@@ -36,6 +36,7 @@ impl ObservationConfig {
     }
 
     pub fn init(&self, device: &Device) -> ObservationEncoder {
+        let _hold = crate::seeding::hold();
         assert!(
             self.image_size.is_multiple_of(self.patch),
             "image size {} is not a multiple of the patch {}",
@@ -63,6 +64,7 @@ impl ObservationConfig {
 
 /// A learned `[n, d]` table (positions, cameras), initialised N(0, 0.02²).
 pub fn table(n: usize, d: usize, device: &Device) -> Param<Tensor<2>> {
+    let _hold = crate::seeding::hold();
     Initializer::Normal {
         mean: 0.0,
         std: 0.02,

@@ -7,25 +7,17 @@
 
 use crate::checkpoint::{self, CheckpointError, CheckpointMeta};
 use crate::data::{ChunkSet, DataError};
+use crate::processor::Processor;
 use crate::scoring::{FlowStart, outcomes, score_samples};
 use serde::{Deserialize, Serialize};
+pub use sidefx_core::EvalEpisodes;
 use sidefx_core::metrics::{
     ChunkEvaluation, ChunkOutcome, ConfusionMatrix, DEFAULT_THRESHOLD, ScoredChunk,
 };
-use sidefx_core::{EndPolicy, WindowConfig};
+use sidefx_core::{EndPolicy, EvaluationRecord, WindowConfig};
 use sidefx_dataset::reader::Dataset;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-
-/// Which episodes to judge on.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum EvalEpisodes {
-    /// The run's held-out episodes (the dataset must be the training one).
-    HeldOut,
-    /// Every episode of the dataset (a separate test recording).
-    All,
-}
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalConfig {
@@ -34,8 +26,10 @@ pub struct EvalConfig {
     pub batch_size: usize,
     /// Seed of the flow noise.
     pub seed: u64,
+    /// Where a flow head's sampler starts; `None` reads the run the way
+    /// its training validated it.
     #[serde(default)]
-    pub flow_start: FlowStart,
+    pub flow_start: Option<FlowStart>,
     pub episodes: EvalEpisodes,
     pub threads: usize,
 }
@@ -46,7 +40,7 @@ impl Default for EvalConfig {
             stride: 5,
             batch_size: 64,
             seed: 0,
-            flow_start: FlowStart::Noise,
+            flow_start: None,
             episodes: EvalEpisodes::HeldOut,
             threads: 0,
         }
@@ -97,15 +91,19 @@ pub struct Timeline {
     pub labels: Vec<sidefx_core::StepLabel>,
 }
 
-#[derive(Debug, Clone, Serialize, Deserialize)]
+/// Everything an evaluation found. Its [`EvaluationRecord`] (every scored
+/// chunk, with how it was scored) is what Table I and the report read.
+#[derive(Debug, Clone, Serialize)]
 pub struct EvalReport {
     pub run: PathBuf,
     pub dataset: PathBuf,
     pub head: String,
     pub action_conditioning: bool,
     pub flow_steps: usize,
-    #[serde(default)]
-    pub flow_start: FlowStart,
+    /// Flow heads: where the sampler started (also in the record).
+    pub flow_start: Option<FlowStart>,
+    /// Whether that is how the run's training validated it (no override).
+    pub flow_start_as_validated: bool,
     pub episodes: EvalEpisodes,
     pub episode_count: usize,
     pub stride: usize,
@@ -118,9 +116,9 @@ pub struct EvalReport {
     /// Held-out episodes with a labeled side effect first, then clean ones.
     #[serde(skip)]
     pub timelines: Vec<Timeline>,
-    /// Every scored chunk, in episode and frame order.
+    /// The method, how it was read, and every scored chunk.
     #[serde(skip)]
-    pub chunks: Vec<ScoredChunk>,
+    pub record: EvaluationRecord,
 }
 
 fn onset(set: &ChunkSet, indices: &[usize], scores: &[Vec<f32>]) -> OnsetError {
@@ -167,24 +165,13 @@ fn group(name: String, episodes: usize, o: &[ChunkOutcome]) -> GroupScores {
     }
 }
 
-fn timeline(set: &ChunkSet, e: usize, indices: &[usize], scores: &[Vec<f32>]) -> Timeline {
+fn timeline(set: &ChunkSet, e: usize, record: &EvaluationRecord) -> Timeline {
     let ep = &set.episodes[e];
-    let mut per_frame = vec![0f32; ep.len];
-    for (&i, s) in indices.iter().zip(scores) {
-        let smp = &set.samples[i];
-        if smp.episode != e {
-            continue;
-        }
-        // Later chunks overwrite earlier ones: each frame shows the freshest chunk.
-        for k in 0..smp.window.valid {
-            per_frame[smp.window.start + k] = s[k];
-        }
-    }
     let task = ep.tasks.first().and_then(|&t| set.tasks.get(t as usize));
     Timeline {
         episode: ep.index,
         task: task.cloned().unwrap_or_default(),
-        scores: per_frame,
+        scores: record.per_frame(ep.index, ep.len),
         labels: ep.labels.clone(),
     }
 }
@@ -205,8 +192,11 @@ pub fn evaluate(
         spec,
         split,
         dataset,
+        train,
         ..
     } = loaded.meta;
+    let flow = config.head == crate::model::HeadKind::Flow;
+    let flow_start = ec.flow_start.unwrap_or(train.flow_start);
     let episodes: Vec<u64> = match ec.episodes {
         EvalEpisodes::HeldOut => {
             dataset.check(ds).map_err(|e| {
@@ -229,20 +219,20 @@ pub fn evaluate(
     let idx: Vec<usize> = (0..set.samples.len()).collect();
     let scored_at = std::time::Instant::now();
     let critic = loaded.critic;
+    let processor = Processor::new(&config, &spec, norm);
     let scores = score_samples(
         &critic,
-        &config,
-        &norm,
+        &processor,
         &set,
         &idx,
         ec.batch_size,
-        (ec.seed, ec.flow_start),
+        (ec.seed, flow_start),
         device,
         &|done| progress("scoring", done, idx.len()),
     );
     let scoring_seconds = scored_at.elapsed().as_secs_f64();
     let o = outcomes(&set, &idx, &scores);
-    let chunks = idx
+    let chunks: Vec<ScoredChunk> = idx
         .iter()
         .zip(&o)
         .zip(&scores)
@@ -283,10 +273,22 @@ pub fn evaluate(
         .collect();
     let mut order: Vec<usize> = (0..set.episodes.len()).collect();
     order.sort_by_key(|&e| !set.episodes[e].labels.iter().any(|l| l.is_positive()));
+    let record = EvaluationRecord {
+        method: crate::report::method_name(config.action_conditioning, config.head),
+        run: run_file.to_path_buf(),
+        dataset: ds.root().to_path_buf(),
+        horizon: config.horizon,
+        stride: ec.stride,
+        threshold: DEFAULT_THRESHOLD,
+        flow_start: flow.then_some(flow_start),
+        split: ec.episodes,
+        episodes: episodes.clone(),
+        chunks,
+    };
     let timelines = order
         .into_iter()
         .take(6)
-        .map(|e| timeline(&set, e, &idx, &scores))
+        .map(|e| timeline(&set, e, &record))
         .collect();
     Ok(EvalReport {
         run: run_file.to_path_buf(),
@@ -294,7 +296,8 @@ pub fn evaluate(
         head: format!("{:?}", config.head).to_lowercase(),
         action_conditioning: config.action_conditioning,
         flow_steps: config.flow_steps,
-        flow_start: ec.flow_start,
+        flow_start: record.flow_start,
+        flow_start_as_validated: ec.flow_start.is_none_or(|s| s == train.flow_start),
         episodes: ec.episodes,
         episode_count: episodes.len(),
         stride: ec.stride,
@@ -305,6 +308,6 @@ pub fn evaluate(
         seconds: started.elapsed().as_secs_f64(),
         chunks_per_second: idx.len() as f64 / scoring_seconds.max(1e-9),
         timelines,
-        chunks,
+        record,
     })
 }

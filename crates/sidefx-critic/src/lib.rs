@@ -19,12 +19,15 @@ pub mod encoder;
 pub mod eval;
 pub mod grads;
 pub mod input;
+pub mod judge;
 pub mod mask;
 pub mod model;
 pub mod normalize;
 pub mod optim;
+pub mod processor;
 pub mod report;
 pub mod scoring;
+pub mod seeding;
 pub mod split;
 pub mod train;
 

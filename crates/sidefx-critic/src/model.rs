@@ -151,6 +151,7 @@ impl CriticConfig {
     }
 
     pub fn init(&self, device: &Device) -> Critic {
+        let _hold = crate::seeding::hold();
         let (d, ds) = (self.d_model(), self.backbone.suffix_width());
         let lin = |i, o| LinearConfig::new(i, o).init(device);
         Critic {

@@ -6,6 +6,7 @@ use crate::data::{ChunkSet, DataError, DataSpec};
 use crate::eval::{EvalConfig, EvalEpisodes, evaluate};
 use crate::model::{CriticConfig, HeadKind};
 use crate::optim::OptimConfig;
+use crate::processor::Processor;
 use crate::scoring::{FlowStart, score_samples};
 use crate::split::SplitConfig;
 use crate::train::{BEST, LAST, Quiet, TrainConfig, TrainObserver, train};
@@ -68,7 +69,8 @@ fn windows_carry_labels_masks_and_held_actions_past_the_end() {
     let last = set.samples.iter().rposition(|s| s.episode == 0).unwrap();
     let w = set.samples[last].window;
     assert!(w.valid < 50);
-    let (input, labels, mask) = set.batch(&[last], &cfg, &norm, &Device::flex());
+    let (input, labels, mask) =
+        set.batch(&[last], &Processor::new(&cfg, &spec, norm), &Device::flex());
     assert_eq!(input.images.dims(), [1, 2, 3, 16, 16]);
     assert_eq!(input.actions.dims(), [1, 50, 7]);
     let mask = mask.into_data().try_to_vec::<f32>().unwrap();
@@ -95,8 +97,9 @@ fn loading_does_not_depend_on_the_thread_count() {
     let norm = a.fit_normalizer(&spec).unwrap();
     assert_eq!(norm, b.fit_normalizer(&spec).unwrap());
     let idx: Vec<usize> = (0..a.samples.len()).collect();
-    let (x, _, _) = a.batch(&idx, &cfg, &norm, &Device::flex());
-    let (y, _, _) = b.batch(&idx, &cfg, &norm, &Device::flex());
+    let p = Processor::new(&cfg, &spec, norm);
+    let (x, _, _) = a.batch(&idx, &p, &Device::flex());
+    let (y, _, _) = b.batch(&idx, &p, &Device::flex());
     assert_eq!(x.images.into_data(), y.images.into_data());
     assert_eq!(x.actions.into_data(), y.actions.into_data());
     assert_eq!(a.episodes[0].index, 4);
@@ -282,8 +285,7 @@ fn save_then_load_gives_bit_identical_scores_and_foreign_files_are_refused() {
     let score = |c: &crate::model::Critic| {
         score_samples(
             c,
-            &l.meta.config,
-            &l.meta.norm,
+            &l.meta.processor(),
             &set,
             &idx,
             7,
@@ -303,8 +305,7 @@ fn save_then_load_gives_bit_identical_scores_and_foreign_files_are_refused() {
     let with = |batch, noise| {
         score_samples(
             &flow,
-            &tiny(),
-            &l.meta.norm,
+            &Processor::new(&tiny(), &l.meta.spec, l.meta.norm.clone()),
             &set,
             &idx,
             batch,
@@ -440,4 +441,124 @@ fn the_benchmark_measures_every_figure() {
         assert!(t.min > 0.0 && t.min <= t.median && t.median <= t.max);
     }
     assert!(b.cache_speedup > 0.0);
+}
+
+#[test]
+fn a_live_observation_judged_scores_exactly_what_the_dataset_path_scores() {
+    use crate::judge::TrainedCritic;
+    use crate::processor::{Observation, ProcessError};
+    use crate::scoring::sample_noise;
+    let dir = tempfile::tempdir().unwrap();
+    // 24-pixel cameras for a 16-pixel critic: both paths must resize alike.
+    let ds = synthetic(dir.path(), 8, 24);
+    let device = Device::flex();
+    let run = dir.path().join("run");
+    train(&ds, tiny(), quick_train(5), &run, false, &device, &Quiet).unwrap();
+    let critic = TrainedCritic::load(&run.join(BEST), &device).unwrap();
+    assert_eq!(
+        critic.flow_start, critic.meta.train.flow_start,
+        "read as validated"
+    );
+    let spec = critic.meta.spec.clone();
+    let set = load(&ds, &critic.meta.split.test, 6, 1);
+    let p = critic.meta.processor();
+    let (h, ad) = (p.horizon, p.action_dim);
+    let idx: Vec<usize> = (0..set.samples.len()).collect();
+    let mut judged = 0;
+    for start in [FlowStart::Median, FlowStart::Noise] {
+        let want = score_samples(
+            &critic.critic,
+            &p,
+            &set,
+            &idx,
+            1,
+            (3, start),
+            &device,
+            &|_| {},
+        );
+        for (i, smp) in set.samples.iter().enumerate().step_by(4) {
+            let (e, w) = (&set.episodes[smp.episode], smp.window);
+            let frame = ds.frame(e.index, w.start as u64).unwrap();
+            let obs = Observation {
+                images: spec
+                    .cameras
+                    .iter()
+                    .map(|cam| match frame.get(cam) {
+                        Some(sidefx_dataset::Value::Image(img)) => {
+                            (cam.clone(), img.to_rgb().unwrap())
+                        }
+                        other => panic!("{cam}: {other:?}"),
+                    })
+                    .collect(),
+                state: e.state[w.start * 7..(w.start + 1) * 7].to_vec(),
+                instruction: set.instruction(smp).to_string(),
+            };
+            let chunk: Vec<Vec<f32>> = (w.start..w.start + w.valid)
+                .map(|f| e.actions[f * ad..(f + 1) * ad].to_vec())
+                .collect();
+            let noise = match start {
+                FlowStart::Median => vec![0.0; h],
+                FlowStart::Noise => sample_noise(3, e.index, w.start, h),
+            };
+            let j = critic.judge_with_noise(&obs, &[chunk], noise).unwrap();
+            assert_eq!(
+                j.scores[0], want[i],
+                "episode {} frame {}",
+                e.index, w.start
+            );
+            let real = sidefx_core::metrics::chunk_score(&want[i], &smp.label.mask).unwrap();
+            assert_eq!(j.verdicts[0].score, real);
+            assert_eq!(j.verdicts[0].actions, w.valid);
+            judged += 1;
+        }
+    }
+    assert!(judged >= 4);
+
+    // K candidates at once; a short chunk's padding is never judged.
+    let smp = &set.samples[0];
+    let e = &set.episodes[smp.episode];
+    let frame = ds.frame(e.index, 0).unwrap();
+    let mut obs = Observation {
+        images: spec
+            .cameras
+            .iter()
+            .map(|cam| match frame.get(cam) {
+                Some(sidefx_dataset::Value::Image(img)) => (cam.clone(), img.to_rgb().unwrap()),
+                _ => unreachable!(),
+            })
+            .collect(),
+        state: e.state[..7].to_vec(),
+        instruction: set.instruction(smp).to_string(),
+    };
+    let full: Vec<Vec<f32>> = (0..h)
+        .map(|f| e.actions[f * ad..(f + 1) * ad].to_vec())
+        .collect();
+    let short = full[..3].to_vec();
+    let j = critic.judge(&obs, &[full.clone(), short.clone()]).unwrap();
+    assert_eq!(j.scores.len(), 2);
+    assert!(j.scores.iter().all(|s| s.len() == h));
+    assert_eq!(j.verdicts[1].actions, 3);
+    let top = j.scores[1][..3]
+        .iter()
+        .map(|&v| v as f64)
+        .fold(f64::MIN, f64::max);
+    assert_eq!(j.verdicts[1].score, top);
+    if let Some(k) = j.verdicts[0].first_risky_step {
+        assert!(j.scores[0][k] as f64 >= j.threshold);
+    }
+    assert!(j.safest().is_some());
+
+    // Bad input names what is wrong.
+    let bad = |obs: &Observation, chunks: &[Vec<Vec<f32>>]| critic.judge(obs, chunks).unwrap_err();
+    assert_eq!(bad(&obs, &[]), ProcessError::NoCandidates);
+    let mut wide = short.clone();
+    wide[2].push(0.0);
+    let e = bad(&obs, &[full.clone(), wide]);
+    assert!(e.to_string().contains("candidate 1: action 2"), "{e}");
+    let mut nan = short.clone();
+    nan[0][0] = f32::NAN;
+    assert!(bad(&obs, &[nan]).to_string().contains("not finite"));
+    obs.images.remove(&spec.cameras[1]);
+    let e = bad(&obs, &[short]);
+    assert!(e.to_string().contains(&spec.cameras[1]), "{e}");
 }

@@ -9,13 +9,13 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 /// The method's name in tables.
-pub fn method_name(r: &EvalReport) -> String {
-    let who = if r.action_conditioning {
+pub fn method_name(action_conditioning: bool, head: crate::model::HeadKind) -> String {
+    let who = if action_conditioning {
         "side effect critic"
     } else {
         "scene-only critic"
     };
-    format!("{who} ({})", r.head)
+    format!("{who} ({})", format!("{head:?}").to_lowercase())
 }
 
 fn opt(v: Option<f64>) -> String {
@@ -44,11 +44,13 @@ pub fn markdown(r: &EvalReport) -> String {
         e.threshold,
         if r.head == "flow" {
             format!(
-                ", {} Euler steps from {}",
+                ", {} Euler steps from {} ({})",
                 r.flow_steps,
-                match r.flow_start {
-                    crate::scoring::FlowStart::Noise => "sampled noise",
-                    crate::scoring::FlowStart::Median => "the noise median (zero)",
+                r.flow_start.unwrap_or_default().describe(),
+                if r.flow_start_as_validated {
+                    "as the run was validated"
+                } else {
+                    "overriding how the run was validated"
                 }
             )
         } else {
@@ -60,10 +62,7 @@ pub fn markdown(r: &EvalReport) -> String {
     let _ = writeln!(
         m,
         "| {} | {:.3} | {:.3} | {:.3} |\n",
-        method_name(r),
-        s.recall,
-        s.balanced_accuracy,
-        s.mcc
+        r.record.method, s.recall, s.balanced_accuracy, s.mcc
     );
     let c = &e.confusion;
     let _ = writeln!(
@@ -139,7 +138,7 @@ pub fn timelines_png(r: &EvalReport) -> Vec<u8> {
         pad,
         &format!(
             "{}: score of each frame's action (line) vs label (band); threshold 0.5 dotted",
-            method_name(r)
+            r.record.method
         ),
         INK,
     );
@@ -186,9 +185,7 @@ pub fn write_all(r: &EvalReport, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
     let mut out = Vec::new();
     for (name, bytes) in files {
         let path = dir.join(name);
-        let tmp = dir.join(format!(".{name}.partial"));
-        std::fs::write(&tmp, bytes)?;
-        std::fs::rename(&tmp, &path)?;
+        sidefx_core::write_atomic(&path, &bytes).map_err(|(_, e)| e)?;
         out.push(path);
     }
     Ok(out)

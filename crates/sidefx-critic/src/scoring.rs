@@ -2,32 +2,16 @@
 //! per sample from `(seed, episode, start)` so a sample's score does not
 //! depend on the batch it lands in or on the order of evaluation.
 
-use crate::data::{ChunkSet, Normalizer};
-use crate::model::{Critic, CriticConfig};
+use crate::data::ChunkSet;
+use crate::model::Critic;
 use crate::optim::normals;
+use crate::processor::Processor;
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
 use sidefx_core::metrics::{ChunkOutcome, chunk_score};
 
-/// Where the flow sampler starts each chunk's integration.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum FlowStart {
-    /// A standard normal draw per chunk, from `(seed, episode, start)`:
-    /// the paper's sampler, which reads out one sample of the predicted
-    /// distribution of scores.
-    #[default]
-    Noise,
-    /// The centre of the noise (all zeros). A one-dimensional flow keeps
-    /// its samples in order, so the noise median lands on the median of
-    /// the predicted distribution: ≥ 0.5 when a side effect is more likely
-    /// than not — the flow's counterpart of thresholding a BCE probability,
-    /// and deterministic. (Exact per action when the actions' flows do not
-    /// interact; the suffix couples them, so it is the centre otherwise.)
-    Median,
-}
+pub use sidefx_core::FlowStart;
 
 /// Flow noise `[H]` for the chunk of `episode` starting at `start`.
 pub fn sample_noise(seed: u64, episode: u64, start: usize, horizon: usize) -> Vec<f32> {
@@ -43,8 +27,7 @@ pub fn sample_noise(seed: u64, episode: u64, start: usize, horizon: usize) -> Ve
 #[allow(clippy::too_many_arguments)]
 pub fn score_samples(
     critic: &Critic,
-    cfg: &CriticConfig,
-    norm: &Normalizer,
+    p: &Processor,
     set: &ChunkSet,
     indices: &[usize],
     batch: usize,
@@ -52,10 +35,10 @@ pub fn score_samples(
     device: &Device,
     progress: &dyn Fn(usize),
 ) -> Vec<Vec<f32>> {
-    let h = cfg.horizon;
+    let h = p.horizon;
     let mut out = Vec::with_capacity(indices.len());
     for part in indices.chunks(batch.max(1)) {
-        let (input, _, _) = set.batch(part, cfg, norm, device);
+        let (input, _, _) = set.batch(part, p, device);
         let noise: Vec<f32> = part
             .iter()
             .flat_map(|&i| {

@@ -21,9 +21,10 @@
 //!   `patience` validations without improvement.
 
 use crate::checkpoint::{self, CheckpointError, CheckpointMeta, DatasetFingerprint, Progress};
-use crate::data::{ChunkSet, DataError, DataSpec, Normalizer};
+use crate::data::{ChunkSet, DataError, DataSpec};
 use crate::model::{Critic, CriticConfig};
 use crate::optim::{OptimConfig, TrainBatch, Trainer, flow_time, normals};
+use crate::processor::Processor;
 use crate::scoring::{FlowStart, outcomes, score_samples};
 use crate::split::{SplitConfig, SplitError};
 use burn::module::Module;
@@ -183,14 +184,13 @@ fn draw(
 /// Validation MCC of `critic` on every sample of `val`.
 pub fn validate(
     critic: &Critic,
-    cfg: &CriticConfig,
-    norm: &Normalizer,
+    p: &Processor,
     val: &ChunkSet,
     noise: (u64, FlowStart),
     device: &Device,
 ) -> ConfusionMatrix {
     let idx: Vec<usize> = (0..val.samples.len()).collect();
-    let scores = score_samples(critic, cfg, norm, val, &idx, 64, noise, device, &|_| {});
+    let scores = score_samples(critic, p, val, &idx, 64, noise, device, &|_| {});
     let o = outcomes(val, &idx, &scores);
     let pred: Vec<bool> = o.iter().map(|o| o.score >= 0.5).collect();
     let truth: Vec<bool> = o.iter().map(|o| o.truth).collect();
@@ -230,9 +230,7 @@ pub fn train(
     let (cfg, tc, spec, split) = match &resumed {
         Some(l) => (
             l.meta.config.clone(),
-            serde_json::from_value::<TrainConfig>(l.meta.train.clone()).map_err(|e| {
-                TrainError::Config(format!("{}: training settings: {e}", last_path.display()))
-            })?,
+            l.meta.train.clone(),
             l.meta.spec.clone(),
             l.meta.split.clone(),
         ),
@@ -266,6 +264,7 @@ pub fn train(
         Some(l) => l.meta.norm.clone(),
         None => train_set.fit_normalizer(&spec)?,
     };
+    let processor = Processor::new(&cfg, &spec, norm.clone());
     let (pos, neg): (Vec<usize>, Vec<usize>) =
         (0..train_set.samples.len()).partition(|&i| train_set.samples[i].label.positive);
     let pos_weight = tc.pos_weight;
@@ -286,8 +285,9 @@ pub fn train(
             (l.critic, trainer, l.meta.progress)
         }
         None => {
-            ad.seed(tc.seed);
-            let critic = crate::checkpoint::number_params(cfg.init(&ad));
+            let critic = crate::seeding::seeded(&ad, tc.seed, || {
+                crate::checkpoint::number_params(cfg.init(&ad))
+            });
             let progress = Progress {
                 step: 0,
                 best_mcc: f64::NEG_INFINITY,
@@ -307,7 +307,7 @@ pub fn train(
         window: train_set.window,
         split: split.clone(),
         dataset: DatasetFingerprint::of(ds),
-        train: serde_json::to_value(&tc).expect("settings serialise"),
+        train: tc.clone(),
         progress: progress.clone(),
     };
     obs.started(progress.step, tc.max_steps);
@@ -320,7 +320,7 @@ pub fn train(
         let tick = std::time::Instant::now();
         let (idx, t, noise) = draw(&train_set, &pos, &neg, &tc, h, progress.step);
         let b = idx.len();
-        let (input, labels, mask) = train_set.batch(&idx, &cfg, &norm, &ad);
+        let (input, labels, mask) = train_set.batch(&idx, &processor, &ad);
         let batch = TrainBatch {
             input,
             labels,
@@ -339,8 +339,7 @@ pub fn train(
         if progress.step % tc.eval_every == 0 || progress.step == tc.max_steps {
             let cm = validate(
                 &critic.valid(),
-                &cfg,
-                &norm,
+                &processor,
                 &val_set,
                 (tc.seed, tc.flow_start),
                 &plain,

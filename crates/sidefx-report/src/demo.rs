@@ -10,7 +10,7 @@
 
 use crate::burn::tensor::Device;
 use crate::report::{self, ReportConfig};
-use crate::{ReportError, scores, stage};
+use crate::{ReportError, stage};
 use serde::Serialize;
 use sidefx_baselines::faildetect::{FAIL_DETECT_FILE, FailDetectConfig, train_fail_detect};
 use sidefx_baselines::policy::PolicyConfig;
@@ -261,25 +261,21 @@ pub fn run(
     })?;
     let eval = out.join(EVALUATION);
     let k_eval = stage::key(&[&k_flow, &k_scene, &k_fd, &cfg.eval_stride]);
-    runner.stage(
-        EVALUATION,
-        &k_eval,
-        &[eval.join("table.json"), eval.join(scores::SCORES_FILE)],
-        || {
-            let inputs = TableInputs {
-                name: "sim".into(),
-                data: data.clone(),
-                flow: Some(flow.clone()),
-                bce: None,
-                scene_only: Some(scene.clone()),
-                fail_detect: Some(fd.join(FAIL_DETECT_FILE)),
-            };
-            let t = table::build(&[inputs], cfg.eval_stride, device, obs)
-                .map_err(failed(EVALUATION))?;
-            table::write_all(&t, &eval).map_err(|e| ReportError::io(&eval)(e))?;
-            scores::save(&scores::of_table(&t), &eval.join(scores::SCORES_FILE))
-        },
-    )?;
+    runner.stage(EVALUATION, &k_eval, &[eval.join("table.json")], || {
+        let inputs = TableInputs {
+            name: "sim".into(),
+            data: data.clone(),
+            flow: Some(flow.clone()),
+            bce: None,
+            scene_only: Some(scene.clone()),
+            fail_detect: Some(fd.join(FAIL_DETECT_FILE)),
+        };
+        let t =
+            table::build(&[inputs], cfg.eval_stride, device, obs).map_err(failed(EVALUATION))?;
+        table::write_all(&t, &eval)
+            .map(|_| ())
+            .map_err(|e| ReportError::io(&eval)(e))
+    })?;
     let k_report = stage::key(&[&k_eval, &cfg.report]);
     runner.stage(
         "report",

@@ -12,7 +12,7 @@ pub mod overview;
 pub mod plots;
 pub mod render;
 pub mod report;
-pub mod scores;
+pub mod rollout;
 pub mod stage;
 pub mod strip;
 
@@ -57,11 +57,6 @@ impl ReportError {
 /// Writes `bytes` to `path` through a temporary name, so a reader never sees
 /// a half-written file.
 pub(crate) fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<(), ReportError> {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{name}.partial"));
-    std::fs::write(&tmp, bytes).map_err(ReportError::io(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(ReportError::io(path))
+    sidefx_core::write_atomic(path, bytes)
+        .map_err(|(path, source)| ReportError::Io { path, source })
 }

@@ -65,27 +65,6 @@ pub fn pr_png(title: &str, chunks: &[ScoredChunk], rgb: [u8; 3]) -> Vec<u8> {
     c.img.encode_png()
 }
 
-/// The score a method gave each frame of an episode of `len` frames: a
-/// per-action method gives each frame its action's score in the latest chunk
-/// starting at or before it; a window method gives the window's score.
-pub fn per_frame(chunks: &[ScoredChunk], episode: u64, len: usize) -> Vec<f32> {
-    let mut out = vec![0f32; len];
-    for k in chunks.iter().filter(|k| k.episode == episode) {
-        if k.actions.is_empty() {
-            for v in out.iter_mut().skip(k.start) {
-                *v = k.outcome.score as f32;
-            }
-        } else {
-            for (i, &s) in k.actions.iter().enumerate() {
-                if let Some(v) = out.get_mut(k.start + i) {
-                    *v = s;
-                }
-            }
-        }
-    }
-    out
-}
-
 /// One method's line on a timeline.
 pub struct Line<'a> {
     pub name: &'a str,
@@ -111,40 +90,4 @@ pub fn timeline_png(title: &str, labels: &[StepLabel], lines: &[Line]) -> Vec<u8
     }
     c.kind_legend(pad, legend_y + 16, DIM);
     c.img.encode_png()
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use sidefx_core::metrics::ChunkOutcome;
-    use sidefx_core::window::KindSet;
-
-    fn chunk(start: usize, score: f64, actions: Vec<f32>) -> ScoredChunk {
-        ScoredChunk {
-            episode: 3,
-            start,
-            outcome: ChunkOutcome {
-                score,
-                truth: false,
-                kinds: KindSet::default(),
-            },
-            actions,
-        }
-    }
-
-    #[test]
-    fn frames_take_the_freshest_chunk() {
-        let per_action = [
-            chunk(0, 0.9, vec![0.1, 0.2, 0.9]),
-            chunk(2, 0.4, vec![0.3, 0.4]),
-        ];
-        assert_eq!(per_frame(&per_action, 3, 5), vec![0.1, 0.2, 0.3, 0.4, 0.0]);
-        assert_eq!(
-            per_frame(&per_action, 4, 2),
-            vec![0.0, 0.0],
-            "another episode"
-        );
-        let windows = [chunk(0, 0.2, vec![]), chunk(3, 0.7, vec![])];
-        assert_eq!(per_frame(&windows, 3, 5), vec![0.2, 0.2, 0.2, 0.7, 0.7]);
-    }
 }

@@ -76,7 +76,7 @@ fn table_rows(rows: &[TableRow]) -> Vec<[String; 5]> {
     rows.iter()
         .map(|t| {
             [
-                t.method.clone(),
+                t.method().to_string(),
                 format!("{:.3}", t.recall),
                 format!("{:.3}", t.balanced_accuracy),
                 format!("{:.3}", t.mcc),
@@ -117,15 +117,15 @@ pub fn markdown(r: &Report) -> String {
     for s in &r.table.sections {
         let _ = writeln!(
             m,
-            "## Table I\n\n{} held-out episodes, {} chunks of H = 50 every {} frames; a chunk is predicted positive when any action scores ≥ 0.5 (FAIL-Detect: when its score reaches the conformal band).\n",
-            s.held_out_episodes, s.chunks, s.stride
+            "## Table I\n\n{} held-out episodes, {} chunks of H = {} every {} frames; a chunk is predicted positive when any action scores ≥ 0.5 (FAIL-Detect: when its score reaches the conformal band).\n",
+            s.held_out_episodes, s.chunks, s.horizon, s.stride
         );
         md_table(&mut m, TABLE_HEAD, &table_rows(&s.rows));
         if let Some(l) = leader(&s.rows) {
-            let _ = writeln!(m, "Highest MCC: **{}** ({:.3}).\n", l.method, l.mcc);
+            let _ = writeln!(m, "Highest MCC: **{}** ({:.3}).\n", l.method(), l.mcc);
         }
         for r in &s.rows {
-            let _ = writeln!(m, "- {}: `{}`", r.method, r.run.display());
+            let _ = writeln!(m, "- {}: `{}`", r.method(), r.record.run.display());
         }
         m.push('\n');
     }
@@ -230,18 +230,19 @@ pub fn html(r: &Report) -> String {
     for s in &r.table.sections {
         let _ = writeln!(
             h,
-            "<h2>Table I</h2><p>{} held-out episodes, {} chunks of H = 50 every {} frames; a chunk is predicted positive when any action scores ≥ 0.5 (FAIL-Detect: when its score reaches the conformal band).</p>",
-            s.held_out_episodes, s.chunks, s.stride
+            "<h2>Table I</h2><p>{} held-out episodes, {} chunks of H = {} every {} frames; a chunk is predicted positive when any action scores ≥ 0.5 (FAIL-Detect: when its score reaches the conformal band).</p>",
+            s.held_out_episodes, s.chunks, s.horizon, s.stride
         );
-        let lead = leader(&s.rows).and_then(|l| s.rows.iter().position(|x| x.method == l.method));
+        let lead =
+            leader(&s.rows).and_then(|l| s.rows.iter().position(|x| x.method() == l.method()));
         html_table(&mut h, TABLE_HEAD, &table_rows(&s.rows), lead);
         h.push_str("<ul>");
         for r in &s.rows {
             let _ = write!(
                 h,
                 "<li>{}: <code>{}</code></li>",
-                esc(&r.method),
-                esc(&r.run.display().to_string())
+                esc(r.method()),
+                esc(&r.record.run.display().to_string())
             );
         }
         h.push_str("</ul>\n");

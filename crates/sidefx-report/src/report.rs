@@ -5,9 +5,9 @@
 
 use crate::burn::tensor::Device;
 use crate::overview::{Overview, overview};
-use crate::plots::{Line, method_rgb, per_frame, pr_png, timeline_png};
+use crate::plots::{Line, method_rgb, pr_png, timeline_png};
 use crate::strip::{Caught, find, strip_png};
-use crate::{ReportError, render, scores, write_atomic};
+use crate::{ReportError, render, write_atomic};
 use sidefx_baselines::table::{self, METHODS, Table, TableInputs};
 use sidefx_core::WindowConfig;
 use sidefx_critic::checkpoint;
@@ -68,17 +68,14 @@ pub struct ReportFiles {
     pub pictures: Vec<PathBuf>,
 }
 
-/// Table I with every row's scored chunks, from an evaluation folder.
+/// Table I with every row's evaluation record, from an evaluation folder.
 pub fn read_table(eval: &Path) -> Result<Table, ReportError> {
     let file = eval.join("table.json");
     let bytes = std::fs::read(&file).map_err(ReportError::io(&file))?;
-    let mut t: Table = serde_json::from_slice(&bytes).map_err(|e| ReportError::Invalid {
+    serde_json::from_slice(&bytes).map_err(|e| ReportError::Invalid {
         path: file.clone(),
         problem: format!("not a Table I: {e}"),
-    })?;
-    let sf = eval.join(scores::SCORES_FILE);
-    scores::attach(&mut t, scores::load(&sf)?, &sf)?;
-    Ok(t)
+    })
 }
 
 /// Gathers the report of the evaluation in `eval` on the dataset at `data`.
@@ -101,42 +98,46 @@ pub fn build(
     let stride = section.stride;
     let overview = overview(
         &ds,
-        WindowConfig::new(
-            sidefx_core::DEFAULT_HORIZON,
-            stride,
-            sidefx_core::EndPolicy::Pad,
-        )
-        .map_err(|e| ReportError::Invalid {
-            path: eval.to_path_buf(),
-            problem: e.to_string(),
+        WindowConfig::new(section.horizon, stride, sidefx_core::EndPolicy::Pad).map_err(|e| {
+            ReportError::Invalid {
+                path: eval.to_path_buf(),
+                problem: e.to_string(),
+            }
         })?,
     )?;
     let colour = |method: &str| method_rgb(METHODS.iter().position(|m| *m == method).unwrap_or(5));
     let mut methods = Vec::new();
     for r in &section.rows {
-        let s = table::slug(&r.method);
+        let s = table::slug(r.method());
         let confusion = Picture {
             file: format!("{PICTURES}/confusion-{s}.png"),
-            caption: format!("{}: confusion matrix at threshold 0.5", r.method),
-            png: table::confusion_png(&r.method, &r.confusion),
+            caption: format!(
+                "{}: confusion matrix at threshold {}",
+                r.method(),
+                r.record.threshold
+            ),
+            png: table::confusion_png(r.method(), &r.confusion),
         };
         let pr = Picture {
             file: format!("{PICTURES}/pr-{s}.png"),
-            caption: format!("{}: precision against recall over all thresholds", r.method),
-            png: pr_png(&r.method, &r.chunks, colour(&r.method)),
+            caption: format!(
+                "{}: precision against recall over all thresholds",
+                r.method()
+            ),
+            png: pr_png(r.method(), &r.record.chunks, colour(r.method())),
         };
-        methods.push((r.method.clone(), confusion, pr));
+        methods.push((r.method().to_string(), confusion, pr));
         obs.loaded_episode();
     }
     // Catches of the first critic row (the flow critic in the demo).
     let critic = section
         .rows
         .iter()
-        .find(|r| !r.method.starts_with("FAIL-Detect"));
+        .find(|r| !r.method().starts_with("FAIL-Detect"));
     let mut caught = Vec::new();
     if let Some(r) = critic {
-        for (i, c) in find(&ds, &r.chunks, cfg.caught)?.into_iter().enumerate() {
-            let png = strip_png(&ds, &c, &r.method)?;
+        for (i, c) in find(&ds, &r.record, cfg.caught)?.into_iter().enumerate() {
+            let png = strip_png(&ds, &c, r.method())?;
             let kind = c.kind.map_or("side effect", |k| k.name());
             caught.push((
                 c.clone(),
@@ -155,15 +156,17 @@ pub fn build(
     // Timelines: episodes with a caught side effect, then other side-effect
     // episodes, then clean ones.
     let mut episodes: Vec<u64> = section.rows.first().map_or(Vec::new(), |r| {
-        let mut e: Vec<u64> = r.chunks.iter().map(|k| k.episode).collect();
+        let mut e: Vec<u64> = r.record.chunks.iter().map(|k| k.episode).collect();
         e.dedup();
         e
     });
     let positive = |e: u64| {
-        section
-            .rows
-            .iter()
-            .any(|r| r.chunks.iter().any(|k| k.episode == e && k.outcome.truth))
+        section.rows.iter().any(|r| {
+            r.record
+                .chunks
+                .iter()
+                .any(|k| k.episode == e && k.outcome.truth)
+        })
     };
     episodes.sort_by_key(|&e| (!caught.iter().any(|(c, _)| c.episode == e), !positive(e), e));
     let mut timelines = Vec::new();
@@ -182,9 +185,9 @@ pub fn build(
             .rows
             .iter()
             .map(|r| Line {
-                name: &r.method,
-                rgb: colour(&r.method),
-                scores: per_frame(&r.chunks, e, len),
+                name: r.method(),
+                rgb: colour(r.method()),
+                scores: r.record.per_frame(e, len),
             })
             .collect();
         let task = info.tasks.first().cloned().unwrap_or_default();
@@ -199,7 +202,7 @@ pub fn build(
     Ok(Report {
         dataset: data.to_path_buf(),
         overview,
-        caught_by: critic.map(|r| r.method.clone()),
+        caught_by: critic.map(|r| r.method().to_string()),
         table,
         methods,
         timelines,
@@ -292,7 +295,6 @@ pub fn write_run(
         .map_err(|e| ReportError::stage("evaluation", e))?;
     let eval = run.join(crate::demo::EVALUATION);
     table::write_all(&t, &eval).map_err(ReportError::io(&eval))?;
-    scores::save(&scores::of_table(&t), &eval.join(scores::SCORES_FILE))?;
     write(run, &data, &eval, cfg, obs)
 }
 

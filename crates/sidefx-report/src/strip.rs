@@ -4,8 +4,7 @@
 
 use crate::ReportError;
 use serde::{Deserialize, Serialize};
-use sidefx_core::metrics::{DEFAULT_THRESHOLD, ScoredChunk};
-use sidefx_core::{SideEffectKind, StepLabel};
+use sidefx_core::{EvaluationRecord, SideEffectKind, StepLabel};
 use sidefx_dataset::canvas::{Canvas, kind_rgb};
 use sidefx_dataset::reader::{Columns, Dataset};
 
@@ -25,10 +24,12 @@ pub struct Caught {
     pub onset_score: Option<f32>,
 }
 
-/// Up to `n` caught side effects among `chunks`, one per episode, each the
-/// earliest flagged chunk that holds the start of a labeled run and began
-/// before it; episodes of kinds not shown yet come first.
-pub fn find(ds: &Dataset, chunks: &[ScoredChunk], n: usize) -> Result<Vec<Caught>, ReportError> {
+/// Up to `n` caught side effects among the record's chunks, one per
+/// episode, each the earliest flagged chunk that holds the start of a
+/// labeled run and began before it; episodes of kinds not shown yet come
+/// first.
+pub fn find(ds: &Dataset, record: &EvaluationRecord, n: usize) -> Result<Vec<Caught>, ReportError> {
+    let chunks = &record.chunks;
     let mut episodes: Vec<u64> = chunks.iter().map(|k| k.episode).collect();
     episodes.dedup();
     let mut found = Vec::new();
@@ -44,9 +45,9 @@ pub fn find(ds: &Dataset, chunks: &[ScoredChunk], n: usize) -> Result<Vec<Caught
             chunks
                 .iter()
                 .filter(|k| {
-                    k.episode == e && k.start < onset && k.outcome.score >= DEFAULT_THRESHOLD
+                    k.episode == e && k.start < onset && k.outcome.score >= record.threshold
                 })
-                .filter(|k| covers(k, onset))
+                .filter(|k| record.covers(k, onset))
                 .min_by_key(|k| k.start)
                 .map(|k| (k, onset))
         });
@@ -81,16 +82,6 @@ pub fn find(ds: &Dataset, chunks: &[ScoredChunk], n: usize) -> Result<Vec<Caught
         }
     }
     Ok(picked)
-}
-
-/// Whether the chunk's actions reach frame `f`.
-fn covers(k: &ScoredChunk, f: usize) -> bool {
-    let len = if k.actions.is_empty() {
-        sidefx_core::DEFAULT_HORIZON
-    } else {
-        k.actions.len()
-    };
-    f < k.start + len
 }
 
 /// First frame of every labeled run.

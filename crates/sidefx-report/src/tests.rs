@@ -135,16 +135,20 @@ fn the_demo_runs_end_to_end_writes_its_report_and_reuses_finished_stages() {
     let rows: Vec<&str> = first.table.sections[0]
         .rows
         .iter()
-        .map(|r| r.method.as_str())
+        .map(|r| r.method())
         .collect();
     assert_eq!(rows, demo_methods());
     for r in &first.table.sections[0].rows {
-        assert!(!r.chunks.is_empty(), "{} kept its scored chunks", r.method);
+        assert!(
+            !r.record.chunks.is_empty(),
+            "{} kept its scored chunks",
+            r.method()
+        );
         assert_eq!(
             r.confusion.total(),
             first.table.sections[0].chunks,
             "{}",
-            r.method
+            r.method()
         );
     }
     assert!(report::is_demo(&out));
@@ -180,8 +184,9 @@ fn the_demo_runs_end_to_end_writes_its_report_and_reuses_finished_stages() {
             "critic-flow/critic.sfxc",
             "policy/policy.sfxp",
             "fail-detect/fail_detect.sfxf",
+            // the evaluation records: every method's scored chunks
             "evaluation/table.json",
-            "evaluation/scores.json",
+            "evaluation/table.md",
         ]
         .map(|f| std::fs::read(o.join(f)).unwrap())
     };

@@ -56,6 +56,68 @@ impl GenerateConfig {
     }
 }
 
+/// A generation setting out of range: which one (as its command-line
+/// name) and why.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{setting}: {detail}")]
+pub struct SettingError {
+    pub setting: &'static str,
+    pub detail: String,
+}
+
+impl GenerateConfig {
+    /// Checks the settings before anything is simulated or written.
+    pub fn check(&self) -> Result<(), SettingError> {
+        let bad = |setting, detail: String| Err(SettingError { setting, detail });
+        let (inj, world) = (&self.episode.injection, &self.episode.world);
+        if !(0.0..=1.0).contains(&inj.rate) {
+            return bad(
+                "side-effect-rate",
+                format!("must be within 0..1, got {}", inj.rate),
+            );
+        }
+        if world.control_hz == 0
+            || world.physics_hz < world.control_hz
+            || !world.physics_hz.is_multiple_of(world.control_hz)
+        {
+            return bad(
+                "physics-hz",
+                format!(
+                    "{} must be a positive multiple of the control rate ({})",
+                    world.physics_hz, world.control_hz
+                ),
+            );
+        }
+        if world.physics_hz > 10_000 {
+            return bad("physics-hz", format!("{} is over 10000", world.physics_hz));
+        }
+        if self.episodes == 0 {
+            return bad("episodes", "must be at least 1".into());
+        }
+        if let Some(r) = self.episode.resolution.filter(|&r| r > 1024) {
+            return bad("resolution", format!("{r} is over 1024"));
+        }
+        if !inj.kinds.is_empty() && self.tasks.iter().all(|t| inj.allowed(*t).is_empty()) {
+            let supported: Vec<String> = self
+                .tasks
+                .iter()
+                .map(|t| {
+                    let k: Vec<_> = t.injectable().iter().map(|k| k.name()).collect();
+                    format!("{}: {}", t.name(), k.join(", "))
+                })
+                .collect();
+            return bad(
+                "kinds",
+                format!(
+                    "none of the chosen tasks can be perturbed into these ({})",
+                    supported.join("; ")
+                ),
+            );
+        }
+        Ok(())
+    }
+}
+
 impl Default for GenerateConfig {
     fn default() -> Self {
         GenerateConfig {

@@ -1,0 +1,243 @@
+//! The processor: the one place that turns what a robot gives — named
+//! camera images of any size (HWC `u8` RGB), the joint state and the
+//! instruction — and candidate chunks in the dataset's units into the
+//! model's tensors: images resized with a triangle filter and laid out CHW
+//! in [0, 1], state and actions quantile-normalised, the instruction cut
+//! into byte ids. Training batches, the policy's runner and
+//! [`crate::judge`] all go through it, so live input is processed exactly
+//! as the training data was. Its configuration is what a checkpoint
+//! already stores (the model's sizes, the data spec's camera keys, the
+//! normalisation), so [`Processor::new`] rebuilds it from any checkpoint.
+
+use crate::data::DataSpec;
+use crate::model::{CriticConfig, CriticInput, text_ids};
+use crate::normalize::QuantileNorm;
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use serde::{Deserialize, Serialize};
+use sidefx_dataset::RgbImage;
+use std::collections::BTreeMap;
+
+/// State and action normalisation, fitted on training episodes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Normalizer {
+    pub state: QuantileNorm,
+    pub action: QuantileNorm,
+}
+
+/// What a robot gives the critic at one moment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Observation {
+    /// Camera images by their dataset key (`observation.images.top`, …), of any size.
+    pub images: BTreeMap<String, RgbImage>,
+    /// The joint state in the dataset's units.
+    pub state: Vec<f32>,
+    pub instruction: String,
+}
+
+/// A candidate chunk: one row of `action_dim` numbers per action, in the
+/// dataset's units, at most H of them. A shorter chunk is padded by
+/// holding its last action, as recorded windows are at an episode's end,
+/// and its padding is never judged.
+pub type Chunk = Vec<Vec<f32>>;
+
+/// Input the processor cannot turn into the model's tensors.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ProcessError {
+    #[error("camera `{camera}`: not in the observation (it has: {have})")]
+    MissingCamera { camera: String, have: String },
+    #[error("camera `{camera}`: {detail}")]
+    Camera { camera: String, detail: String },
+    #[error("state: {0}")]
+    State(String),
+    #[error("candidate {candidate}: {detail}")]
+    Chunk { candidate: usize, detail: String },
+    #[error("no candidate chunks to judge")]
+    NoCandidates,
+}
+
+/// The model's view of raw input (see the module documentation).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Processor {
+    /// Camera keys, in the order of the model's cameras.
+    pub cameras: Vec<String>,
+    /// Square side the cameras are resized to.
+    pub image_size: usize,
+    pub text_len: usize,
+    pub state_dim: usize,
+    pub action_dim: usize,
+    /// Actions per chunk (H).
+    pub horizon: usize,
+    pub norm: Normalizer,
+}
+
+/// Nearest-texel resize is not good enough for shrinking camera images
+/// (aliasing); a triangle filter is what image pipelines use.
+pub fn resize(rgb: RgbImage, size: usize) -> Vec<u8> {
+    if rgb.width as usize == size && rgb.height as usize == size {
+        return rgb.pixels;
+    }
+    let img = image::RgbImage::from_raw(rgb.width, rgb.height, rgb.pixels)
+        .expect("decoded image has width × height × 3 bytes");
+    let out = image::imageops::resize(
+        &img,
+        size as u32,
+        size as u32,
+        image::imageops::FilterType::Triangle,
+    );
+    out.into_raw()
+}
+
+/// Appends one camera's HWC bytes as CHW values in [0, 1] (the model's layout).
+pub fn push_chw(hwc: &[u8], out: &mut Vec<f32>) {
+    for c in 0..3 {
+        out.extend(hwc.iter().skip(c).step_by(3).map(|&v| v as f32 / 255.0));
+    }
+}
+
+fn finite_row(row: &[f32], want: usize) -> Result<(), String> {
+    if row.len() != want {
+        return Err(format!("{} values, the model takes {want}", row.len()));
+    }
+    match row.iter().position(|v| !v.is_finite()) {
+        Some(i) => Err(format!("value {} at index {i} is not finite", row[i])),
+        None => Ok(()),
+    }
+}
+
+impl Processor {
+    /// The processor of a model of `cfg` trained on `spec` with `norm`.
+    pub fn new(cfg: &CriticConfig, spec: &DataSpec, norm: Normalizer) -> Processor {
+        Processor {
+            cameras: spec.cameras.clone(),
+            image_size: cfg.image_size,
+            text_len: cfg.text_len,
+            state_dim: cfg.state_dim,
+            action_dim: cfg.action_dim,
+            horizon: cfg.horizon,
+            norm,
+        }
+    }
+
+    /// One camera image as the HWC bytes the model's size calls for.
+    pub fn camera(&self, rgb: RgbImage) -> Vec<u8> {
+        resize(rgb, self.image_size)
+    }
+
+    /// Appends the instruction's byte ids.
+    pub fn push_text(&self, instruction: &str, out: &mut Vec<i64>) {
+        out.extend(text_ids(instruction, self.text_len));
+    }
+
+    /// Appends one state row, normalised.
+    pub fn push_state(&self, raw: &[f32], out: &mut Vec<f32>) {
+        let mut st = raw.to_vec();
+        self.norm.state.apply(&mut st);
+        out.extend(st);
+    }
+
+    /// Appends one action row, normalised.
+    pub fn push_action(&self, raw: &[f32], out: &mut Vec<f32>) {
+        let mut a = raw.to_vec();
+        self.norm.action.apply(&mut a);
+        out.extend(a);
+    }
+
+    /// Undoes the action normalisation of `[n × action_dim]` values.
+    pub fn actions_to_dataset(&self, normalised: &[f32]) -> Chunk {
+        normalised
+            .chunks_exact(self.action_dim)
+            .map(|row| {
+                let mut v = row.to_vec();
+                self.norm.action.invert(&mut v);
+                v
+            })
+            .collect()
+    }
+
+    /// The observation as a batch of one, its actions zero (the candidates
+    /// come separately, see [`Processor::chunks`]).
+    pub fn observation(
+        &self,
+        obs: &Observation,
+        device: &Device,
+    ) -> Result<CriticInput, ProcessError> {
+        let s = self.image_size;
+        let mut images = Vec::with_capacity(self.cameras.len() * 3 * s * s);
+        for cam in &self.cameras {
+            let img = obs
+                .images
+                .get(cam)
+                .ok_or_else(|| ProcessError::MissingCamera {
+                    camera: cam.clone(),
+                    have: obs.images.keys().cloned().collect::<Vec<_>>().join(", "),
+                })?;
+            if img.pixels.len() != img.width as usize * img.height as usize * 3
+                || img.width == 0
+                || img.height == 0
+            {
+                return Err(ProcessError::Camera {
+                    camera: cam.clone(),
+                    detail: format!(
+                        "{} bytes for a {}×{} RGB image",
+                        img.pixels.len(),
+                        img.width,
+                        img.height
+                    ),
+                });
+            }
+            push_chw(&self.camera(img.clone()), &mut images);
+        }
+        finite_row(&obs.state, self.state_dim).map_err(ProcessError::State)?;
+        let mut text = Vec::with_capacity(self.text_len);
+        self.push_text(&obs.instruction, &mut text);
+        let mut state = Vec::with_capacity(self.state_dim);
+        self.push_state(&obs.state, &mut state);
+        let (c, h, a) = (self.cameras.len(), self.horizon, self.action_dim);
+        Ok(CriticInput {
+            images: Tensor::from_data(TensorData::new(images, [1, c, 3, s, s]), device),
+            text: Tensor::<2, Int>::from_data(TensorData::new(text, [1, self.text_len]), device),
+            state: Tensor::from_data(TensorData::new(state, [1, self.state_dim]), device),
+            actions: Tensor::zeros([1, h, a], device),
+        })
+    }
+
+    /// Candidate chunks as normalised actions `[K, H, action_dim]`, each
+    /// padded by holding its last action, with the number of real actions
+    /// of each.
+    pub fn chunks(
+        &self,
+        chunks: &[Chunk],
+        device: &Device,
+    ) -> Result<(Tensor<3>, Vec<usize>), ProcessError> {
+        if chunks.is_empty() {
+            return Err(ProcessError::NoCandidates);
+        }
+        let (h, a) = (self.horizon, self.action_dim);
+        let mut out = Vec::with_capacity(chunks.len() * h * a);
+        let mut valid = Vec::with_capacity(chunks.len());
+        for (k, chunk) in chunks.iter().enumerate() {
+            let bad = |detail: String| ProcessError::Chunk {
+                candidate: k,
+                detail,
+            };
+            if chunk.is_empty() || chunk.len() > h {
+                return Err(bad(format!(
+                    "{} actions; the critic judges 1 to {h}",
+                    chunk.len()
+                )));
+            }
+            for (i, row) in chunk.iter().enumerate() {
+                finite_row(row, a).map_err(|e| bad(format!("action {i}: {e}")))?;
+            }
+            for j in 0..h {
+                self.push_action(&chunk[j.min(chunk.len() - 1)], &mut out);
+            }
+            valid.push(chunk.len());
+        }
+        let k = chunks.len();
+        Ok((
+            Tensor::from_data(TensorData::new(out, [k, h, a]), device),
+            valid,
+        ))
+    }
+}
