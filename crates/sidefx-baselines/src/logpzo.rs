@@ -29,8 +29,14 @@ pub struct LogpZoConfig {
 }
 
 impl LogpZoConfig {
+    /// Weights drawn now, in construction order, while no other thread draws
+    /// (see [`sidefx_critic::seeding`]).
     pub fn init(&self, device: &Device) -> LogpZo {
         let _hold = sidefx_critic::seeding::hold();
+        sidefx_critic::seeding::eager(self.init_lazy(device))
+    }
+
+    fn init_lazy(&self, device: &Device) -> LogpZo {
         LogpZo {
             net: MlpConfig::new(self.features + self.time_dim, self.features)
                 .with_hidden(self.hidden)

@@ -21,8 +21,14 @@ pub struct MlpConfig {
 }
 
 impl MlpConfig {
+    /// Weights drawn now, in construction order, while no other thread draws
+    /// (see [`sidefx_critic::seeding`]).
     pub fn init(&self, device: &Device) -> Mlp {
         let _hold = sidefx_critic::seeding::hold();
+        sidefx_critic::seeding::eager(self.init_lazy(device))
+    }
+
+    fn init_lazy(&self, device: &Device) -> Mlp {
         let mut widths = vec![self.input];
         widths.extend(std::iter::repeat_n(self.hidden, self.depth));
         widths.push(self.output);

@@ -34,8 +34,14 @@ impl PolicyConfig {
         self.base.d_model()
     }
 
+    /// Weights drawn now, in construction order, while no other thread draws
+    /// (see [`sidefx_critic::seeding`]).
     pub fn init(&self, device: &Device) -> Policy {
         let _hold = sidefx_critic::seeding::hold();
+        sidefx_critic::seeding::eager(self.init_lazy(device))
+    }
+
+    fn init_lazy(&self, device: &Device) -> Policy {
         let b = &self.base;
         let ds = b.backbone.suffix_width();
         let lin = |i, o| LinearConfig::new(i, o).init(device);

@@ -30,8 +30,14 @@ pub struct RndConfig {
 }
 
 impl RndConfig {
+    /// Weights drawn now, in construction order, while no other thread draws
+    /// (see [`sidefx_critic::seeding`]).
     pub fn init(&self, device: &Device) -> Rnd {
         let _hold = sidefx_critic::seeding::hold();
+        sidefx_critic::seeding::eager(self.init_lazy(device))
+    }
+
+    fn init_lazy(&self, device: &Device) -> Rnd {
         let net = || {
             MlpConfig::new(
                 self.features + self.horizon * self.action_dim,

@@ -180,6 +180,9 @@ mod tests {
         assert!(!r.covers(k, 1));
         let e = r.evaluation().unwrap();
         assert_eq!((e.chunks, e.threshold), (2, 0.5));
-        assert_eq!(e.confusion.fp, 1, "the 0.9 chunk is flagged, the 0.4 one is not");
+        assert_eq!(
+            e.confusion.fp, 1,
+            "the 0.9 chunk is flagged, the 0.4 one is not"
+        );
     }
 }

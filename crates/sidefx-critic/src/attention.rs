@@ -24,8 +24,14 @@ pub struct AttentionConfig {
 }
 
 impl AttentionConfig {
+    /// Weights drawn now, in construction order, while no other thread draws
+    /// (see [`crate::seeding`]).
     pub fn init(&self, device: &Device) -> Attention {
         let _hold = crate::seeding::hold();
+        crate::seeding::eager(self.init_lazy(device))
+    }
+
+    fn init_lazy(&self, device: &Device) -> Attention {
         assert!(
             self.n_kv_heads > 0 && self.n_heads.is_multiple_of(self.n_kv_heads),
             "n_heads ({}) must be a multiple of n_kv_heads ({})",
@@ -44,8 +50,14 @@ impl AttentionConfig {
     }
 
     /// Only the key/value side (see [`crate::block::KvBlock`]).
+    /// Weights drawn now, in construction order, while no other thread draws
+    /// (see [`crate::seeding`]).
     pub fn init_kv(&self, device: &Device) -> KvProjection {
         let _hold = crate::seeding::hold();
+        crate::seeding::eager(self.init_kv_lazy(device))
+    }
+
+    fn init_kv_lazy(&self, device: &Device) -> KvProjection {
         let lin = |i, o| LinearConfig::new(i, o).with_bias(false).init(device);
         KvProjection {
             k: lin(self.d_model, self.n_kv_heads * self.head_dim),

@@ -26,8 +26,14 @@ pub struct BackboneConfig {
 }
 
 impl BackboneConfig {
+    /// Weights drawn now, in construction order, while no other thread draws
+    /// (see [`crate::seeding`]).
     pub fn init(&self, device: &Device) -> Backbone {
         let _hold = crate::seeding::hold();
+        crate::seeding::eager(self.init_lazy(device))
+    }
+
+    fn init_lazy(&self, device: &Device) -> Backbone {
         let norm = |b: &BlockConfig| {
             RmsNormConfig::new(b.attention.d_model)
                 .with_epsilon(b.norm_eps)

@@ -18,8 +18,14 @@ pub struct BlockConfig {
 }
 
 impl BlockConfig {
+    /// Weights drawn now, in construction order, while no other thread draws
+    /// (see [`crate::seeding`]).
     pub fn init(&self, device: &Device) -> Block {
         let _hold = crate::seeding::hold();
+        crate::seeding::eager(self.init_lazy(device))
+    }
+
+    fn init_lazy(&self, device: &Device) -> Block {
         let d = self.attention.d_model;
         let lin = |i, o| LinearConfig::new(i, o).with_bias(false).init(device);
         let norm = || {
@@ -38,8 +44,14 @@ impl BlockConfig {
     }
 
     /// The key/value side of a block only.
+    /// Weights drawn now, in construction order, while no other thread draws
+    /// (see [`crate::seeding`]).
     pub fn init_kv(&self, device: &Device) -> KvBlock {
         let _hold = crate::seeding::hold();
+        crate::seeding::eager(self.init_kv_lazy(device))
+    }
+
+    fn init_kv_lazy(&self, device: &Device) -> KvBlock {
         KvBlock {
             norm: RmsNormConfig::new(self.attention.d_model)
                 .with_epsilon(self.norm_eps)

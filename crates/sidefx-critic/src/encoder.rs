@@ -35,8 +35,14 @@ impl ObservationConfig {
         self.cameras * self.patches_per_camera() + self.text_len / self.text_patch.max(1) + 1
     }
 
+    /// Weights drawn now, in construction order, while no other thread draws
+    /// (see [`crate::seeding`]).
     pub fn init(&self, device: &Device) -> ObservationEncoder {
         let _hold = crate::seeding::hold();
+        crate::seeding::eager(self.init_lazy(device))
+    }
+
+    fn init_lazy(&self, device: &Device) -> ObservationEncoder {
         assert!(
             self.image_size.is_multiple_of(self.patch),
             "image size {} is not a multiple of the patch {}",

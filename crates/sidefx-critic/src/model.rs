@@ -150,8 +150,14 @@ impl CriticConfig {
             }
     }
 
+    /// Weights drawn now, in construction order, while no other thread draws
+    /// (see [`crate::seeding`]).
     pub fn init(&self, device: &Device) -> Critic {
         let _hold = crate::seeding::hold();
+        crate::seeding::eager(self.init_lazy(device))
+    }
+
+    fn init_lazy(&self, device: &Device) -> Critic {
         let (d, ds) = (self.d_model(), self.backbone.suffix_width());
         let lin = |i, o| LinearConfig::new(i, o).init(device);
         Critic {

@@ -260,3 +260,38 @@ fn the_cached_flow_sampler_equals_recomputing_the_prefix_at_every_step() {
         }
     }
 }
+
+#[test]
+fn critics_initialised_on_many_threads_at_once_get_the_weights_of_a_sequential_initialisation() {
+    use crate::checkpoint::{number_params, weights_of};
+    use crate::seeding::seeded;
+    let cfg = CriticConfig::tiny(HeadKind::Flow);
+    let dev = Device::flex();
+    let path = std::path::Path::new("in memory");
+    let weights = |seed: u64| {
+        let critic = seeded(&dev, seed, || number_params(cfg.init(&dev)));
+        weights_of(path, &critic).unwrap()
+    };
+    let sequential: Vec<Vec<u8>> = (0..6).map(|i| weights(i % 3)).collect();
+    assert_ne!(sequential[0], sequential[1], "seeds give different weights");
+    assert_eq!(
+        sequential[0], sequential[3],
+        "a seed gives the same weights"
+    );
+    let parallel: Vec<Vec<u8>> = std::thread::scope(|s| {
+        // Unseeded initialisations (as checkpoint loading does) race the seeded ones.
+        let noise: Vec<_> = (0..3).map(|_| s.spawn(|| drop(cfg.init(&dev)))).collect();
+        let seeded: Vec<_> = (0..6)
+            .map(|i| {
+                let weights = &weights;
+                s.spawn(move || weights(i % 3))
+            })
+            .collect();
+        noise.into_iter().for_each(|h| h.join().unwrap());
+        seeded.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    assert!(
+        parallel == sequential,
+        "initialising at once changed the weights"
+    );
+}

@@ -5,11 +5,14 @@
 //! initialised at the same time on different threads — tests in parallel,
 //! a server holding several models, pipeline stages side by side —
 //! interleave their draws and get different weights for the same seed.
-//! Every `init` of this crate and of the baselines holds [`hold`] while it
-//! draws, and [`seeded`] seeds and initialises under one hold, so a seeded
-//! model's weights never depend on what other threads do.
+//! Burn also initialises parameters lazily, at their first use, which may
+//! be long after seeding and on any thread. So every `init` of this crate
+//! and of the baselines holds [`hold`] and draws all its weights at once
+//! ([`eager`]), and [`seeded`] seeds and initialises under one hold: a
+//! seeded model's weights never depend on what other threads do.
 
-use burn::tensor::Device;
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::tensor::{Bool, Device, Int, Tensor};
 use std::cell::Cell;
 use std::sync::{Mutex, MutexGuard};
 
@@ -48,8 +51,27 @@ pub fn hold() -> InitGuard {
 
 /// Seeds the backend's generator with `seed` and runs `init` while no other
 /// thread can draw from it.
-pub fn seeded<T>(device: &Device, seed: u64, init: impl FnOnce() -> T) -> T {
+pub fn seeded<M: Module>(device: &Device, seed: u64, init: impl FnOnce() -> M) -> M {
     let _hold = hold();
     device.seed(seed);
-    init()
+    eager(init())
+}
+
+/// Draws every lazily initialised parameter of `module` now, in traversal
+/// order (call it while holding [`hold`]).
+pub fn eager<M: Module>(module: M) -> M {
+    struct Touch;
+    impl ModuleVisitor for Touch {
+        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+            let _ = p.val();
+        }
+        fn visit_int<const D: usize>(&mut self, p: &Param<Tensor<D, Int>>) {
+            let _ = p.val();
+        }
+        fn visit_bool<const D: usize>(&mut self, p: &Param<Tensor<D, Bool>>) {
+            let _ = p.val();
+        }
+    }
+    module.visit(&mut Touch);
+    module
 }

@@ -48,7 +48,7 @@ fn overfit(head: HeadKind, steps: usize) -> (ConfusionMatrix, f32, f32) {
 
 fn overfit_config(cfg: CriticConfig, steps: usize) -> (ConfusionMatrix, f32, f32) {
     let device = Device::flex().autodiff();
-    let mut critic = cfg.init(&device);
+    let mut critic = crate::seeding::seeded(&device, 0, || cfg.init(&device));
     let (input, labels) = data(&cfg, &device);
     let (b, h) = (8, cfg.horizon);
     let y = Tensor::<2>::from_data(TensorData::new(labels.clone(), [b, h]), &device);
