@@ -121,6 +121,16 @@ pub struct EvalReport {
     pub record: EvaluationRecord,
 }
 
+/// The method's name in tables.
+pub fn method_name(action_conditioning: bool, head: crate::model::HeadKind) -> String {
+    let who = if action_conditioning {
+        "side effect critic"
+    } else {
+        "scene-only critic"
+    };
+    format!("{who} ({})", format!("{head:?}").to_lowercase())
+}
+
 fn onset(set: &ChunkSet, indices: &[usize], scores: &[Vec<f32>]) -> OnsetError {
     let mut errs: Vec<f64> = Vec::new();
     for (&i, s) in indices.iter().zip(scores) {
@@ -274,7 +284,7 @@ pub fn evaluate(
     let mut order: Vec<usize> = (0..set.episodes.len()).collect();
     order.sort_by_key(|&e| !set.episodes[e].labels.iter().any(|l| l.is_positive()));
     let record = EvaluationRecord {
-        method: crate::report::method_name(config.action_conditioning, config.head),
+        method: method_name(config.action_conditioning, config.head),
         run: run_file.to_path_buf(),
         dataset: ds.root().to_path_buf(),
         horizon: config.horizon,

@@ -8,16 +8,6 @@ use sidefx_dataset::canvas::Canvas;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-/// The method's name in tables.
-pub fn method_name(action_conditioning: bool, head: crate::model::HeadKind) -> String {
-    let who = if action_conditioning {
-        "side effect critic"
-    } else {
-        "scene-only critic"
-    };
-    format!("{who} ({})", format!("{head:?}").to_lowercase())
-}
-
 fn opt(v: Option<f64>) -> String {
     v.map_or("–".into(), |v| format!("{v:.3}"))
 }
