@@ -464,6 +464,23 @@ fn a_live_observation_judged_scores_exactly_what_the_dataset_path_scores() {
     let p = critic.meta.processor();
     let (h, ad) = (p.horizon, p.action_dim);
     let idx: Vec<usize> = (0..set.samples.len()).collect();
+    // What a robot would send: the recorded frame's full-size cameras, its state, the instruction.
+    let observe = |episode: u64, frame: usize, instruction: &str| {
+        let f = ds.frame(episode, frame as u64).unwrap();
+        let ep = set.episodes.iter().find(|e| e.index == episode).unwrap();
+        Observation {
+            images: spec
+                .cameras
+                .iter()
+                .map(|cam| match f.get(cam) {
+                    Some(sidefx_dataset::Value::Image(img)) => (cam.clone(), img.to_rgb().unwrap()),
+                    other => panic!("{cam}: {other:?}"),
+                })
+                .collect(),
+            state: ep.state[frame * 7..(frame + 1) * 7].to_vec(),
+            instruction: instruction.to_string(),
+        }
+    };
     let mut judged = 0;
     for start in [FlowStart::Median, FlowStart::Noise] {
         let want = score_samples(
@@ -478,21 +495,7 @@ fn a_live_observation_judged_scores_exactly_what_the_dataset_path_scores() {
         );
         for (i, smp) in set.samples.iter().enumerate().step_by(4) {
             let (e, w) = (&set.episodes[smp.episode], smp.window);
-            let frame = ds.frame(e.index, w.start as u64).unwrap();
-            let obs = Observation {
-                images: spec
-                    .cameras
-                    .iter()
-                    .map(|cam| match frame.get(cam) {
-                        Some(sidefx_dataset::Value::Image(img)) => {
-                            (cam.clone(), img.to_rgb().unwrap())
-                        }
-                        other => panic!("{cam}: {other:?}"),
-                    })
-                    .collect(),
-                state: e.state[w.start * 7..(w.start + 1) * 7].to_vec(),
-                instruction: set.instruction(smp).to_string(),
-            };
+            let obs = observe(e.index, w.start, set.instruction(smp));
             let chunk: Vec<Vec<f32>> = (w.start..w.start + w.valid)
                 .map(|f| e.actions[f * ad..(f + 1) * ad].to_vec())
                 .collect();
@@ -517,19 +520,7 @@ fn a_live_observation_judged_scores_exactly_what_the_dataset_path_scores() {
     // K candidates at once; a short chunk's padding is never judged.
     let smp = &set.samples[0];
     let e = &set.episodes[smp.episode];
-    let frame = ds.frame(e.index, 0).unwrap();
-    let mut obs = Observation {
-        images: spec
-            .cameras
-            .iter()
-            .map(|cam| match frame.get(cam) {
-                Some(sidefx_dataset::Value::Image(img)) => (cam.clone(), img.to_rgb().unwrap()),
-                _ => unreachable!(),
-            })
-            .collect(),
-        state: e.state[..7].to_vec(),
-        instruction: set.instruction(smp).to_string(),
-    };
+    let mut obs = observe(e.index, 0, set.instruction(smp));
     let full: Vec<Vec<f32>> = (0..h)
         .map(|f| e.actions[f * ad..(f + 1) * ad].to_vec())
         .collect();
