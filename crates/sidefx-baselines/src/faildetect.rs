@@ -31,6 +31,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use sidefx_core::Progress;
 use sidefx_core::conformal::{
     BandConfig, CumulativeThreshold, FunctionalBand, QuantileRule, seeded_order,
 };
@@ -40,9 +41,10 @@ use sidefx_critic::checkpoint::{
     self, CheckpointError, DatasetFingerprint, Kind, Sections, read_container, write_container,
 };
 use sidefx_critic::data::ChunkSet;
+use sidefx_critic::fit::{self, Goal, NoCheckpoints, Objective, RunState, Schedule};
 use sidefx_critic::optim::{OptimConfig, Trainer, normals};
-use sidefx_critic::train::TrainObserver;
 use sidefx_dataset::reader::Dataset;
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 
 pub const FAIL_DETECT_FILE: &str = "fail_detect.sfxf";
@@ -247,6 +249,62 @@ fn series(set: &ChunkSet, s: &[(f64, f64)], pick: fn(&(f64, f64)) -> f64) -> Vec
     by_ep.into_iter().filter(|v| !v.is_empty()).collect()
 }
 
+/// logpZO's flow loss plus RND's distillation loss on the fitting windows.
+struct FitObjective<'a> {
+    fit: &'a Windows,
+    fc: &'a FailDetectConfig,
+    /// Horizon, action and feature dimensions.
+    dims: (usize, usize, usize),
+    autodiff: Device,
+}
+
+impl Objective for FitObjective<'_> {
+    type Model = Nets;
+    /// Window indices, flow noise `[b, d]` and flow times `[b]`.
+    type Draw = (Vec<usize>, Vec<f32>, Vec<f32>);
+
+    fn batch_size(&self) -> usize {
+        self.fc.batch_size
+    }
+
+    fn draw(&self, step: usize) -> Self::Draw {
+        let seed = self.fc.seed ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let (b, d) = (self.fc.batch_size, self.dims.2);
+        let idx: Vec<usize> = (0..b).map(|_| rng.random_range(0..self.fit.n)).collect();
+        let x1 = normals(&mut rng, b * d);
+        let t = (0..b).map(|_| rng.random::<f32>()).collect();
+        (idx, x1, t)
+    }
+
+    fn loss(&self, nets: &Nets, (idx, x1, t): &Self::Draw, part: Range<usize>) -> Tensor<1> {
+        let ((h, a, d), b, dev) = (self.dims, part.len(), &self.autodiff);
+        let idx = &idx[part.clone()];
+        let gather = |v: &[f32], per: usize| -> Vec<f32> {
+            idx.iter()
+                .flat_map(|&i| v[i * per..(i + 1) * per].iter().copied())
+                .collect()
+        };
+        let w = self.fit;
+        let x0 = Tensor::<2>::from_data(TensorData::new(gather(&w.features, d), [b, d]), dev);
+        let chunks =
+            Tensor::<3>::from_data(TensorData::new(gather(&w.chunks, h * a), [b, h, a]), dev);
+        let mask = Tensor::<2>::from_data(TensorData::new(gather(&w.masks, h), [b, h]), dev);
+        let x1 = x1[part.start * d..part.end * d].to_vec();
+        let x1 = Tensor::<2>::from_data(TensorData::new(x1, [b, d]), dev);
+        let t = Tensor::<1>::from_data(TensorData::new(t[part].to_vec(), [b]), dev);
+        nets.logpzo.loss(x0.clone(), x1, t) + nets.rnd.loss(x0, chunks, mask)
+    }
+
+    fn measures(&self) -> Option<(&'static str, Goal)> {
+        None
+    }
+
+    fn validate(&self, _: &Nets) -> f64 {
+        f64::NAN
+    }
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct FailDetectSummary {
     pub run: PathBuf,
@@ -272,7 +330,7 @@ pub fn train_fail_detect(
     fc: FailDetectConfig,
     run: &Path,
     device: &Device,
-    obs: &dyn TrainObserver,
+    obs: &dyn Progress,
 ) -> Result<FailDetectSummary, BaselineError> {
     let started = std::time::Instant::now();
     if !(fc.calibration_fraction > 0.0 && fc.calibration_fraction < 1.0) {
@@ -321,7 +379,7 @@ pub fn train_fail_detect(
         .with_hidden(fc.hidden)
         .with_depth(fc.depth);
     let ad = device.clone().autodiff();
-    let mut nets = sidefx_critic::seeding::seeded(&ad, fc.seed, || {
+    let nets = sidefx_critic::seeding::seeded(&ad, fc.seed, || {
         sidefx_critic::checkpoint::number_params(Nets {
             logpzo: lz_cfg.init(&ad),
             rnd: rnd_cfg.init(&ad),
@@ -335,37 +393,33 @@ pub fn train_fail_detect(
         .with_weight_decay(0.0)
         .with_total_steps(fc.steps.max(1));
     let mut trainer = Trainer::new(optim);
-    let mut history = Vec::new();
-    let (mut sum, mut n) = (0.0, 0usize);
-    obs.started(0, fc.steps);
-    for step in 0..fc.steps {
-        let mut rng =
-            ChaCha8Rng::seed_from_u64(fc.seed ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-        let b = fc.batch_size;
-        let idx: Vec<usize> = (0..b).map(|_| rng.random_range(0..fw.n)).collect();
-        let gather = |v: &[f32], per: usize| -> Vec<f32> {
-            idx.iter()
-                .flat_map(|&i| v[i * per..(i + 1) * per].iter().copied())
-                .collect()
-        };
-        let x0 = Tensor::<2>::from_data(TensorData::new(gather(&fw.features, d), [b, d]), &ad);
-        let chunks =
-            Tensor::<3>::from_data(TensorData::new(gather(&fw.chunks, h * a), [b, h, a]), &ad);
-        let mask = Tensor::<2>::from_data(TensorData::new(gather(&fw.masks, h), [b, h]), &ad);
-        let x1 = Tensor::<2>::from_data(TensorData::new(normals(&mut rng, b * d), [b, d]), &ad);
-        let t: Vec<f32> = (0..b).map(|_| rng.random::<f32>()).collect();
-        let t = Tensor::<1>::from_data(TensorData::new(t, [b]), &ad);
-        let loss = nets.logpzo.loss(x0.clone(), x1, t) + nets.rnd.loss(x0, chunks, mask);
-        let (m, l) = trainer.step_module(nets, loss);
-        nets = m;
-        sum += l as f64;
-        n += 1;
-        obs.step(step + 1, l as f64);
-        if (step + 1) % 100 == 0 || step + 1 == fc.steps {
-            history.push((step + 1, sum / n as f64));
-            (sum, n) = (0.0, 0);
-        }
-    }
+    let objective = FitObjective {
+        fit: &fw,
+        fc: &fc,
+        dims: (h, a, d),
+        autodiff: ad.clone(),
+    };
+    let schedule = Schedule {
+        max_steps: fc.steps,
+        // The loss history's interval; FAIL-Detect validates nothing.
+        eval_every: 100,
+        patience: usize::MAX,
+        threads: fc.threads,
+    };
+    let state = RunState::new(Goal::Minimise);
+    let fitted = fit::fit(
+        &objective,
+        nets,
+        &mut trainer,
+        state,
+        &schedule,
+        &mut NoCheckpoints,
+        &ad,
+        obs,
+    )
+    .unwrap_or_else(|never| match never {});
+    let history = fitted.losses;
+    let nets = fitted.model;
     let nets = nets.valid();
 
     obs.loading("calibration", calibration.len());
@@ -467,7 +521,7 @@ pub fn score_episodes(
     episodes: &[u64],
     mode: Mode,
     device: &Device,
-    obs: &dyn TrainObserver,
+    obs: &dyn Progress,
 ) -> Result<(Scored, Scored), BaselineError> {
     let (m, pm) = (&fd.meta, &fd.policy_meta);
     let cfg = &pm.config;

@@ -6,10 +6,11 @@ use crate::policy::PolicyConfig;
 use crate::policy_train::{POLICY_FILE, PolicyTrainConfig, clean_episodes, train_policy};
 use crate::table::{self, TableInputs};
 use burn::tensor::Device;
+use sidefx_core::Quiet;
 use sidefx_critic::model::{CriticConfig, HeadKind};
 use sidefx_critic::optim::OptimConfig;
 use sidefx_critic::split::SplitConfig;
-use sidefx_critic::train::{Quiet, TrainConfig};
+use sidefx_critic::train::TrainConfig;
 use sidefx_dataset::EncodedImage;
 use sidefx_dataset::reader::Dataset;
 use sidefx_dataset::synthetic::SyntheticConfig;
@@ -58,7 +59,7 @@ fn policy_and_fail_detect_train_calibrate_and_score_held_out_windows() {
         threads: 1,
     };
     let cfg = PolicyConfig::new(CriticConfig::tiny(HeadKind::Flow));
-    let s = train_policy(&ds, cfg, tc, &run, &device, &Quiet).unwrap();
+    let s = train_policy(&ds, cfg, tc, &run, false, &device, &Quiet).unwrap();
     assert!(s.clean_train_episodes > 0 && s.best_val_loss.is_finite());
     let split = split().split(ds.num_episodes()).unwrap();
     let clean = clean_episodes(&ds, &split.train).unwrap();
@@ -199,4 +200,55 @@ fn policy_and_fail_detect_train_calibrate_and_score_held_out_windows() {
         e.to_string().contains("not a sidefx policy checkpoint"),
         "{e}"
     );
+}
+
+/// Asks the run to stop at its first checkpoint.
+struct StopAtFirst(std::sync::atomic::AtomicBool);
+impl sidefx_core::Progress for StopAtFirst {
+    fn validated(&self, _: usize, _: &str, _: f64, _: f64) {
+        self.0.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
+    fn should_stop(&self) -> bool {
+        self.0.load(std::sync::atomic::Ordering::Relaxed)
+    }
+}
+
+#[test]
+fn a_resumed_policy_run_matches_an_uninterrupted_one_at_any_thread_count() {
+    use crate::policy_train::{POLICY_LAST, load_policy};
+    let dir = tempfile::tempdir().unwrap();
+    let ds = synthetic(dir.path(), 16);
+    let device = Device::flex();
+    let tc = |threads| PolicyTrainConfig {
+        split: split(),
+        stride: 8,
+        batch_size: 6,
+        max_steps: 4,
+        eval_every: 2,
+        optim: OptimConfig::new().with_lr(3e-3).with_warmup_steps(2),
+        seed: 5,
+        threads,
+    };
+    let cfg = || PolicyConfig::new(CriticConfig::tiny(HeadKind::Flow));
+    let straight = dir.path().join("straight");
+    train_policy(&ds, cfg(), tc(1), &straight, false, &device, &Quiet).unwrap();
+    let resumed = dir.path().join("resumed");
+    let stop = StopAtFirst(Default::default());
+    let first = train_policy(&ds, cfg(), tc(2), &resumed, false, &device, &stop).unwrap();
+    assert_eq!(first.steps, 2);
+    let e = train_policy(&ds, cfg(), tc(2), &resumed, false, &device, &Quiet).unwrap_err();
+    assert!(e.to_string().contains("already holds a run"), "{e}");
+    let done = train_policy(&ds, cfg(), tc(2), &resumed, true, &device, &Quiet).unwrap();
+    assert_eq!(done.steps, 4);
+
+    let weights = |run: &Path, file: &str| {
+        let (meta, policy) = load_policy(&run.join(file), &device).unwrap();
+        let bytes = sidefx_critic::checkpoint::weights_of(&run.join(file), &policy).unwrap();
+        (meta.progress, bytes)
+    };
+    for file in [POLICY_FILE, POLICY_LAST] {
+        let (a, b) = (weights(&straight, file), weights(&resumed, file));
+        assert_eq!(a.0, b.0, "{file}: training state");
+        assert!(a.1 == b.1, "{file}: weights differ");
+    }
 }

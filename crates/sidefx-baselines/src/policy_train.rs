@@ -11,28 +11,32 @@
 //! policy, written to `policy.sfxp`.
 
 use crate::policy::{Policy, PolicyConfig};
-use burn::module::Module;
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Bytes, Device, Tensor, TensorData};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use sidefx_core::Progress;
 use sidefx_core::{EndPolicy, WindowConfig};
 use sidefx_critic::burn;
 use sidefx_critic::checkpoint::{
     self, CheckpointError, DatasetFingerprint, Kind, Sections, read_container, write_container,
 };
 use sidefx_critic::data::{ChunkSet, DataError, DataSpec, Normalizer};
+use sidefx_critic::fit::{Checkpoints, Goal, Objective, RunState, Schedule, fit};
 use sidefx_critic::optim::{OptimConfig, Trainer, flow_time, normals};
 use sidefx_critic::processor::Processor;
 use sidefx_critic::split::{Split, SplitConfig, SplitError};
-use sidefx_critic::train::TrainObserver;
 use sidefx_dataset::reader::Dataset;
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 
 pub const POLICY_FILE: &str = "policy.sfxp";
+/// The latest policy with its optimizer, to resume from.
+pub const POLICY_LAST: &str = "last.sfxp";
 pub const POLICY: Kind = Kind {
     magic: b"SFXPOLI\0",
-    version: 1,
+    // 2: the training state is the training loop's `RunState`.
+    version: 2,
     name: "policy",
 };
 
@@ -74,11 +78,9 @@ pub struct PolicyMeta {
     pub clean_train: Vec<u64>,
     pub dataset: DatasetFingerprint,
     pub train: PolicyTrainConfig,
-    pub step: usize,
-    pub best_step: usize,
-    pub best_val_loss: f64,
-    /// `(step, train loss, validation loss)`.
-    pub history: Vec<(usize, f64, f64)>,
+    /// Where training stands; `history` holds `(step, train loss,
+    /// validation loss)`.
+    pub progress: RunState,
 }
 
 impl PolicyMeta {
@@ -109,24 +111,43 @@ pub enum BaselineError {
     },
 }
 
-pub fn save_policy(path: &Path, meta: &PolicyMeta, policy: &Policy) -> Result<(), BaselineError> {
+/// Writes a policy checkpoint (with the optimizer state for `last.sfxp`).
+pub fn save_policy(
+    path: &Path,
+    meta: &PolicyMeta,
+    policy: &Policy,
+    optimizer: &[u8],
+) -> Result<(), BaselineError> {
     let json = serde_json::to_vec(meta).map_err(|e| BaselineError::Config(e.to_string()))?;
     let weights = checkpoint::weights_of(path, policy)?;
-    Ok(write_container(path, POLICY, &json, &weights, &[])?)
+    Ok(write_container(path, POLICY, &json, &weights, optimizer)?)
 }
 
 pub fn load_policy(path: &Path, device: &Device) -> Result<(PolicyMeta, Policy), BaselineError> {
+    let (meta, policy, _) = load_policy_state(path, device)?;
+    Ok((meta, policy))
+}
+
+/// A policy checkpoint with its optimizer state (empty when it has none).
+fn load_policy_state(
+    path: &Path,
+    device: &Device,
+) -> Result<(PolicyMeta, Policy, Vec<u8>), BaselineError> {
     let bytes = std::fs::read(path).map_err(|source| BaselineError::Io {
         path: path.to_path_buf(),
         source,
     })?;
-    let Sections { json, weights, .. } = read_container(path, POLICY, &bytes)?;
+    let Sections {
+        json,
+        weights,
+        optimizer,
+    } = read_container(path, POLICY, &bytes)?;
     let meta: PolicyMeta = serde_json::from_slice(json).map_err(|e| CheckpointError::Corrupt {
         path: path.to_path_buf(),
         detail: format!("meta section: {e}"),
     })?;
     let policy = checkpoint::load_weights(path, meta.config.init(device), weights)?;
-    Ok((meta, policy))
+    Ok((meta, policy, optimizer.to_vec()))
 }
 
 /// The episodes of `episodes` without a labeled side effect.
@@ -154,7 +175,7 @@ pub fn load_windows(
     episodes: &[u64],
     stride: usize,
     threads: usize,
-    obs: &dyn TrainObserver,
+    obs: &dyn Progress,
 ) -> Result<ChunkSet, BaselineError> {
     let window = WindowConfig::new(cfg.base.horizon, stride, EndPolicy::Pad)
         .map_err(|e| BaselineError::Config(e.to_string()))?;
@@ -228,25 +249,124 @@ pub struct PolicySummary {
     pub seconds: f64,
 }
 
-/// Trains a policy of `cfg` on the clean training episodes of `ds`.
+/// The policy's flow-matching loss on clean windows, validated by the
+/// same loss on the clean validation episodes.
+struct PolicyObjective<'a> {
+    train: &'a ChunkSet,
+    val: &'a ChunkSet,
+    processor: &'a Processor,
+    tc: &'a PolicyTrainConfig,
+    autodiff: Device,
+    plain: Device,
+}
+
+impl Objective for PolicyObjective<'_> {
+    type Model = Policy;
+    type Draw = (Vec<usize>, Vec<f32>, Vec<f32>);
+
+    fn batch_size(&self) -> usize {
+        self.tc.batch_size
+    }
+
+    fn draw(&self, step: usize) -> Self::Draw {
+        let seed = self.tc.seed ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        let per = self.processor.horizon * self.processor.action_dim;
+        draws(seed, self.train.samples.len(), self.tc.batch_size, per)
+    }
+
+    fn loss(&self, policy: &Policy, (idx, t, noise): &Self::Draw, part: Range<usize>) -> Tensor<1> {
+        let per = self.processor.horizon * self.processor.action_dim;
+        let draw = (
+            &idx[part.clone()],
+            t[part.clone()].to_vec(),
+            noise[part.start * per..part.end * per].to_vec(),
+        );
+        batch_loss(policy, self.train, self.processor, draw, &self.autodiff)
+    }
+
+    fn measures(&self) -> Option<(&'static str, Goal)> {
+        Some(("loss", Goal::Minimise))
+    }
+
+    fn validate(&self, policy: &Policy) -> f64 {
+        validation_loss(policy, self.val, self.processor, self.tc.seed, &self.plain)
+    }
+}
+
+/// The best policy to `policy.sfxp`, the latest with its optimizer to
+/// `last.sfxp`.
+struct PolicyCheckpoints<'a> {
+    run: &'a Path,
+    meta: &'a dyn Fn(&RunState) -> PolicyMeta,
+}
+
+impl Checkpoints<Policy> for PolicyCheckpoints<'_> {
+    type Error = BaselineError;
+
+    fn best(&mut self, policy: &Policy, state: &RunState) -> Result<(), BaselineError> {
+        save_policy(
+            &self.run.join(POLICY_FILE),
+            &(self.meta)(state),
+            policy,
+            &[],
+        )
+    }
+
+    fn last(
+        &mut self,
+        policy: &Policy,
+        trainer: &Trainer,
+        state: &RunState,
+    ) -> Result<(), BaselineError> {
+        let optimizer = trainer.state_bytes().map_err(BaselineError::Config)?;
+        let path = self.run.join(POLICY_LAST);
+        save_policy(&path, &(self.meta)(state), policy, &optimizer)
+    }
+}
+
+/// Trains a policy of `cfg` on the clean training episodes of `ds`,
+/// writing `policy.sfxp` (best) and `last.sfxp` under `run`. With
+/// `resume`, continues from `run/last.sfxp` (its settings win).
 pub fn train_policy(
     ds: &Dataset,
     cfg: PolicyConfig,
     tc: PolicyTrainConfig,
     run: &Path,
+    resume: bool,
     device: &Device,
-    obs: &dyn TrainObserver,
+    obs: &dyn Progress,
 ) -> Result<PolicySummary, BaselineError> {
     let started = std::time::Instant::now();
+    std::fs::create_dir_all(run).map_err(|source| BaselineError::Io {
+        path: run.to_path_buf(),
+        source,
+    })?;
+    let last_path = run.join(POLICY_LAST);
+    let ad = device.clone().autodiff();
+    let resumed = if resume {
+        let (meta, policy, optimizer) = load_policy_state(&last_path, &ad)?;
+        meta.dataset
+            .check(ds)
+            .map_err(|e| BaselineError::Config(format!("{}: {e}", last_path.display())))?;
+        Some((meta, policy, optimizer))
+    } else {
+        if last_path.exists() {
+            return Err(BaselineError::Config(format!(
+                "{} already holds a run; resume it or choose another output folder",
+                run.display()
+            )));
+        }
+        None
+    };
+    let (cfg, tc) = match &resumed {
+        Some((m, ..)) => (m.config.clone(), m.train.clone()),
+        None => (cfg, tc),
+    };
     if tc.batch_size == 0 || tc.eval_every == 0 {
         return Err(BaselineError::Config(
             "batch size and eval interval must be at least 1".into(),
         ));
     }
-    std::fs::create_dir_all(run).map_err(|source| BaselineError::Io {
-        path: run.to_path_buf(),
-        source,
-    })?;
     let spec = DataSpec::standard(ds, cfg.base.cameras)?;
     let split = tc.split.split(ds.num_episodes())?;
     let clean_train = clean_episodes(ds, &split.train)?;
@@ -263,62 +383,77 @@ pub fn train_policy(
     let train_set = load_windows(ds, &spec, &cfg, &clean_train, tc.stride, tc.threads, obs)?;
     obs.loading("validation", clean_val.len());
     let val_set = load_windows(ds, &spec, &cfg, &clean_val, tc.stride * 2, tc.threads, obs)?;
-    let norm = train_set.fit_normalizer(&spec)?;
+    let norm = match &resumed {
+        Some((m, ..)) => m.norm.clone(),
+        None => train_set.fit_normalizer(&spec)?,
+    };
     let processor = Processor::new(&cfg.base, &spec, norm.clone());
-    let ad = device.clone().autodiff();
-    let mut policy = sidefx_critic::seeding::seeded(&ad, tc.seed, || {
-        sidefx_critic::checkpoint::number_params(cfg.init(&ad))
-    });
-    let mut trainer = Trainer::new(tc.optim.clone().with_total_steps(tc.max_steps));
-    let mut meta = PolicyMeta {
+    let optim = tc.optim.clone().with_total_steps(tc.max_steps);
+    let (policy, mut trainer, state) = match resumed {
+        Some((meta, policy, optimizer)) => {
+            if optimizer.is_empty() {
+                return Err(BaselineError::Config(format!(
+                    "{}: no optimizer state to resume from",
+                    last_path.display()
+                )));
+            }
+            let step = meta.progress.step;
+            let trainer =
+                Trainer::resume(optim, step, Bytes::from_bytes_vec(optimizer)).map_err(|e| {
+                    BaselineError::Config(format!("{}: optimizer state: {e}", last_path.display()))
+                })?;
+            (policy, trainer, meta.progress)
+        }
+        None => {
+            let policy = sidefx_critic::seeding::seeded(&ad, tc.seed, || {
+                sidefx_critic::checkpoint::number_params(cfg.init(&ad))
+            });
+            (policy, Trainer::new(optim), RunState::new(Goal::Minimise))
+        }
+    };
+    let meta = |state: &RunState| PolicyMeta {
         config: cfg.clone(),
         norm: norm.clone(),
-        spec,
-        split,
-        clean_train,
+        spec: spec.clone(),
+        split: split.clone(),
+        clean_train: clean_train.clone(),
         dataset: DatasetFingerprint::of(ds),
         train: tc.clone(),
-        step: 0,
-        best_step: 0,
-        best_val_loss: f64::INFINITY,
-        history: Vec::new(),
+        progress: state.clone(),
     };
-    let per = cfg.base.horizon * cfg.base.action_dim;
-    let (mut loss_sum, mut loss_n) = (0.0, 0usize);
-    obs.started(0, tc.max_steps);
-    for step in 0..tc.max_steps {
-        let seed = tc.seed ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-        let (idx, t, noise) = draws(seed, train_set.samples.len(), tc.batch_size, per);
-        let loss = batch_loss(&policy, &train_set, &processor, (&idx, t, noise), &ad);
-        let (p, l) = trainer.step_module(policy, loss);
-        policy = p;
-        loss_sum += l as f64;
-        loss_n += 1;
-        obs.step(step + 1, l as f64);
-        if (step + 1) % tc.eval_every == 0 || step + 1 == tc.max_steps {
-            let plain = policy.valid();
-            let val = validation_loss(&plain, &val_set, &processor, tc.seed, device);
-            meta.history
-                .push((step + 1, loss_sum / loss_n.max(1) as f64, val));
-            (loss_sum, loss_n) = (0.0, 0);
-            meta.step = step + 1;
-            if val < meta.best_val_loss {
-                meta.best_val_loss = val;
-                meta.best_step = step + 1;
-                save_policy(&run.join(POLICY_FILE), &meta, &plain)?;
-            }
-            obs.validated_loss(step + 1, val, meta.best_val_loss);
-            if obs.should_stop() {
-                break;
-            }
-        }
-    }
+    let objective = PolicyObjective {
+        train: &train_set,
+        val: &val_set,
+        processor: &processor,
+        tc: &tc,
+        autodiff: ad.clone(),
+        plain: device.clone(),
+    };
+    let schedule = Schedule {
+        max_steps: tc.max_steps,
+        eval_every: tc.eval_every,
+        // The policy trains its full schedule; the best validation is kept.
+        patience: usize::MAX,
+        threads: tc.threads,
+    };
+    let mut sink = PolicyCheckpoints { run, meta: &meta };
+    let fitted = fit(
+        &objective,
+        policy,
+        &mut trainer,
+        state,
+        &schedule,
+        &mut sink,
+        &ad,
+        obs,
+    )?;
+    let state = fitted.state;
     Ok(PolicySummary {
         run: run.to_path_buf(),
-        steps: meta.step,
-        best_step: meta.best_step,
-        best_val_loss: meta.best_val_loss,
-        clean_train_episodes: meta.clean_train.len(),
+        steps: state.step,
+        best_step: state.best_step,
+        best_val_loss: state.best,
+        clean_train_episodes: clean_train.len(),
         clean_val_episodes: clean_val.len(),
         train_chunks: train_set.samples.len(),
         seconds: started.elapsed().as_secs_f64(),

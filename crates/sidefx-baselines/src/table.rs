@@ -9,11 +9,12 @@ use crate::faildetect::{Mode, load_fail_detect, score_episodes};
 use crate::policy_train::BaselineError;
 use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
+use sidefx_core::Progress;
 use sidefx_core::metrics::{ChunkEvaluation, ConfusionMatrix, DEFAULT_THRESHOLD, ScoredChunk};
 use sidefx_core::{EvaluationRecord, FlowStart};
 use sidefx_critic::checkpoint;
 use sidefx_critic::eval::{EvalConfig, EvalEpisodes, evaluate};
-use sidefx_critic::train::{BEST, TrainObserver};
+use sidefx_critic::train::BEST;
 use sidefx_dataset::canvas::Canvas;
 use sidefx_dataset::reader::Dataset;
 use std::fmt::Write as _;
@@ -105,7 +106,7 @@ pub fn section(
     inputs: &TableInputs,
     stride: usize,
     device: &Device,
-    obs: &dyn TrainObserver,
+    obs: &dyn Progress,
 ) -> Result<TableSection, BaselineError> {
     let ds = Dataset::open(&inputs.data)?;
     let ec = EvalConfig {
@@ -226,7 +227,7 @@ pub fn build(
     inputs: &[TableInputs],
     stride: usize,
     device: &Device,
-    obs: &dyn TrainObserver,
+    obs: &dyn Progress,
 ) -> Result<Table, BaselineError> {
     Ok(Table {
         sections: inputs

@@ -9,6 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use sidefx_critic::grads::coverage;
 use sidefx_critic::model::{CriticConfig, CriticInput, HeadKind};
 use sidefx_critic::optim::{OptimConfig, Trainer, normals};
+use sidefx_critic::seeding::seeded;
 
 fn rng(seed: u64) -> ChaCha8Rng {
     ChaCha8Rng::seed_from_u64(seed)
@@ -91,7 +92,8 @@ fn the_policy_learns_to_reproduce_a_demonstrated_chunk() {
     let cfg = policy_cfg();
     let base = &cfg.base;
     let (h, a) = (base.horizon, base.action_dim);
-    let mut p = cfg.init(&device);
+    // Seeded: an unseeded draw depends on what tests on other threads drew.
+    let mut p = seeded(&device, 1, || cfg.init(&device));
     let mut x = input(base, 4, 3, &device);
     // each demonstration ramps every joint from 0 to its state value
     let ramp = Tensor::<1>::from_floats(
@@ -133,7 +135,8 @@ fn the_policy_learns_to_reproduce_a_demonstrated_chunk() {
             .into_scalar::<f32>()
     };
     let trained = err(plain.sample(&xv, noise.clone()));
-    let untrained = err(cfg.init(&Device::flex()).sample(&xv, noise));
+    let flex = Device::flex();
+    let untrained = err(seeded(&flex, 1, || cfg.init(&flex)).sample(&xv, noise));
     // the demonstrated actions have mean |a| ≈ 0.25
     assert!(
         trained < 0.08 && trained < untrained / 4.0,
@@ -144,10 +147,8 @@ fn the_policy_learns_to_reproduce_a_demonstrated_chunk() {
 /// Trains `steps` of logpZO on features drawn around 0; returns the model.
 fn trained_logpzo(d: usize, steps: usize) -> crate::logpzo::LogpZo {
     let device = Device::flex().autodiff();
-    let mut m = LogpZoConfig::new(d)
-        .with_hidden(64)
-        .with_depth(2)
-        .init(&device);
+    let cfg = LogpZoConfig::new(d).with_hidden(64).with_depth(2);
+    let mut m = seeded(&device, 2, || cfg.init(&device));
     let mut trainer = Trainer::new(
         OptimConfig::new()
             .with_lr(3e-3)
@@ -196,7 +197,7 @@ fn rnd_errs_less_on_training_chunks_than_on_perturbed_ones() {
     let device = Device::flex().autodiff();
     let (d, h, a, n) = (6, 10, 3, 32);
     let cfg = RndConfig::new(d, h, a).with_hidden(64).with_depth(2);
-    let mut m = cfg.init(&device);
+    let mut m = seeded(&device, 3, || cfg.init(&device));
     let mut r = rng(7);
     let feats = uniform(&mut r, n * d);
     // smooth training chunks: each a ramp from its features

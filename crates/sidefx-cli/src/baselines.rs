@@ -67,9 +67,12 @@ pub struct PolicyTrainArgs {
     pub data: PathBuf,
     #[arg(long, value_enum, default_value = "small")]
     pub config: Preset,
-    /// Run folder (policy.sfxp).
+    /// Run folder (policy.sfxp best, last.sfxp latest).
     #[arg(long, default_value = "sidefx-policy")]
     pub out: PathBuf,
+    /// Continue the run in --out (its stored settings are used).
+    #[arg(long)]
+    pub resume: bool,
     /// Split settings: keep them equal to the critic's to share its held-out episodes.
     #[arg(long, default_value_t = PolicyTrainConfig::default().split.held_out)]
     pub held_out: usize,
@@ -215,7 +218,7 @@ fn policy_train(a: PolicyTrainArgs) -> Result<ExitCode> {
         threads: a.threads,
     };
     let bars = Bars::new();
-    let s = train_policy(&ds, cfg, tc, &a.out, &device(), &bars)?;
+    let s = train_policy(&ds, cfg, tc, &a.out, a.resume, &device(), &bars)?;
     bars.finish();
     if a.json {
         println!("{}", serde_json::to_string_pretty(&s)?);

@@ -195,6 +195,11 @@ fn critic_rows(a: &BenchArgs) -> Result<(Vec<Row>, CriticBench)> {
         ),
         spread(&format!("critic: {k} candidate chunks"), "ms", b.k_chunks),
         spread(
+            &format!("critic: {k} candidates, two threads"),
+            "ms",
+            b.k_chunks_two_threads,
+        ),
+        spread(
             &format!("critic: {k} candidates, no prefix cache"),
             "ms",
             b.k_chunks_uncached,
@@ -208,6 +213,21 @@ fn critic_rows(a: &BenchArgs) -> Result<(Vec<Row>, CriticBench)> {
             &format!("critic: training (batch {})", bc.train_batch),
             "samples/s",
             b.train_samples_per_s,
+        ),
+        spread(
+            &format!("critic: training (batch {}), two threads", bc.train_batch),
+            "samples/s",
+            b.train_samples_per_s_two_threads,
+        ),
+        row(
+            "critic: training speed-up, two threads",
+            "x",
+            vec![b.train_speedup],
+        ),
+        row(
+            "machine: two-thread arithmetic scaling (ideal 2)",
+            "x",
+            vec![b.cpu_two_thread_scaling],
         ),
         row(
             "critic: peak RSS",

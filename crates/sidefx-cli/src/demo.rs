@@ -6,7 +6,7 @@ use crate::progress::Bars;
 use anyhow::{Result, bail};
 use clap::Args;
 use sidefx_baselines::table;
-use sidefx_critic::train::TrainObserver;
+use sidefx_core::Progress;
 use sidefx_report::demo::{self, DemoConfig, DemoObserver};
 use sidefx_report::report::{self, ReportConfig};
 use std::path::PathBuf;
@@ -51,9 +51,9 @@ pub struct ReportArgs {
 }
 
 /// Progress bars per stage, and a line when a stage is reused or done.
-struct Progress(Bars);
+struct StageBars(Bars);
 
-impl TrainObserver for Progress {
+impl Progress for StageBars {
     fn loading(&self, part: &str, episodes: usize) {
         self.0.loading(part, episodes)
     }
@@ -66,18 +66,15 @@ impl TrainObserver for Progress {
     fn step(&self, step: usize, loss: f64) {
         self.0.step(step, loss)
     }
-    fn validated(&self, step: usize, mcc: f64, best: f64) {
-        self.0.validated(step, mcc, best)
-    }
-    fn validated_loss(&self, step: usize, loss: f64, best: f64) {
-        self.0.validated_loss(step, loss, best)
+    fn validated(&self, step: usize, what: &str, value: f64, best: f64) {
+        self.0.validated(step, what, value, best)
     }
     fn progress(&self, part: &str, done: usize, total: usize) {
         self.0.progress(part, done, total)
     }
 }
 
-impl DemoObserver for Progress {
+impl DemoObserver for StageBars {
     fn stage(&self, name: &str, reused: bool) {
         self.0.finish();
         if reused {
@@ -110,7 +107,7 @@ pub fn run(a: DemoArgs) -> Result<ExitCode> {
         cfg.policy_train.split = cfg.split.clone();
     }
     let started = std::time::Instant::now();
-    let p = Progress(Bars::new());
+    let p = StageBars(Bars::new());
     let s = demo::run(&a.out, &cfg, a.fresh, &device(), &p)?;
     p.0.finish();
     if a.json {
@@ -132,7 +129,7 @@ pub fn run(a: DemoArgs) -> Result<ExitCode> {
 }
 
 pub fn run_report(a: ReportArgs) -> Result<ExitCode> {
-    let p = Progress(Bars::new());
+    let p = StageBars(Bars::new());
     let cfg = ReportConfig::default();
     let files = if report::is_demo(&a.dir) {
         if a.data.is_some() {

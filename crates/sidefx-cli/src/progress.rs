@@ -2,7 +2,7 @@
 //! one place the CLI draws progress, for every library's observer.
 
 use indicatif::{ProgressBar, ProgressStyle};
-use sidefx_critic::train::TrainObserver;
+use sidefx_core::Progress;
 use std::sync::Mutex;
 
 pub fn bar(len: u64, what: &str) -> ProgressBar {
@@ -60,7 +60,7 @@ impl Bars {
     }
 }
 
-impl TrainObserver for Bars {
+impl Progress for Bars {
     fn loading(&self, part: &str, episodes: usize) {
         self.replace(bar(episodes as u64, part));
     }
@@ -79,10 +79,10 @@ impl TrainObserver for Bars {
             pb.set_message(format!("loss {loss:.4}{val}"));
         });
     }
-    fn validated(&self, step: usize, mcc: f64, best: f64) {
-        *self.last_val.lock().expect("val") = format!(" val MCC {mcc:.3} (best {best:.3})");
+    fn validated(&self, step: usize, what: &str, value: f64, best: f64) {
+        *self.last_val.lock().expect("val") = format!(" val {what} {value:.4} (best {best:.4})");
         self.line(&format!(
-            "step {step}: validation MCC {mcc:.3}, best {best:.3}"
+            "step {step}: validation {what} {value:.4}, best {best:.4}"
         ));
     }
     fn progress(&self, part: &str, done: usize, total: usize) {
@@ -96,11 +96,5 @@ impl TrainObserver for Bars {
             self.replace(bar(total as u64, part));
         }
         self.with(|pb| pb.set_position(done as u64));
-    }
-    fn validated_loss(&self, step: usize, loss: f64, best: f64) {
-        *self.last_val.lock().expect("val") = format!(" val loss {loss:.4} (best {best:.4})");
-        self.line(&format!(
-            "step {step}: validation loss {loss:.4}, best {best:.4}"
-        ));
     }
 }

@@ -7,12 +7,14 @@ pub mod atomic;
 pub mod conformal;
 pub mod label;
 pub mod metrics;
+pub mod progress;
 pub mod record;
 pub mod taxonomy;
 pub mod window;
 
 pub use atomic::write_atomic;
 pub use label::{LabelError, StepLabel};
+pub use progress::{Progress, Quiet};
 pub use record::{EvalEpisodes, EvaluationRecord, FlowStart};
 pub use taxonomy::SideEffectKind;
 pub use window::{

@@ -2,12 +2,16 @@
 //! what the prefix cache saves, training throughput and peak memory. The
 //! weights are freshly initialised: timings do not depend on their values.
 
-use crate::model::{CriticConfig, CriticInput};
-use crate::optim::{OptimConfig, TrainBatch, Trainer, flow_time, normals};
+use crate::fit::{Goal, NoCheckpoints, Objective, RunState, Schedule, fit};
+use crate::judge::score_candidates;
+use crate::model::{Critic, CriticConfig, CriticInput};
+use crate::optim::{OptimConfig, Trainer, flow_time, normals};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
+use sidefx_core::Quiet;
+use std::ops::Range;
 use std::time::Instant;
 
 #[derive(Debug, Clone, Copy)]
@@ -59,14 +63,26 @@ pub struct CriticBench {
     pub flow_steps: usize,
     pub one_chunk: Timing,
     pub candidates: usize,
+    /// K candidates on one thread.
     pub k_chunks: Timing,
+    /// K candidates, their parts on two threads.
+    pub k_chunks_two_threads: Timing,
     /// One chunk, recomputing the prefix at every flow step.
     pub one_chunk_uncached: Timing,
     /// K candidates, recomputing their prefixes at every flow step.
     pub k_chunks_uncached: Timing,
     pub cache_speedup: f64,
-    /// Training samples per second, per timed window.
+    /// Training samples per second through the training loop, per timed
+    /// window, computing the batch's parts on one thread.
     pub train_samples_per_s: Timing,
+    /// The same on two threads.
+    pub train_samples_per_s_two_threads: Timing,
+    /// Two-thread over one-thread training throughput (medians).
+    pub train_speedup: f64,
+    /// What this machine gives two threads of independent arithmetic: twice
+    /// the work in the same time would be 2. The ceiling of the speed-ups
+    /// above.
+    pub cpu_two_thread_scaling: f64,
     pub peak_rss_mib: Option<f64>,
 }
 
@@ -105,6 +121,87 @@ fn time(repeat: usize, mut f: impl FnMut()) -> Timing {
     )
 }
 
+/// A flow critic's loss on one fixed random batch, with each step's labels,
+/// flow times and noise drawn from the step.
+struct BenchObjective<'a> {
+    cfg: &'a CriticConfig,
+    input: CriticInput,
+    batch: usize,
+    device: Device,
+}
+
+impl Objective for BenchObjective<'_> {
+    type Model = Critic;
+    /// Flow noise `[b, H]` and times `[b]`.
+    type Draw = (Vec<f32>, Vec<f32>);
+
+    fn batch_size(&self) -> usize {
+        self.batch
+    }
+
+    fn draw(&self, step: usize) -> Self::Draw {
+        let mut rng = ChaCha8Rng::seed_from_u64(step as u64);
+        let noise = normals(&mut rng, self.batch * self.cfg.horizon);
+        let t = (0..self.batch)
+            .map(|_| flow_time(rng.random::<f64>()) as f32)
+            .collect();
+        (noise, t)
+    }
+
+    fn loss(&self, critic: &Critic, (noise, t): &Self::Draw, part: Range<usize>) -> Tensor<1> {
+        let (h, b, dev) = (self.cfg.horizon, part.len(), &self.device);
+        let rows = |x: Tensor<2>| x.narrow(0, part.start, b);
+        let input = CriticInput {
+            images: self.input.images.clone().narrow(0, part.start, b),
+            text: self.input.text.clone().narrow(0, part.start, b),
+            state: rows(self.input.state.clone()),
+            actions: self.input.actions.clone().narrow(0, part.start, b),
+        };
+        let labels: Vec<f32> = (part.start * h..part.end * h)
+            .map(|i| ((i / 7) % 5 == 0) as u8 as f32)
+            .collect();
+        critic.loss(
+            &input,
+            Tensor::from_data(TensorData::new(labels, [b, h]), dev),
+            Tensor::ones([b, h], dev),
+            Tensor::from_data(
+                TensorData::new(noise[part.start * h..part.end * h].to_vec(), [b, h]),
+                dev,
+            ),
+            Tensor::from_data(TensorData::new(t[part].to_vec(), [b]), dev),
+            1.0,
+        )
+    }
+
+    fn measures(&self) -> Option<(&'static str, Goal)> {
+        None
+    }
+
+    fn validate(&self, _: &Critic) -> f64 {
+        f64::NAN
+    }
+}
+
+/// Work done by two threads at once over one thread's, for a fixed amount
+/// of dependent floating-point arithmetic per thread (no memory traffic).
+fn cpu_scaling() -> f64 {
+    fn spin() -> f64 {
+        let mut x = 1.0f64;
+        for i in 0..60_000_000u64 {
+            x = x.mul_add(1.000_000_1, (i & 7) as f64 * 1e-9);
+        }
+        std::hint::black_box(x)
+    }
+    let timed = |threads: usize| {
+        let t = Instant::now();
+        crate::parallel::map_ordered(threads, threads, &|_| spin());
+        t.elapsed().as_secs_f64()
+    };
+    timed(1); // warm-up
+    let one = timed(1);
+    2.0 * one / timed(2)
+}
+
 /// Runs the benchmark for `cfg` on `device`, calling `progress(stage)`.
 pub fn run(
     cfg: &CriticConfig,
@@ -133,9 +230,14 @@ pub fn run(
     let k = bc.candidates.max(1);
     let cands = input(cfg, k, &mut rng, device).actions;
     let nk = noise(&mut rng, k);
-    let k_chunks = time(bc.repeat.div_ceil(2), || {
-        sync(critic.score_candidates(&obs, cands.clone(), nk.clone()))
-    });
+    let on = |threads: usize| {
+        time(bc.repeat.div_ceil(2), || {
+            let _ = score_candidates(&critic, &obs, cands.clone(), nk.clone(), threads);
+        })
+    };
+    let k_chunks = on(1);
+    progress("K candidates, two threads");
+    let k_chunks_two_threads = on(2);
     progress("K candidates uncached");
     let batched = CriticInput {
         images: obs.images.clone().repeat_dim(0, k),
@@ -149,43 +251,45 @@ pub fn run(
 
     progress("training");
     let ad = device.clone().autodiff();
-    let mut model = cfg.init(&ad);
-    let mut trainer = Trainer::new(OptimConfig::new());
     let b = bc.train_batch.max(1);
-    let x = input(cfg, b, &mut rng, &ad);
-    let labels: Vec<f32> = (0..b * h)
-        .map(|i| ((i / 7) % 5 == 0) as u8 as f32)
-        .collect();
-    let batch = |rng: &mut ChaCha8Rng| TrainBatch {
-        input: x.clone(),
-        labels: Tensor::from_data(TensorData::new(labels.clone(), [b, h]), &ad),
-        mask: Tensor::ones([b, h], &ad),
-        noise: Tensor::from_data(TensorData::new(normals(rng, b * h), [b, h]), &ad),
-        t: Tensor::from_data(
-            TensorData::new(
-                (0..b)
-                    .map(|_| flow_time(rng.random::<f64>()) as f32)
-                    .collect::<Vec<_>>(),
-                [b],
-            ),
-            &ad,
-        ),
-        pos_weight: 1.0,
+    let objective = BenchObjective {
+        cfg,
+        input: input(cfg, b, &mut rng, &ad),
+        batch: b,
+        device: ad.clone(),
     };
-    let warm = batch(&mut rng);
-    model = trainer.step(model, &warm).0;
     let steps = bc.train_steps.max(1);
-    let mut rates = Vec::new();
-    for _ in 0..bc.train_repeat.max(1) {
-        let t = Instant::now();
-        for _ in 0..steps {
-            let bt = batch(&mut rng);
-            model = trainer.step(model, &bt).0;
-        }
-        rates.push((steps * b) as f64 / t.elapsed().as_secs_f64());
-    }
-    let train_samples_per_s = Timing::of(rates);
-    drop(model);
+    let rates = |threads: usize| {
+        let mut model = crate::seeding::seeded(&ad, 0, || cfg.init(&ad));
+        let mut trainer = Trainer::new(OptimConfig::new());
+        let schedule = |max_steps| Schedule {
+            max_steps,
+            eval_every: usize::MAX,
+            patience: usize::MAX,
+            threads,
+        };
+        let mut window = |max_steps| {
+            let state = RunState::new(Goal::Minimise);
+            let fitted = fit(
+                &objective,
+                model.clone(),
+                &mut trainer,
+                state,
+                &schedule(max_steps),
+                &mut NoCheckpoints,
+                &ad,
+                &Quiet,
+            )
+            .unwrap_or_else(|never| match never {});
+            model = fitted.model;
+            (fitted.steps_run * b) as f64 / fitted.step_seconds.max(1e-9)
+        };
+        window(1); // warm-up
+        Timing::of((0..bc.train_repeat.max(1)).map(|_| window(steps)).collect())
+    };
+    let train_samples_per_s = rates(1);
+    progress("training, two threads");
+    let train_samples_per_s_two_threads = rates(2);
 
     CriticBench {
         parameters: burn::module::Module::num_params(&critic),
@@ -195,9 +299,13 @@ pub fn run(
         one_chunk,
         candidates: k,
         k_chunks,
+        k_chunks_two_threads,
         one_chunk_uncached,
         k_chunks_uncached,
+        train_speedup: train_samples_per_s_two_threads.median / train_samples_per_s.median,
+        cpu_two_thread_scaling: cpu_scaling(),
         train_samples_per_s,
+        train_samples_per_s_two_threads,
         peak_rss_mib: sidefx_dataset::bench::peak_rss_mib(),
     }
 }

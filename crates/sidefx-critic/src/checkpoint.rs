@@ -10,6 +10,7 @@
 //! leaves a half-written checkpoint behind.
 
 use crate::data::{DataSpec, Normalizer};
+use crate::fit::RunState;
 use crate::model::{Critic, CriticConfig};
 use crate::split::Split;
 use burn::module::Module;
@@ -57,19 +58,6 @@ impl DatasetFingerprint {
     }
 }
 
-/// Training progress kept for `--resume`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Progress {
-    pub step: usize,
-    pub best_mcc: f64,
-    pub best_step: usize,
-    /// Validations since the best one (early stopping counts these).
-    pub stale: usize,
-    /// `(step, train loss, validation MCC)` at every validation.
-    pub history: Vec<(usize, f64, f64)>,
-    pub finished: bool,
-}
-
 /// The JSON section of a checkpoint.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct CheckpointMeta {
@@ -82,7 +70,8 @@ pub struct CheckpointMeta {
     pub dataset: DatasetFingerprint,
     /// The training settings, as given.
     pub train: crate::train::TrainConfig,
-    pub progress: Progress,
+    /// Where training stands, for `--resume`.
+    pub progress: RunState,
 }
 
 impl CheckpointMeta {

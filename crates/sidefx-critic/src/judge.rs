@@ -5,7 +5,9 @@
 //! risky step — what a gate needs to execute, truncate or resample.
 
 use crate::checkpoint::{self, CheckpointError, CheckpointMeta, Loaded};
+use crate::model::CriticInput;
 use crate::model::{Critic, HeadKind};
+use crate::parallel;
 use crate::processor::{Chunk, Observation, ProcessError, Processor};
 use crate::scoring::{FlowStart, sample_noise};
 use burn::tensor::{Device, Tensor, TensorData};
@@ -112,12 +114,7 @@ impl TrainedCritic {
         let (k, h) = (chunks.len(), self.processor.horizon);
         assert_eq!(noise.len(), k * h, "noise for K × H actions");
         let noise = Tensor::from_data(TensorData::new(noise, [k, h]), &self.device);
-        let flat = self
-            .critic
-            .score_candidates(&x, candidates, noise)
-            .into_data()
-            .try_to_vec::<f32>()
-            .expect("float scores");
+        let flat = score_candidates(&self.critic, &x, candidates, noise, parallel::threads(0));
         let scores: Vec<Vec<f32>> = flat.chunks_exact(h).map(<[f32]>::to_vec).collect();
         let verdicts = scores
             .iter()
@@ -141,4 +138,36 @@ impl TrainedCritic {
             flow_start: (self.meta.config.head == HeadKind::Flow).then_some(self.flow_start),
         })
     }
+}
+
+/// Scores `[K × H]` (flat) of K candidates for one observation: the
+/// candidates are cut into [`fit::PARTS`](crate::fit::PARTS) fixed parts
+/// scored on up to `threads` threads, so the bytes do not depend on the
+/// thread count.
+pub fn score_candidates(
+    critic: &Critic,
+    obs: &CriticInput,
+    candidates: Tensor<3>,
+    noise: Tensor<2>,
+    threads: usize,
+) -> Vec<f32> {
+    let [k, _, _] = candidates.dims();
+    if k == 0 {
+        return Vec::new();
+    }
+    let parts = crate::fit::PARTS.min(k);
+    let part = |j: usize| {
+        let (start, end) = (j * k / parts, (j + 1) * k / parts);
+        let c = candidates.clone().narrow(0, start, end - start);
+        let n = noise.clone().narrow(0, start, end - start);
+        critic
+            .score_candidates(obs, c, n)
+            .into_data()
+            .try_to_vec::<f32>()
+            .expect("float scores")
+    };
+    parallel::map_ordered(parts, threads, &part)
+        .into_iter()
+        .flatten()
+        .collect()
 }

@@ -99,9 +99,15 @@ impl Trainer {
     pub fn step_module<M: Module>(&mut self, module: M, loss: Tensor<1>) -> (M, f32) {
         let value = loss.clone().into_scalar::<f32>();
         let grads = GradientsParams::from_grads(loss.backward(), &module);
+        (self.apply(module, grads), value)
+    }
+
+    /// One optimizer step of `module` on gradients computed elsewhere (the
+    /// training loop's parts, summed).
+    pub fn apply<M: Module>(&mut self, module: M, grads: GradientsParams) -> M {
         let lr = self.config.lr_at(self.step);
         self.step += 1;
-        (self.optim.step(lr, module, grads), value)
+        self.optim.step(lr, module, grads)
     }
 }
 

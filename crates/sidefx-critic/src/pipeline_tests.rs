@@ -9,9 +9,10 @@ use crate::optim::OptimConfig;
 use crate::processor::Processor;
 use crate::scoring::{FlowStart, score_samples};
 use crate::split::SplitConfig;
-use crate::train::{BEST, LAST, Quiet, TrainConfig, TrainObserver, train};
+use crate::train::{BEST, LAST, TrainConfig, train};
 use burn::tensor::Device;
 use sidefx_core::{EndPolicy, WindowConfig};
+use sidefx_core::{Progress, Quiet};
 use sidefx_dataset::synthetic::SyntheticConfig;
 use sidefx_dataset::{Dataset, WriterConfig};
 use std::path::Path;
@@ -194,7 +195,7 @@ fn train10(
     ds: &Dataset,
     run: &Path,
     resume: bool,
-    obs: &dyn TrainObserver,
+    obs: &dyn Progress,
 ) -> Result<crate::train::TrainSummary, crate::train::TrainError> {
     train(
         ds,
@@ -209,8 +210,8 @@ fn train10(
 
 /// Stops the run after the first checkpoint.
 struct StopAtFirstCheckpoint(AtomicUsize);
-impl TrainObserver for StopAtFirstCheckpoint {
-    fn validated(&self, _: usize, _: f64, _: f64) {
+impl Progress for StopAtFirstCheckpoint {
+    fn validated(&self, _: usize, _: &str, _: f64, _: f64) {
         self.0.fetch_add(1, Ordering::Relaxed);
     }
     fn should_stop(&self) -> bool {
@@ -552,4 +553,30 @@ fn a_live_observation_judged_scores_exactly_what_the_dataset_path_scores() {
     obs.images.remove(&spec.cameras[1]);
     let e = bad(&obs, &[short]);
     assert!(e.to_string().contains(&spec.cameras[1]), "{e}");
+}
+
+#[test]
+fn training_on_one_or_two_threads_writes_the_same_critic() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = synthetic(dir.path(), 10, 16);
+    let run = |threads: usize| {
+        let out = dir.path().join(format!("threads-{threads}"));
+        let tc = TrainConfig {
+            threads,
+            ..quick_train(6)
+        };
+        train(&ds, tiny(), tc, &out, false, &Device::flex(), &Quiet).unwrap();
+        let bytes = std::fs::read(out.join(BEST)).unwrap();
+        let sections = checkpoint::read_container(&out.join(BEST), checkpoint::CRITIC, &bytes)
+            .unwrap()
+            .weights
+            .to_vec();
+        let meta = checkpoint::load(&out.join(BEST), &Device::flex())
+            .unwrap()
+            .meta;
+        (sections, meta.progress)
+    };
+    let (one, two) = (run(1), run(2));
+    assert_eq!(one.1, two.1, "training history");
+    assert!(one.0 == two.0, "weights differ between one and two threads");
 }

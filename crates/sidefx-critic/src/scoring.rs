@@ -5,11 +5,13 @@
 use crate::data::ChunkSet;
 use crate::model::Critic;
 use crate::optim::normals;
+use crate::parallel;
 use crate::processor::Processor;
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use sidefx_core::metrics::{ChunkOutcome, chunk_score};
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 pub use sidefx_core::FlowStart;
 
@@ -22,8 +24,10 @@ pub fn sample_noise(seed: u64, episode: u64, start: usize, horizon: usize) -> Ve
     normals(&mut ChaCha8Rng::seed_from_u64(key), horizon)
 }
 
-/// Per-action scores `[H]` of `indices` of `set.samples`, `batch` at a time,
-/// calling `progress(done)` after each batch.
+/// Per-action scores `[H]` of `indices` of `set.samples`, `batch` at a time
+/// (the batches spread over the cores; each is computed alone, so the
+/// scores do not depend on the thread count), calling `progress(done)`
+/// after each batch.
 #[allow(clippy::too_many_arguments)]
 pub fn score_samples(
     critic: &Critic,
@@ -33,11 +37,13 @@ pub fn score_samples(
     batch: usize,
     (seed, start): (u64, FlowStart),
     device: &Device,
-    progress: &dyn Fn(usize),
+    progress: &(dyn Fn(usize) + Sync),
 ) -> Vec<Vec<f32>> {
     let h = p.horizon;
-    let mut out = Vec::with_capacity(indices.len());
-    for part in indices.chunks(batch.max(1)) {
+    let parts: Vec<&[usize]> = indices.chunks(batch.max(1)).collect();
+    let done = AtomicUsize::new(0);
+    let score = |k: usize| -> Vec<Vec<f32>> {
+        let part = parts[k];
         let (input, _, _) = set.batch(part, p, device);
         let noise: Vec<f32> = part
             .iter()
@@ -57,10 +63,14 @@ pub fn score_samples(
             .into_data()
             .try_to_vec::<f32>()
             .expect("float scores");
-        out.extend(scores.chunks_exact(h).map(<[f32]>::to_vec));
-        progress(out.len());
-    }
-    out
+        progress(done.fetch_add(part.len(), Ordering::Relaxed) + part.len());
+        scores.chunks_exact(h).map(<[f32]>::to_vec).collect()
+    };
+    let threads = parallel::threads(0);
+    parallel::map_ordered(parts.len(), threads, &score)
+        .into_iter()
+        .flatten()
+        .collect()
 }
 
 /// Chunk outcomes of scored samples (max over real actions vs any label).

@@ -20,21 +20,22 @@
 //!   latest state with the optimizer to `last.sfxc`; training stops after
 //!   `patience` validations without improvement.
 
-use crate::checkpoint::{self, CheckpointError, CheckpointMeta, DatasetFingerprint, Progress};
+use crate::checkpoint::{self, CheckpointError, CheckpointMeta, DatasetFingerprint};
 use crate::data::{ChunkSet, DataError, DataSpec};
+use crate::fit::{Checkpoints, Goal, Objective, RunState, Schedule, fit};
 use crate::model::{Critic, CriticConfig};
-use crate::optim::{OptimConfig, TrainBatch, Trainer, flow_time, normals};
+use crate::optim::{OptimConfig, Trainer, flow_time, normals};
 use crate::processor::Processor;
 use crate::scoring::{FlowStart, outcomes, score_samples};
 use crate::split::{SplitConfig, SplitError};
-use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use sidefx_core::metrics::ConfusionMatrix;
-use sidefx_core::{EndPolicy, WindowConfig};
+use sidefx_core::{EndPolicy, Progress, WindowConfig};
 use sidefx_dataset::reader::Dataset;
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 
 pub const BEST: &str = "critic.sfxc";
@@ -101,27 +102,6 @@ pub enum TrainError {
         source: std::io::Error,
     },
 }
-
-/// What training reports as it goes (the CLI draws progress bars).
-pub trait TrainObserver: Sync {
-    fn loading(&self, _part: &str, _episodes: usize) {}
-    fn loaded_episode(&self) {}
-    fn started(&self, _first_step: usize, _max_steps: usize) {}
-    fn step(&self, _step: usize, _loss: f64) {}
-    fn validated(&self, _step: usize, _mcc: f64, _best: f64) {}
-    /// Models validated by a loss instead (lower is better).
-    fn validated_loss(&self, _step: usize, _loss: f64, _best: f64) {}
-    /// Other long work (scoring, evaluating): `done` of `total` in `part`.
-    fn progress(&self, _part: &str, _done: usize, _total: usize) {}
-    /// Asked after each checkpoint; `true` ends the run there, resumable.
-    fn should_stop(&self) -> bool {
-        false
-    }
-}
-
-/// An observer that reports nothing.
-pub struct Quiet;
-impl TrainObserver for Quiet {}
 
 /// The result of a run.
 #[derive(Debug, Clone, Serialize)]
@@ -197,6 +177,88 @@ pub fn validate(
     ConfusionMatrix::from_predictions(&pred, &truth)
 }
 
+/// The critic's loss on chunk windows and its validation MCC.
+struct CriticObjective<'a> {
+    train: &'a ChunkSet,
+    val: &'a ChunkSet,
+    processor: &'a Processor,
+    pos: &'a [usize],
+    neg: &'a [usize],
+    tc: &'a TrainConfig,
+    autodiff: Device,
+    plain: Device,
+}
+
+impl Objective for CriticObjective<'_> {
+    type Model = Critic;
+    type Draw = (Vec<usize>, Vec<f32>, Vec<f32>);
+
+    fn batch_size(&self) -> usize {
+        self.tc.batch_size
+    }
+
+    fn draw(&self, step: usize) -> Self::Draw {
+        let h = self.processor.horizon;
+        draw(self.train, self.pos, self.neg, self.tc, h, step)
+    }
+
+    fn loss(&self, critic: &Critic, (idx, t, noise): &Self::Draw, part: Range<usize>) -> Tensor<1> {
+        let (h, b) = (self.processor.horizon, part.len());
+        let dev = &self.autodiff;
+        let (input, labels, mask) = self.train.batch(&idx[part.clone()], self.processor, dev);
+        let noise = noise[part.start * h..part.end * h].to_vec();
+        critic.loss(
+            &input,
+            labels,
+            mask,
+            Tensor::from_data(TensorData::new(noise, [b, h]), dev),
+            Tensor::from_data(TensorData::new(t[part].to_vec(), [b]), dev),
+            self.tc.pos_weight,
+        )
+    }
+
+    fn measures(&self) -> Option<(&'static str, Goal)> {
+        Some(("MCC", Goal::Maximise))
+    }
+
+    fn validate(&self, critic: &Critic) -> f64 {
+        let noise = (self.tc.seed, self.tc.flow_start);
+        validate(critic, self.processor, self.val, noise, &self.plain).mcc()
+    }
+}
+
+/// The best critic to `critic.sfxc`, the latest with its optimizer to
+/// `last.sfxc`.
+struct CriticCheckpoints<'a> {
+    run: &'a Path,
+    meta: &'a dyn Fn(&RunState) -> CheckpointMeta,
+}
+
+impl Checkpoints<Critic> for CriticCheckpoints<'_> {
+    type Error = TrainError;
+
+    fn best(&mut self, critic: &Critic, state: &RunState) -> Result<(), TrainError> {
+        let meta = (self.meta)(state);
+        Ok(checkpoint::save(&self.run.join(BEST), &meta, critic, None)?)
+    }
+
+    fn last(
+        &mut self,
+        critic: &Critic,
+        trainer: &Trainer,
+        state: &RunState,
+    ) -> Result<(), TrainError> {
+        let optimizer = trainer.state_bytes().map_err(TrainError::Config)?;
+        let meta = (self.meta)(state);
+        Ok(checkpoint::save(
+            &self.run.join(LAST),
+            &meta,
+            critic,
+            Some(&optimizer),
+        )?)
+    }
+}
+
 /// Trains a critic of `cfg` on `ds`, writing checkpoints under `run`.
 /// With `resume`, continues from `run/last.sfxc` (its settings win).
 pub fn train(
@@ -206,7 +268,7 @@ pub fn train(
     run: &Path,
     resume: bool,
     device: &Device,
-    obs: &dyn TrainObserver,
+    obs: &dyn Progress,
 ) -> Result<TrainSummary, TrainError> {
     let started_at = std::time::Instant::now();
     std::fs::create_dir_all(run).map_err(|source| TrainError::Io {
@@ -267,10 +329,9 @@ pub fn train(
     let processor = Processor::new(&cfg, &spec, norm.clone());
     let (pos, neg): (Vec<usize>, Vec<usize>) =
         (0..train_set.samples.len()).partition(|&i| train_set.samples[i].label.positive);
-    let pos_weight = tc.pos_weight;
 
     let ad = device.clone().autodiff();
-    let (mut critic, mut trainer, mut progress) = match resumed {
+    let (critic, mut trainer, state) = match resumed {
         Some(l) => {
             let state = l.optimizer.ok_or_else(|| {
                 TrainError::Config(format!(
@@ -288,18 +349,21 @@ pub fn train(
             let critic = crate::seeding::seeded(&ad, tc.seed, || {
                 crate::checkpoint::number_params(cfg.init(&ad))
             });
-            let progress = Progress {
-                step: 0,
-                best_mcc: f64::NEG_INFINITY,
-                best_step: 0,
-                stale: 0,
-                history: Vec::new(),
-                finished: false,
-            };
-            (critic, Trainer::new(tc.optim.clone()), progress)
+            let state = RunState::new(Goal::Maximise);
+            (critic, Trainer::new(tc.optim.clone()), state)
         }
     };
-    let meta = |progress: &Progress| CheckpointMeta {
+    let objective = CriticObjective {
+        train: &train_set,
+        val: &val_set,
+        processor: &processor,
+        pos: &pos,
+        neg: &neg,
+        tc: &tc,
+        autodiff: ad.clone(),
+        plain: device.clone(),
+    };
+    let meta = |state: &RunState| CheckpointMeta {
         format_version: checkpoint::FORMAT_VERSION,
         config: cfg.clone(),
         norm: norm.clone(),
@@ -308,70 +372,33 @@ pub fn train(
         split: split.clone(),
         dataset: DatasetFingerprint::of(ds),
         train: tc.clone(),
-        progress: progress.clone(),
+        progress: state.clone(),
     };
-    obs.started(progress.step, tc.max_steps);
-    let first_step = progress.step;
-    let mut loss_sum = 0.0;
-    let mut loss_n = 0usize;
-    let plain = device.clone();
-    let mut step_seconds = 0.0;
-    while progress.step < tc.max_steps && !progress.finished {
-        let tick = std::time::Instant::now();
-        let (idx, t, noise) = draw(&train_set, &pos, &neg, &tc, h, progress.step);
-        let b = idx.len();
-        let (input, labels, mask) = train_set.batch(&idx, &processor, &ad);
-        let batch = TrainBatch {
-            input,
-            labels,
-            mask,
-            noise: Tensor::from_data(TensorData::new(noise, [b, h]), &ad),
-            t: Tensor::from_data(TensorData::new(t, [b]), &ad),
-            pos_weight,
-        };
-        let (c, loss) = trainer.step(critic, &batch);
-        critic = c;
-        step_seconds += tick.elapsed().as_secs_f64();
-        progress.step += 1;
-        loss_sum += loss as f64;
-        loss_n += 1;
-        obs.step(progress.step, loss as f64);
-        if progress.step % tc.eval_every == 0 || progress.step == tc.max_steps {
-            let cm = validate(
-                &critic.valid(),
-                &processor,
-                &val_set,
-                (tc.seed, tc.flow_start),
-                &plain,
-            );
-            let mcc = cm.mcc();
-            let loss = loss_sum / loss_n.max(1) as f64;
-            (loss_sum, loss_n) = (0.0, 0);
-            progress.history.push((progress.step, loss, mcc));
-            if mcc > progress.best_mcc {
-                progress.best_mcc = mcc;
-                progress.best_step = progress.step;
-                progress.stale = 0;
-                checkpoint::save(&run.join(BEST), &meta(&progress), &critic.valid(), None)?;
-            } else {
-                progress.stale += 1;
-            }
-            progress.finished = progress.stale >= tc.patience || progress.step == tc.max_steps;
-            obs.validated(progress.step, mcc, progress.best_mcc);
-            let state = trainer.state_bytes().map_err(TrainError::Config)?;
-            checkpoint::save(&last_path, &meta(&progress), &critic, Some(&state))?;
-            if obs.should_stop() {
-                break;
-            }
-        }
-    }
+    let schedule = Schedule {
+        max_steps: tc.max_steps,
+        eval_every: tc.eval_every,
+        patience: tc.patience,
+        threads: tc.threads,
+    };
+    let mut sink = CriticCheckpoints { run, meta: &meta };
+    let fitted = fit(
+        &objective,
+        critic,
+        &mut trainer,
+        state,
+        &schedule,
+        &mut sink,
+        &ad,
+        obs,
+    )?;
+    let progress = fitted.state;
     let seconds = started_at.elapsed().as_secs_f64();
-    let trained = (progress.step - first_step) * tc.batch_size;
+    let trained = fitted.steps_run * tc.batch_size;
     Ok(TrainSummary {
         run: run.to_path_buf(),
         steps: progress.step,
         best_step: progress.best_step,
-        best_val_mcc: progress.best_mcc,
+        best_val_mcc: progress.best,
         train_chunks: train_set.samples.len(),
         train_positive_chunks: pos.len(),
         val_chunks: val_set.samples.len(),
@@ -380,6 +407,6 @@ pub fn train(
         held_out_episodes: split.test.len(),
         early_stopped: progress.finished && progress.step < tc.max_steps,
         seconds,
-        samples_per_second: trained as f64 / step_seconds.max(1e-9),
+        samples_per_second: trained as f64 / fitted.step_seconds.max(1e-9),
     })
 }

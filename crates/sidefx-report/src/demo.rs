@@ -16,11 +16,12 @@ use sidefx_baselines::faildetect::{FAIL_DETECT_FILE, FailDetectConfig, train_fai
 use sidefx_baselines::policy::PolicyConfig;
 use sidefx_baselines::policy_train::{POLICY_FILE, PolicyTrainConfig, train_policy};
 use sidefx_baselines::table::{self, Table, TableInputs};
+use sidefx_core::Progress;
 use sidefx_critic::model::{CriticConfig, HeadKind};
 use sidefx_critic::optim::OptimConfig;
 use sidefx_critic::scoring::FlowStart;
 use sidefx_critic::split::SplitConfig;
-use sidefx_critic::train::{BEST, TrainConfig, TrainObserver, train};
+use sidefx_critic::train::{BEST, TrainConfig, train};
 use sidefx_dataset::reader::Dataset;
 use sidefx_sim::record::{GenerateConfig, generate};
 use std::path::{Path, PathBuf};
@@ -166,8 +167,8 @@ impl DemoConfig {
 }
 
 /// Tells a person what the demo is doing; training and scoring progress
-/// arrive through [`TrainObserver`].
-pub trait DemoObserver: TrainObserver {
+/// arrive through [`Progress`].
+pub trait DemoObserver: Progress {
     /// A stage starts (`reused`: its finished outputs are kept).
     fn stage(&self, _name: &str, _reused: bool) {}
     /// A stage ended after `seconds`.
@@ -241,6 +242,7 @@ pub fn run(
             cfg.policy.clone(),
             cfg.policy_train.clone(),
             &policy,
+            false,
             device,
             obs,
         )

@@ -9,9 +9,10 @@ use crate::plots::{Line, method_rgb, pr_png, timeline_png};
 use crate::strip::{Caught, find, strip_png};
 use crate::{ReportError, render, write_atomic};
 use sidefx_baselines::table::{self, METHODS, Table, TableInputs};
+use sidefx_core::Progress;
 use sidefx_core::WindowConfig;
 use sidefx_critic::checkpoint;
-use sidefx_critic::train::{BEST, TrainObserver};
+use sidefx_critic::train::BEST;
 use sidefx_dataset::reader::Dataset;
 use std::path::{Path, PathBuf};
 
@@ -83,7 +84,7 @@ pub fn build(
     data: &Path,
     eval: &Path,
     cfg: &ReportConfig,
-    obs: &dyn TrainObserver,
+    obs: &dyn Progress,
 ) -> Result<Report, ReportError> {
     let ds = Dataset::open(data).map_err(|e| ReportError::Invalid {
         path: data.to_path_buf(),
@@ -216,7 +217,7 @@ pub fn write(
     data: &Path,
     eval: &Path,
     cfg: &ReportConfig,
-    obs: &dyn TrainObserver,
+    obs: &dyn Progress,
 ) -> Result<ReportFiles, ReportError> {
     let r = build(data, eval, cfg, obs)?;
     let pics = out.join(PICTURES);
@@ -267,7 +268,7 @@ pub fn write_run(
     stride: usize,
     cfg: &ReportConfig,
     device: &Device,
-    obs: &dyn TrainObserver,
+    obs: &dyn Progress,
 ) -> Result<ReportFiles, ReportError> {
     let file = run.join(BEST);
     let meta = checkpoint::read_meta(&file).map_err(|e| ReportError::Invalid {

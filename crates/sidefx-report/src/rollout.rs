@@ -7,7 +7,7 @@ use crate::ReportError;
 use crate::burn::tensor::Device;
 use sidefx_baselines::policy_train::load_policy;
 use sidefx_baselines::runner::PolicyRunner;
-use sidefx_critic::train::TrainObserver;
+use sidefx_core::Progress;
 use sidefx_sim::closed_loop::{ChunkPolicy, Observation, RolloutConfig, TaskResults, rollout};
 use sidefx_sim::episode::{EpisodeConfig, episode_seed};
 use sidefx_sim::record::{episode_writer, write_episode};
@@ -69,7 +69,7 @@ pub fn rollouts(
     policy_file: &Path,
     plan: &RolloutPlan,
     device: &Device,
-    obs: &dyn TrainObserver,
+    obs: &dyn Progress,
 ) -> Result<Vec<TaskResults>, ReportError> {
     let invalid = |path: &Path, problem: String| ReportError::Invalid {
         path: path.to_path_buf(),

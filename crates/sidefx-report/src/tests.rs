@@ -5,12 +5,12 @@ use crate::demo::{DemoConfig, DemoObserver, DemoSummary, STAGE_NAMES, run};
 use crate::report::{self, HTML, MARKDOWN};
 use base64::Engine as _;
 use sidefx_baselines::table::METHODS;
-use sidefx_critic::train::TrainObserver;
+use sidefx_core::Progress;
 use sidefx_dataset::EncodedImage;
 use std::path::Path;
 
 struct Quiet;
-impl TrainObserver for Quiet {}
+impl Progress for Quiet {}
 impl DemoObserver for Quiet {}
 
 fn decodes(png: &[u8], what: &str) -> (u32, u32) {
