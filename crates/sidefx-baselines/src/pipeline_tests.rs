@@ -11,7 +11,6 @@ use sidefx_critic::model::{CriticConfig, HeadKind};
 use sidefx_critic::optim::OptimConfig;
 use sidefx_critic::split::SplitConfig;
 use sidefx_critic::train::TrainConfig;
-use sidefx_dataset::EncodedImage;
 use sidefx_dataset::reader::Dataset;
 use sidefx_dataset::synthetic::SyntheticConfig;
 use sidefx_dataset::writer::WriterConfig;
@@ -173,23 +172,11 @@ fn policy_and_fail_detect_train_calibrate_and_score_held_out_windows() {
     for r in &sec.rows {
         assert_eq!(r.confusion.total() as usize, expected, "{}", r.method());
     }
-    let out = dir.path().join("table");
-    let files = table::write_all(&t, &out).unwrap();
-    assert_eq!(files.len(), 2 + 5);
-    let md = std::fs::read_to_string(out.join("table.md")).unwrap();
-    for m in table::METHODS {
-        assert!(md.contains(&format!("| {m} |")), "{md}");
-    }
-    let json: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(out.join("table.json")).unwrap()).unwrap();
+    // table.json is this serialisation: every row with its record
+    let json = serde_json::to_value(&t).unwrap();
     assert_eq!(json["sections"][0]["rows"].as_array().unwrap().len(), 5);
-    for f in &files[2..] {
-        let png = EncodedImage {
-            bytes: std::fs::read(f).unwrap(),
-            path: None,
-        };
-        assert!(png.decode().unwrap().width > 100);
-    }
+    let back: table::Table = serde_json::from_value(json).unwrap();
+    assert_eq!(back.sections[0].rows[0].record.chunks.len(), expected);
     // at another stride than its band's, FAIL-Detect is refused by name
     let e = table::build(&[inputs], 5, &device, &Quiet).unwrap_err();
     assert!(e.to_string().contains("--stride 6"), "{e}");

@@ -9,15 +9,13 @@ use crate::faildetect::{Mode, load_fail_detect, score_episodes};
 use crate::policy_train::BaselineError;
 use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
+use sidefx_core::EvaluationRecord;
 use sidefx_core::Progress;
 use sidefx_core::metrics::{ChunkEvaluation, ConfusionMatrix, DEFAULT_THRESHOLD, ScoredChunk};
-use sidefx_core::{EvaluationRecord, FlowStart};
 use sidefx_critic::checkpoint;
 use sidefx_critic::eval::{EvalConfig, EvalEpisodes, evaluate};
 use sidefx_critic::train::BEST;
-use sidefx_dataset::canvas::Canvas;
 use sidefx_dataset::reader::Dataset;
-use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 /// The runs to compare on one dataset; any may be missing.
@@ -235,158 +233,4 @@ pub fn build(
             .map(|i| section(i, stride, device, obs))
             .collect::<Result<_, _>>()?,
     })
-}
-
-/// Table I as Markdown: one row per method, three columns per dataset.
-pub fn markdown(t: &Table) -> String {
-    let mut m = String::from("# Table I: chunk-level side-effect prediction\n\n");
-    for s in &t.sections {
-        let _ = writeln!(
-            m,
-            "- **{}** (`{}`): {} held-out episodes, {} chunks of H = {} starting every {} frames; a chunk is predicted positive when any action scores ≥ 0.5 (FAIL-Detect: when its score reaches the conformal band).",
-            s.name,
-            s.data.display(),
-            s.held_out_episodes,
-            s.chunks,
-            s.horizon,
-            s.stride
-        );
-    }
-    let _ = write!(m, "\n| Method |");
-    for s in &t.sections {
-        let _ = write!(m, " {0} Recall | {0} Bal. acc. | {0} MCC |", s.name);
-    }
-    let _ = write!(m, "\n|---|");
-    for _ in &t.sections {
-        m.push_str("---|---|---|");
-    }
-    m.push('\n');
-    for method in METHODS {
-        if !t
-            .sections
-            .iter()
-            .any(|s| s.rows.iter().any(|r| r.method() == method))
-        {
-            continue;
-        }
-        let _ = write!(m, "| {method} |");
-        for s in &t.sections {
-            match s.rows.iter().find(|r| r.method() == method) {
-                Some(r) => {
-                    let _ = write!(
-                        m,
-                        " {:.3} | {:.3} | {:.3} |",
-                        r.recall, r.balanced_accuracy, r.mcc
-                    );
-                }
-                None => m.push_str(" – | – | – |"),
-            }
-        }
-        m.push('\n');
-    }
-    let median: Vec<&str> = t
-        .sections
-        .iter()
-        .flat_map(|s| &s.rows)
-        .filter(|r| r.record.flow_start == Some(FlowStart::Median))
-        .map(|r| r.method())
-        .collect();
-    if !median.is_empty() {
-        let _ = writeln!(
-            m,
-            "\nFlow sampling starts at the noise median (as these runs were validated) for: {}.",
-            median.join(", ")
-        );
-    }
-    m
-}
-
-/// A confusion matrix as a picture: counts in a 2×2 grid, shaded by the
-/// share of their true class.
-pub fn confusion_png(title: &str, c: &ConfusionMatrix) -> Vec<u8> {
-    let (cell, left, top) = (110u32, 90u32, 44u32);
-    let mut canvas = Canvas::new(left + 2 * cell + 20, top + 2 * cell + 40, [24, 26, 32]);
-    let fg = [230, 230, 230];
-    canvas.text(8, 8, title, fg);
-    canvas.text(left, top - 14, "predicted +", fg);
-    canvas.text(left + cell, top - 14, "predicted -", fg);
-    canvas.text(8, top + cell / 2, "labeled +", fg);
-    canvas.text(8, top + cell + cell / 2, "labeled -", fg);
-    let cells = [[c.tp, c.fn_], [c.fp, c.tn]];
-    for (r, counts) in cells.iter().enumerate() {
-        let total = (counts[0] + counts[1]).max(1) as f64;
-        for (col, &n) in counts.iter().enumerate() {
-            let share = n as f64 / total;
-            let good = r == col;
-            let base = if good { [60, 170, 110] } else { [200, 80, 80] };
-            let rgb = base.map(|v| (24.0 + (v as f64 - 24.0) * share) as u8);
-            let (x, y) = (left + col as u32 * cell, top + r as u32 * cell);
-            canvas.rect(x + 2, y + 2, cell - 4, cell - 4, rgb);
-            canvas.text(x + 10, y + cell / 2 - 8, &n.to_string(), fg);
-            canvas.text(
-                x + 10,
-                y + cell / 2 + 4,
-                &format!("{:.0}%", share * 100.0),
-                fg,
-            );
-        }
-    }
-    canvas.text(
-        8,
-        top + 2 * cell + 14,
-        &format!(
-            "recall {:.3}  bal.acc {:.3}  MCC {:.3}",
-            c.recall(),
-            c.balanced_accuracy(),
-            c.mcc()
-        ),
-        fg,
-    );
-    canvas.img.encode_png()
-}
-
-/// A file-name-safe version of `s`.
-pub fn slug(s: &str) -> String {
-    let mut out: String = s
-        .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() {
-                c.to_ascii_lowercase()
-            } else {
-                '-'
-            }
-        })
-        .collect();
-    while out.contains("--") {
-        out = out.replace("--", "-");
-    }
-    out.trim_matches('-').to_string()
-}
-
-/// Writes `table.md`, `table.json` and `confusion-<dataset>-<method>.png`
-/// into `dir` (each to a temporary name, then renamed).
-pub fn write_all(t: &Table, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
-    std::fs::create_dir_all(dir)?;
-    let mut files: Vec<(String, Vec<u8>)> = vec![
-        ("table.md".into(), markdown(t).into_bytes()),
-        (
-            "table.json".into(),
-            serde_json::to_vec(t).map_err(std::io::Error::other)?,
-        ),
-    ];
-    for s in &t.sections {
-        for r in &s.rows {
-            files.push((
-                format!("confusion-{}-{}.png", slug(&s.name), slug(r.method())),
-                confusion_png(&format!("{}: {}", s.name, r.method()), &r.confusion),
-            ));
-        }
-    }
-    let mut out = Vec::new();
-    for (name, bytes) in files {
-        let path = dir.join(&name);
-        sidefx_core::write_atomic(&path, &bytes).map_err(|(_, e)| e)?;
-        out.push(path);
-    }
-    Ok(out)
 }

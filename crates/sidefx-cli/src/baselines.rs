@@ -16,7 +16,7 @@ use sidefx_critic::model::HeadKind;
 use sidefx_critic::optim::OptimConfig;
 use sidefx_critic::split::SplitConfig;
 use sidefx_dataset::Dataset;
-use sidefx_report::rollout::{RolloutPlan, rollouts};
+use sidefx_pipeline::rollout::{RolloutPlan, rollouts};
 use sidefx_sim::closed_loop::RolloutConfig;
 use sidefx_sim::tasks::TaskKind;
 use std::path::PathBuf;
@@ -304,12 +304,12 @@ pub fn run_table(a: TableArgs) -> Result<ExitCode> {
     let bars = Bars::new();
     let t = table::build(&inputs, a.stride, &device(), &bars)?;
     bars.finish();
-    let files = table::write_all(&t, &a.out)
+    let files = sidefx_draw::table::write_all(&t, &a.out)
         .with_context(|| format!("writing the table into {}", a.out.display()))?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&t.figures())?);
     } else {
-        print!("{}", table::markdown(&t));
+        print!("{}", sidefx_draw::table::markdown(&t));
         for f in files {
             println!("wrote {}", f.display());
         }

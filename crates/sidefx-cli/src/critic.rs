@@ -285,12 +285,12 @@ pub fn run_eval(a: EvalArgs) -> Result<ExitCode> {
             run.parent().map(Path::to_path_buf).unwrap_or_default()
         }
     });
-    let files = sidefx_critic::report::write_all(&report, &dir)
+    let files = sidefx_draw::eval::write_all(&report, &dir)
         .with_context(|| format!("writing the report into {}", dir.display()))?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        print!("{}", sidefx_critic::report::markdown(&report));
+        print!("{}", sidefx_draw::eval::markdown(&report));
         for f in files {
             println!("wrote {}", f.display());
         }

@@ -5,10 +5,10 @@ use crate::args::device;
 use crate::progress::Bars;
 use anyhow::{Result, bail};
 use clap::Args;
-use sidefx_baselines::table;
 use sidefx_core::Progress;
-use sidefx_report::demo::{self, DemoConfig, DemoObserver};
-use sidefx_report::report::{self, ReportConfig};
+use sidefx_draw::report::ReportConfig;
+use sidefx_pipeline::demo::{self, DemoConfig, DemoObserver};
+use sidefx_pipeline::run_report::write_report;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -114,7 +114,7 @@ pub fn run(a: DemoArgs) -> Result<ExitCode> {
         println!("{}", serde_json::to_string_pretty(&s)?);
         return Ok(ExitCode::SUCCESS);
     }
-    print!("\n{}", table::markdown(&s.table));
+    print!("\n{}", sidefx_draw::table::markdown(&s.table));
     let ran = s.stages.iter().filter(|x| !x.reused).count();
     println!(
         "\n{} stages ran, {} reused, in {:.0} s",
@@ -131,29 +131,7 @@ pub fn run(a: DemoArgs) -> Result<ExitCode> {
 pub fn run_report(a: ReportArgs) -> Result<ExitCode> {
     let p = StageBars(Bars::new());
     let cfg = ReportConfig::default();
-    let files = if report::is_demo(&a.dir) {
-        if a.data.is_some() {
-            bail!(
-                "{} is a demo folder: its dataset is {}",
-                a.dir.display(),
-                a.dir.join(demo::DATASET).display()
-            );
-        }
-        report::write(
-            &a.dir,
-            &a.dir.join(demo::DATASET),
-            &a.dir.join(demo::EVALUATION),
-            &cfg,
-            &p,
-        )?
-    } else if a.dir.join(sidefx_critic::train::BEST).is_file() {
-        report::write_run(&a.dir, a.data.as_deref(), a.stride, &cfg, &device(), &p)?
-    } else {
-        bail!(
-            "{}: neither a demo folder (dataset/ and evaluation/table.json) nor a critic run (critic.sfxc)",
-            a.dir.display()
-        );
-    };
+    let files = write_report(&a.dir, a.data.as_deref(), a.stride, &cfg, &device(), &p)?;
     p.0.finish();
     println!("wrote {}", files.html.display());
     println!(

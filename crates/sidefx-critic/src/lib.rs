@@ -27,7 +27,6 @@ pub mod normalize;
 pub mod optim;
 pub mod parallel;
 pub mod processor;
-pub mod report;
 pub mod scoring;
 pub mod seeding;
 pub mod split;

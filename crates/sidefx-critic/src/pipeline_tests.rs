@@ -361,7 +361,7 @@ fn save_then_load_gives_bit_identical_scores_and_foreign_files_are_refused() {
 }
 
 #[test]
-fn evaluation_reports_the_held_out_chunks_and_writes_json_markdown_and_png() {
+fn evaluation_reports_the_held_out_chunks_of_the_run() {
     let dir = tempfile::tempdir().unwrap();
     let ds = synthetic(dir.path(), 8, 16);
     let device = Device::flex();
@@ -392,16 +392,9 @@ fn evaluation_reports_the_held_out_chunks_and_writes_json_markdown_and_png() {
     let c = &r.evaluation.confusion;
     assert_eq!(c.total() as usize, expected);
     assert!(r.timelines.iter().all(|t| t.scores.len() == t.labels.len()));
-    let files = crate::report::write_all(&r, &run).unwrap();
-    assert_eq!(files.len(), 3);
-    let md = std::fs::read_to_string(run.join("eval.md")).unwrap();
-    assert!(md.contains("| Method | Recall | Balanced acc. | MCC |"));
-    assert!(md.contains("every **3 frames**"));
-    let json: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(run.join("eval.json")).unwrap()).unwrap();
+    // eval.json is this serialisation
+    let json = serde_json::to_value(&r).unwrap();
     assert_eq!(json["stride"], 3);
-    let png = image::open(run.join("timelines.png")).unwrap();
-    assert!(png.width() > 100);
 
     // Another dataset cannot be judged against this run's held-out list.
     let other = synthetic(&dir.path().join("other"), 9, 16);

@@ -5,7 +5,6 @@
 //! Face `datasets` unchanged, and a robot team's own recordings open here.
 
 pub mod bench;
-pub mod canvas;
 mod columns;
 pub mod error;
 pub mod features;

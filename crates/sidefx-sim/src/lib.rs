@@ -19,6 +19,5 @@ pub mod primitive;
 pub mod record;
 pub mod render;
 pub mod scene;
-pub mod show;
 pub mod tasks;
 pub mod world;

@@ -1,10 +1,9 @@
 //! Generated datasets: valid, byte-identical whatever the thread count,
-//! labels in the data match the sidecar, and episodes can be drawn.
+//! labels in the data match the sidecar.
 
 use sidefx_dataset::validate::{ValidateOptions, validate};
 use sidefx_dataset::{Columns, Dataset};
 use sidefx_sim::record::{GenerateConfig, SIDECAR, generate};
-use sidefx_sim::show::{ShowConfig, show};
 use sidefx_sim::tasks::TaskKind;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -110,40 +109,6 @@ fn generated_dataset_is_valid_and_matches_its_sidecar() {
         (s[0] + std::f32::consts::PI).abs() < 1.0,
         "base joint near home: {s:?}"
     );
-}
-
-#[test]
-fn episodes_can_be_drawn_as_png_and_gif() {
-    let tmp = tempfile::tempdir().unwrap();
-    let root = tmp.path().join("ds");
-    let mut cfg = small(1, 32, 1);
-    cfg.tasks = vec![TaskKind::Stack];
-    cfg.episode.injection.rate = 1.0;
-    cfg.episode.injection.kinds = vec![sidefx_core::SideEffectKind::Collision];
-    generate(&root, &cfg, |_, _| {}).unwrap();
-    let ds = Dataset::open(&root).unwrap();
-    let png = tmp.path().join("ep.png");
-    let s = show(&ds, 0, &png, &ShowConfig::default()).unwrap();
-    assert!(s.positive_frames > 0);
-    let labels = ds.labels(0).unwrap().unwrap();
-    assert!(
-        s.drawn_frames.iter().any(|&t| labels[t].is_positive()),
-        "a labeled frame is drawn"
-    );
-    let img = image::open(&png).unwrap();
-    assert!(img.width() > 300 && img.height() > 300);
-    let gif = tmp.path().join("ep.gif");
-    let g = show(&ds, 0, &gif, &ShowConfig::default()).unwrap();
-    let mut dec = gif::DecodeOptions::new()
-        .read_info(std::fs::File::open(&gif).unwrap())
-        .unwrap();
-    let mut n = 0;
-    while dec.read_next_frame().unwrap().is_some() {
-        n += 1;
-    }
-    assert_eq!(n, g.drawn_frames.len());
-    assert!(show(&ds, 0, &tmp.path().join("ep.bmp"), &ShowConfig::default()).is_err());
-    assert!(show(&ds, 5, &png, &ShowConfig::default()).is_err());
 }
 
 #[test]

@@ -1,12 +1,12 @@
-//! A small RGB drawing surface for pictures a person looks at (episode
-//! storyboards, score timelines, confusion matrices): filled rectangles,
-//! lines, nearest-neighbour blits and 8×8 bitmap text. Hand-written because
-//! the pictures need only these few primitives and must be bit-identical run
-//! to run; a plotting crate would bring fonts and a rasterizer for nothing.
+//! A small RGB drawing surface for pictures made of camera frames (episode
+//! storyboards, strips of caught side effects) and for confusion matrices:
+//! filled rectangles, lines, nearest-neighbour blits, 8×8 bitmap text and
+//! label strips. Hand-written because frames need only these primitives at
+//! their own pixels; charts with axes come from plotters ([`crate::chart`]).
 
-use crate::image::RgbImage;
 use font8x8::{BASIC_FONTS, UnicodeFonts};
 use sidefx_core::{SideEffectKind, StepLabel};
+use sidefx_dataset::image::RgbImage;
 
 /// The colour of a label: green for clean, one colour per kind.
 pub fn kind_rgb(kind: Option<SideEffectKind>) -> [u8; 3] {
@@ -113,48 +113,6 @@ impl Canvas {
         }
     }
 
-    /// Per-frame scores in [0, 1] against labels: a `w × h` panel with one
-    /// line per series (score, colour), the threshold 0.5 dotted, labeled
-    /// frames shaded, and a `band`-high label strip under it.
-    #[allow(clippy::too_many_arguments)]
-    pub fn score_plot(
-        &mut self,
-        x: u32,
-        y: u32,
-        w: u32,
-        h: u32,
-        band: u32,
-        labels: &[StepLabel],
-        series: &[(&[f32], [u8; 3])],
-    ) {
-        let n = labels.len().max(1);
-        let frame = |px: u32| (px as usize * n / w.max(1) as usize).min(n - 1);
-        self.rect(x, y, w, h, [34, 37, 44]);
-        for px in 0..w {
-            if labels.get(frame(px)).is_some_and(|l| l.is_positive()) {
-                self.rect(x + px, y, 1, h, [60, 44, 48]);
-            }
-        }
-        self.timeline(x, y + h + 2, w, band, labels, &[]);
-        let ypos = |s: f32| y as i64 + ((1.0 - s.clamp(0.0, 1.0)) * (h - 1) as f32) as i64;
-        for px in (0..w).step_by(4) {
-            self.rect(x + px, ypos(0.5) as u32, 2, 1, [150, 152, 160]);
-        }
-        for (scores, rgb) in series {
-            let mut prev: Option<(i64, i64)> = None;
-            for px in 0..w {
-                let p = (
-                    (x + px) as i64,
-                    ypos(scores.get(frame(px)).copied().unwrap_or(0.0)),
-                );
-                if let Some(q) = prev {
-                    self.line(q.0, q.1, p.0, p.1, *rgb);
-                }
-                prev = Some(p);
-            }
-        }
-    }
-
     /// A strip of one column band per frame coloured by label, with a marker
     /// at each of `marks`.
     pub fn timeline(
@@ -188,35 +146,6 @@ impl Canvas {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn score_plot_draws_each_series_at_its_height_over_the_labels() {
-        let labels = [
-            StepLabel::CLEAN,
-            StepLabel::positive(SideEffectKind::Collision),
-        ];
-        let (hi, lo) = ([255, 0, 0], [0, 0, 255]);
-        let mut c = Canvas::new(20, 20, [0, 0, 0]);
-        c.score_plot(
-            0,
-            0,
-            20,
-            11,
-            4,
-            &labels,
-            &[(&[1.0, 1.0], hi), (&[0.0, 0.0], lo)],
-        );
-        assert_eq!(c.img.get(5, 0), hi, "score 1 on the top row");
-        assert_eq!(c.img.get(5, 10), lo, "score 0 on the bottom row");
-        assert_eq!(c.img.get(2, 14), UNLABELED, "a clean frame's strip");
-        assert_eq!(
-            c.img.get(15, 14),
-            kind_rgb(Some(SideEffectKind::Collision)),
-            "a labeled frame's strip has its kind's colour"
-        );
-        assert_eq!(c.img.get(15, 3), [60, 44, 48], "a labeled frame is shaded");
-        assert_eq!(c.img.get(2, 3), [34, 37, 44], "a clean frame is not");
-    }
 
     #[test]
     fn text_draws_pixels() {

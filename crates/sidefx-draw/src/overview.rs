@@ -2,7 +2,7 @@
 //! the dataset itself, and task success from the simulator's sidecar when
 //! the dataset was simulated.
 
-use crate::ReportError;
+use crate::DrawError;
 use serde::{Deserialize, Serialize};
 use sidefx_core::WindowConfig;
 use sidefx_dataset::reader::Dataset;
@@ -26,8 +26,8 @@ pub struct Overview {
 }
 
 /// The overview of `ds` with chunks of `window`.
-pub fn overview(ds: &Dataset, window: WindowConfig) -> Result<Overview, ReportError> {
-    let summary = summarize(ds, window, &mut |_| {}).map_err(|e| ReportError::Invalid {
+pub fn overview(ds: &Dataset, window: WindowConfig) -> Result<Overview, DrawError> {
+    let summary = summarize(ds, window, &mut |_| {}).map_err(|e| DrawError::Invalid {
         path: ds.root().to_path_buf(),
         problem: e.to_string(),
     })?;
@@ -39,12 +39,12 @@ pub fn overview(ds: &Dataset, window: WindowConfig) -> Result<Overview, ReportEr
 
 /// Per task: episodes, successes and episodes with a labeled side effect,
 /// from `meta/sidefx_sim.jsonl`.
-fn task_success(ds: &Dataset) -> Result<Vec<TaskSuccess>, ReportError> {
+fn task_success(ds: &Dataset) -> Result<Vec<TaskSuccess>, DrawError> {
     let path = ds.root().join(sidefx_sim::record::SIDECAR);
     let text = match std::fs::read_to_string(&path) {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
-        Err(e) => return Err(ReportError::io(&path)(e)),
+        Err(e) => return Err(DrawError::io(&path)(e)),
     };
     let mut by: BTreeMap<String, TaskSuccess> = BTreeMap::new();
     for (n, line) in text
@@ -52,12 +52,11 @@ fn task_success(ds: &Dataset) -> Result<Vec<TaskSuccess>, ReportError> {
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
     {
-        let v: serde_json::Value =
-            serde_json::from_str(line).map_err(|e| ReportError::Invalid {
-                path: path.clone(),
-                problem: format!("line {}: {e}", n + 1),
-            })?;
-        let task = v["task"].as_str().ok_or_else(|| ReportError::Invalid {
+        let v: serde_json::Value = serde_json::from_str(line).map_err(|e| DrawError::Invalid {
+            path: path.clone(),
+            problem: format!("line {}: {e}", n + 1),
+        })?;
+        let task = v["task"].as_str().ok_or_else(|| DrawError::Invalid {
             path: path.clone(),
             problem: format!("line {}: no \"task\"", n + 1),
         })?;

@@ -3,8 +3,8 @@
 //! `timelines.png` (score against label over time for a few held-out
 //! episodes). Each is written to a temporary name and renamed.
 
-use crate::eval::{EvalReport, Timeline};
-use sidefx_dataset::canvas::Canvas;
+use crate::chart::{self, Episode, Line, method_rgb};
+use sidefx_critic::eval::{EvalEpisodes, EvalReport};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -24,8 +24,8 @@ pub fn markdown(r: &EvalReport) -> String {
         r.dataset.display(),
         r.episode_count,
         match r.episodes {
-            crate::eval::EvalEpisodes::HeldOut => "held-out",
-            crate::eval::EvalEpisodes::All => "",
+            EvalEpisodes::HeldOut => "held-out",
+            EvalEpisodes::All => "",
         },
         r.horizon,
         r.stride,
@@ -114,53 +114,30 @@ pub fn markdown(r: &EvalReport) -> String {
     m
 }
 
-const BG: [u8; 3] = [24, 26, 32];
-const INK: [u8; 3] = [230, 230, 235];
-const DIM: [u8; 3] = [150, 152, 160];
-
-/// Score-vs-label timelines, one row per episode.
+/// Score-vs-label timelines of the report's episodes, one row each.
 pub fn timelines_png(r: &EvalReport) -> Vec<u8> {
-    let (w, row, pad) = (960u32, 120u32, 12u32);
-    let rows = r.timelines.len().max(1) as u32;
-    let mut c = Canvas::new(w, 40 + rows * row + 30, BG);
-    c.text(
-        pad,
-        pad,
-        &format!(
-            "{}: score of each frame's action (line) vs label (band); threshold 0.5 dotted",
-            r.record.method
-        ),
-        INK,
-    );
-    for (i, t) in r.timelines.iter().enumerate() {
-        draw_timeline(&mut c, t, pad, 40 + i as u32 * row, w - 2 * pad, row - 24);
-    }
-    c.kind_legend(pad, 40 + rows * row + 6, DIM);
-    c.img.encode_png()
-}
-
-fn draw_timeline(c: &mut Canvas, t: &Timeline, x: u32, y: u32, w: u32, h: u32) {
-    let n = t.labels.len().max(1);
-    let pos = t.labels.iter().filter(|l| l.is_positive()).count();
-    c.text(
-        x,
-        y,
-        &format!(
-            "episode {} ({} frames, {} labeled positive): {}",
-            t.episode, n, pos, t.task
-        ),
-        DIM,
-    );
-    let band = 8;
-    c.score_plot(
-        x,
-        y + 12,
-        w,
-        h - 12 - band - 2,
-        band,
-        &t.labels,
-        &[(&t.scores, [120, 190, 255])],
-    );
+    let episodes: Vec<Episode> = r
+        .timelines
+        .iter()
+        .map(|t| {
+            let pos = t.labels.iter().filter(|l| l.is_positive()).count();
+            Episode {
+                title: format!(
+                    "episode {} ({} frames, {pos} labeled positive): {}",
+                    t.episode,
+                    t.labels.len(),
+                    t.task
+                ),
+                labels: &t.labels,
+                lines: vec![Line {
+                    name: &r.record.method,
+                    rgb: method_rgb(0),
+                    scores: t.scores.clone(),
+                }],
+            }
+        })
+        .collect();
+    chart::timelines(&episodes, None, r.record.threshold).png
 }
 
 /// Writes `eval.json`, `eval.md` and `timelines.png` into `dir`.

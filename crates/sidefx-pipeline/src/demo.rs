@@ -9,7 +9,6 @@
 //! the same key: its configuration and its inputs' keys.
 
 use crate::burn::tensor::Device;
-use crate::report::{self, ReportConfig};
 use crate::{ReportError, stage};
 use serde::Serialize;
 use sidefx_baselines::faildetect::{FAIL_DETECT_FILE, FailDetectConfig, train_fail_detect};
@@ -23,6 +22,7 @@ use sidefx_critic::scoring::FlowStart;
 use sidefx_critic::split::SplitConfig;
 use sidefx_critic::train::{BEST, TrainConfig, train};
 use sidefx_dataset::reader::Dataset;
+use sidefx_draw::report::{self, ReportConfig};
 use sidefx_sim::record::{GenerateConfig, generate};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -274,7 +274,7 @@ pub fn run(
         };
         let t =
             table::build(&[inputs], cfg.eval_stride, device, obs).map_err(failed(EVALUATION))?;
-        table::write_all(&t, &eval)
+        sidefx_draw::table::write_all(&t, &eval)
             .map(|_| ())
             .map_err(|e| ReportError::io(&eval)(e))
     })?;
@@ -283,7 +283,7 @@ pub fn run(
         "report",
         &k_report,
         &[out.join(report::HTML), out.join(report::MARKDOWN)],
-        || report::write(out, &data, &eval, &cfg.report, obs).map(|_| ()),
+        || Ok(report::write(out, &data, &eval, &cfg.report, obs).map(|_| ())?),
     )?;
     let table = report::read_table(&eval)?;
     Ok(DemoSummary {

@@ -2,10 +2,10 @@
 //! they contain began, drawn as a strip of frames from the moment it was
 //! asked to the side effect, with the score it gave.
 
-use crate::ReportError;
+use crate::DrawError;
+use crate::canvas::{Canvas, kind_rgb};
 use serde::{Deserialize, Serialize};
 use sidefx_core::{EvaluationRecord, SideEffectKind, StepLabel};
-use sidefx_dataset::canvas::{Canvas, kind_rgb};
 use sidefx_dataset::reader::{Columns, Dataset};
 
 /// One side effect predicted ahead of time.
@@ -28,13 +28,13 @@ pub struct Caught {
 /// episode, each the earliest flagged chunk that holds the start of a
 /// labeled run and began before it; episodes of kinds not shown yet come
 /// first.
-pub fn find(ds: &Dataset, record: &EvaluationRecord, n: usize) -> Result<Vec<Caught>, ReportError> {
+pub fn find(ds: &Dataset, record: &EvaluationRecord, n: usize) -> Result<Vec<Caught>, DrawError> {
     let chunks = &record.chunks;
     let mut episodes: Vec<u64> = chunks.iter().map(|k| k.episode).collect();
     episodes.dedup();
     let mut found = Vec::new();
     for e in episodes {
-        let Some(labels) = ds.labels(e).map_err(|err| ReportError::Invalid {
+        let Some(labels) = ds.labels(e).map_err(|err| DrawError::Invalid {
             path: ds.root().to_path_buf(),
             problem: format!("episode {e}: {err}"),
         })?
@@ -107,8 +107,8 @@ pub fn strip_frames(c: &Caught, len: usize) -> Vec<usize> {
 }
 
 /// A strip of both cameras at [`strip_frames`], captioned.
-pub fn strip_png(ds: &Dataset, c: &Caught, method: &str) -> Result<Vec<u8>, ReportError> {
-    let bad = |problem: String| ReportError::Invalid {
+pub fn strip_png(ds: &Dataset, c: &Caught, method: &str) -> Result<Vec<u8>, DrawError> {
+    let bad = |problem: String| DrawError::Invalid {
         path: ds.root().to_path_buf(),
         problem,
     };

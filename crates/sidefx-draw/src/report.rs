@@ -3,14 +3,16 @@
 //! `report.md` (pictures beside it under `report/`) and a self-contained
 //! `report.html` (pictures embedded).
 
-use crate::burn::tensor::Device;
+use crate::chart::{
+    Chart, Episode, Line, learning_curve, method_rgb, metric_bars, pr_curve, roc_curve, timelines,
+};
+use crate::confusion::confusion_png;
 use crate::overview::{Overview, overview};
-use crate::plots::{Line, method_rgb, pr_png, timeline_png};
 use crate::strip::{Caught, find, strip_png};
-use crate::{ReportError, render, write_atomic};
-use sidefx_baselines::table::{self, METHODS, Table, TableInputs};
-use sidefx_core::Progress;
-use sidefx_core::WindowConfig;
+use crate::table::slug;
+use crate::{DrawError, render, write_atomic};
+use sidefx_baselines::table::{METHODS, Table};
+use sidefx_core::{Progress, WindowConfig};
 use sidefx_critic::checkpoint;
 use sidefx_critic::train::BEST;
 use sidefx_dataset::reader::Dataset;
@@ -39,12 +41,43 @@ impl Default for ReportConfig {
     }
 }
 
-/// A picture of the report: its file under `report/` and what it shows.
+/// A picture of the report: its file under `report/` (PNG, for Markdown),
+/// what it shows, and for charts the SVG that `report.html` inlines.
 #[derive(Debug, Clone)]
 pub struct Picture {
     pub file: String,
     pub caption: String,
     pub png: Vec<u8>,
+    pub svg: Option<String>,
+}
+
+impl Picture {
+    fn chart(file: String, caption: String, c: Chart) -> Picture {
+        Picture {
+            file,
+            caption,
+            png: c.png,
+            svg: Some(c.svg),
+        }
+    }
+
+    fn frames(file: String, caption: String, png: Vec<u8>) -> Picture {
+        Picture {
+            file,
+            caption,
+            png,
+            svg: None,
+        }
+    }
+}
+
+/// One Table I row's pictures.
+#[derive(Debug, Clone)]
+pub struct MethodPictures {
+    pub method: String,
+    pub confusion: Picture,
+    pub pr: Picture,
+    pub roc: Picture,
 }
 
 /// Everything the report says.
@@ -53,8 +86,12 @@ pub struct Report {
     pub dataset: PathBuf,
     pub overview: Overview,
     pub table: Table,
-    /// Per Table I row: its confusion matrix and PR curve.
-    pub methods: Vec<(String, Picture, Picture)>,
+    /// Table I's figures as bars.
+    pub bars: Option<Picture>,
+    /// Per Table I row: its confusion matrix, PR and ROC curves.
+    pub methods: Vec<MethodPictures>,
+    /// Training loss and validation figure of each critic run.
+    pub learning: Vec<Picture>,
     pub timelines: Vec<Picture>,
     /// The method whose catches are shown, and the catches.
     pub caught_by: Option<String>,
@@ -70,10 +107,10 @@ pub struct ReportFiles {
 }
 
 /// Table I with every row's evaluation record, from an evaluation folder.
-pub fn read_table(eval: &Path) -> Result<Table, ReportError> {
+pub fn read_table(eval: &Path) -> Result<Table, DrawError> {
     let file = eval.join("table.json");
-    let bytes = std::fs::read(&file).map_err(ReportError::io(&file))?;
-    serde_json::from_slice(&bytes).map_err(|e| ReportError::Invalid {
+    let bytes = std::fs::read(&file).map_err(DrawError::io(&file))?;
+    serde_json::from_slice(&bytes).map_err(|e| DrawError::Invalid {
         path: file.clone(),
         problem: format!("not a Table I: {e}"),
     })
@@ -85,13 +122,13 @@ pub fn build(
     eval: &Path,
     cfg: &ReportConfig,
     obs: &dyn Progress,
-) -> Result<Report, ReportError> {
-    let ds = Dataset::open(data).map_err(|e| ReportError::Invalid {
+) -> Result<Report, DrawError> {
+    let ds = Dataset::open(data).map_err(|e| DrawError::Invalid {
         path: data.to_path_buf(),
         problem: e.to_string(),
     })?;
     let table = read_table(eval)?;
-    let section = table.sections.first().ok_or_else(|| ReportError::Invalid {
+    let section = table.sections.first().ok_or_else(|| DrawError::Invalid {
         path: eval.to_path_buf(),
         problem: "Table I has no dataset section".into(),
     })?;
@@ -100,7 +137,7 @@ pub fn build(
     let overview = overview(
         &ds,
         WindowConfig::new(section.horizon, stride, sidefx_core::EndPolicy::Pad).map_err(|e| {
-            ReportError::Invalid {
+            DrawError::Invalid {
                 path: eval.to_path_buf(),
                 problem: e.to_string(),
             }
@@ -108,28 +145,65 @@ pub fn build(
     )?;
     let colour = |method: &str| method_rgb(METHODS.iter().position(|m| *m == method).unwrap_or(5));
     let mut methods = Vec::new();
+    let mut learning = Vec::new();
     for r in &section.rows {
-        let s = table::slug(r.method());
-        let confusion = Picture {
-            file: format!("{PICTURES}/confusion-{s}.png"),
-            caption: format!(
-                "{}: confusion matrix at threshold {}",
-                r.method(),
-                r.record.threshold
-            ),
-            png: table::confusion_png(r.method(), &r.confusion),
+        let (m, s) = (r.method(), slug(r.method()));
+        let confusion = Picture::frames(
+            format!("{PICTURES}/confusion-{s}.png"),
+            format!("{m}: confusion matrix at threshold {}", r.record.threshold),
+            confusion_png(m, &r.confusion),
+        );
+        let pr = Picture::chart(
+            format!("{PICTURES}/pr-{s}.png"),
+            format!("{m}: precision against recall over all thresholds"),
+            pr_curve(m, &r.record.chunks, colour(m)),
+        );
+        let roc = Picture::chart(
+            format!("{PICTURES}/roc-{s}.png"),
+            format!("{m}: true against false positive rate over all thresholds"),
+            roc_curve(m, &r.record.chunks, colour(m)),
+        );
+        methods.push(MethodPictures {
+            method: m.to_string(),
+            confusion,
+            pr,
+            roc,
+        });
+        // A critic run's checkpoint holds its training history (the record
+        // names the checkpoint file, or its run folder).
+        let ckpt = if r.record.run.is_dir() {
+            r.record.run.join(BEST)
+        } else {
+            r.record.run.clone()
         };
-        let pr = Picture {
-            file: format!("{PICTURES}/pr-{s}.png"),
-            caption: format!(
-                "{}: precision against recall over all thresholds",
-                r.method()
-            ),
-            png: pr_png(r.method(), &r.record.chunks, colour(r.method())),
-        };
-        methods.push((r.method().to_string(), confusion, pr));
+        if let Ok(meta) = checkpoint::read_meta(&ckpt) {
+            let h = &meta.progress.history;
+            learning.push(Picture::chart(
+                format!("{PICTURES}/learning-{s}.png"),
+                format!(
+                    "{m}: mean training loss between validations and validation MCC, {} steps (best at step {})",
+                    meta.progress.step, meta.progress.best_step
+                ),
+                learning_curve(&format!("{m}: training"), h, "MCC"),
+            ));
+        }
         obs.loaded_episode();
     }
+    let bars = (!section.rows.is_empty()).then(|| {
+        let rows: Vec<(String, Vec<f64>)> = section
+            .rows
+            .iter()
+            .map(|r| (r.method().to_string(), vec![r.recall, r.balanced_accuracy, r.mcc]))
+            .collect();
+        Picture::chart(
+            format!("{PICTURES}/table-i.png"),
+            format!(
+                "Table I: chunk-level recall, balanced accuracy and MCC of every method ({} held-out chunks)",
+                section.chunks
+            ),
+            metric_bars("Table I", &["recall", "balanced accuracy", "MCC"], &rows),
+        )
+    });
     // Catches of the first critic row (the flow critic in the demo).
     let critic = section
         .rows
@@ -142,14 +216,14 @@ pub fn build(
             let kind = c.kind.map_or("side effect", |k| k.name());
             caught.push((
                 c.clone(),
-                Picture {
-                    file: format!("{PICTURES}/caught-{}-episode-{}.png", i + 1, c.episode),
-                    caption: format!(
+                Picture::frames(
+                    format!("{PICTURES}/caught-{}-episode-{}.png", i + 1, c.episode),
+                    format!(
                         "episode {}: asked at frame {}, the critic scored the chunk {:.2}; the {kind} began at frame {}",
                         c.episode, c.asked, c.score, c.onset
                     ),
                     png,
-                },
+                ),
             ));
             obs.loaded_episode();
         }
@@ -170,9 +244,11 @@ pub fn build(
         })
     };
     episodes.sort_by_key(|&e| (!caught.iter().any(|(c, _)| c.episode == e), !positive(e), e));
-    let mut timelines = Vec::new();
+    let fps = overview.summary.fps;
+    let threshold = section.rows.first().map_or(0.5, |r| r.record.threshold);
+    let mut timeline_pictures = Vec::new();
     for e in episodes.into_iter().take(cfg.timelines) {
-        let bad = |err: String| ReportError::Invalid {
+        let bad = |err: String| DrawError::Invalid {
             path: data.to_path_buf(),
             problem: format!("episode {e}: {err}"),
         };
@@ -193,11 +269,16 @@ pub fn build(
             .collect();
         let task = info.tasks.first().cloned().unwrap_or_default();
         let pos = labels.iter().filter(|l| l.is_positive()).count();
-        timelines.push(Picture {
-            file: format!("{PICTURES}/timeline-episode-{e}.png"),
-            caption: format!("episode {e} ({task}; {len} frames, {pos} labeled positive): every method's score against the labels"),
-            png: timeline_png(&format!("episode {e}: {task}"), &labels, &lines),
-        });
+        let episode = Episode {
+            title: format!("episode {e}: {task}"),
+            labels: &labels,
+            lines,
+        };
+        timeline_pictures.push(Picture::chart(
+            format!("{PICTURES}/timeline-episode-{e}.png"),
+            format!("episode {e} ({task}; {len} frames, {pos} labeled positive): every method's score against the labels"),
+            timelines(std::slice::from_ref(&episode), Some(fps), threshold),
+        ));
         obs.loaded_episode();
     }
     Ok(Report {
@@ -205,8 +286,10 @@ pub fn build(
         overview,
         caught_by: critic.map(|r| r.method().to_string()),
         table,
+        bars,
         methods,
-        timelines,
+        learning,
+        timelines: timeline_pictures,
         caught,
     })
 }
@@ -218,10 +301,10 @@ pub fn write(
     eval: &Path,
     cfg: &ReportConfig,
     obs: &dyn Progress,
-) -> Result<ReportFiles, ReportError> {
+) -> Result<ReportFiles, DrawError> {
     let r = build(data, eval, cfg, obs)?;
     let pics = out.join(PICTURES);
-    std::fs::create_dir_all(&pics).map_err(ReportError::io(&pics))?;
+    std::fs::create_dir_all(&pics).map_err(DrawError::io(&pics))?;
     let mut pictures = Vec::new();
     for p in all_pictures(&r) {
         let path = out.join(&p.file);
@@ -241,72 +324,12 @@ pub fn write(
 
 /// Every picture, in the order the report shows them.
 pub fn all_pictures(r: &Report) -> Vec<&Picture> {
-    let mut v: Vec<&Picture> = Vec::new();
-    for (_, c, p) in &r.methods {
-        v.push(c);
-        v.push(p);
+    let mut v: Vec<&Picture> = r.bars.iter().collect();
+    for m in &r.methods {
+        v.extend([&m.confusion, &m.pr, &m.roc]);
     }
+    v.extend(r.learning.iter());
     v.extend(r.timelines.iter());
     v.extend(r.caught.iter().map(|(_, p)| p));
     v
-}
-
-/// Whether `dir` is a demo output folder (rather than a single critic run).
-pub fn is_demo(dir: &Path) -> bool {
-    dir.join(crate::demo::EVALUATION)
-        .join("table.json")
-        .is_file()
-        && dir.join(crate::demo::DATASET).is_dir()
-}
-
-/// The report of one critic run: judges it on its held-out episodes of
-/// `data` (or of the dataset its `eval.json` names) into `RUN/evaluation`,
-/// then writes the report into the run folder.
-pub fn write_run(
-    run: &Path,
-    data: Option<&Path>,
-    stride: usize,
-    cfg: &ReportConfig,
-    device: &Device,
-    obs: &dyn Progress,
-) -> Result<ReportFiles, ReportError> {
-    let file = run.join(BEST);
-    let meta = checkpoint::read_meta(&file).map_err(|e| ReportError::Invalid {
-        path: file.clone(),
-        problem: e.to_string(),
-    })?;
-    let data = match data {
-        Some(d) => d.to_path_buf(),
-        None => recorded_dataset(run)?,
-    };
-    let mut inputs = TableInputs {
-        name: "data".into(),
-        data: data.clone(),
-        ..TableInputs::default()
-    };
-    let slot = if !meta.config.action_conditioning {
-        &mut inputs.scene_only
-    } else if meta.config.head == sidefx_critic::model::HeadKind::Bce {
-        &mut inputs.bce
-    } else {
-        &mut inputs.flow
-    };
-    *slot = Some(run.to_path_buf());
-    let t = table::build(&[inputs], stride, device, obs)
-        .map_err(|e| ReportError::stage("evaluation", e))?;
-    let eval = run.join(crate::demo::EVALUATION);
-    table::write_all(&t, &eval).map_err(ReportError::io(&eval))?;
-    write(run, &data, &eval, cfg, obs)
-}
-
-/// The dataset a run's `eval.json` was judged on.
-fn recorded_dataset(run: &Path) -> Result<PathBuf, ReportError> {
-    let f = run.join("eval.json");
-    let no = || ReportError::Invalid {
-        path: run.to_path_buf(),
-        problem: "no dataset given and no eval.json naming one: pass --data".into(),
-    };
-    let bytes = std::fs::read(&f).map_err(|_| no())?;
-    let v: serde_json::Value = serde_json::from_slice(&bytes).map_err(|_| no())?;
-    v["dataset"].as_str().map(PathBuf::from).ok_or_else(no)
 }

@@ -2,11 +2,12 @@
 
 use crate::burn::tensor::Device;
 use crate::demo::{DemoConfig, DemoObserver, DemoSummary, STAGE_NAMES, run};
-use crate::report::{self, HTML, MARKDOWN};
+use crate::run_report::is_demo;
 use base64::Engine as _;
 use sidefx_baselines::table::METHODS;
 use sidefx_core::Progress;
 use sidefx_dataset::EncodedImage;
+use sidefx_draw::report::{HTML, MARKDOWN};
 use std::path::Path;
 
 struct Quiet;
@@ -57,25 +58,61 @@ fn check_report(out: &Path) {
     };
     let doc =
         roxmltree::Document::parse_with_options(&html, opts).expect("report.html is well-formed");
-    let imgs: Vec<_> = doc
+    // Charts are inline SVG with named axes; camera frames and matrices
+    // are embedded PNGs.
+    let figures: Vec<_> = doc
         .descendants()
-        .filter(|n| n.has_tag_name("img"))
+        .filter(|n| n.has_tag_name("figure"))
         .collect();
     assert!(
-        imgs.len() > 2 * demo_methods().len(),
+        figures.len() > 3 * demo_methods().len(),
         "{} pictures",
-        imgs.len()
+        figures.len()
     );
-    for n in &imgs {
-        let src = n.attribute("src").expect("an img has a src");
-        let b64 = src
-            .strip_prefix("data:image/png;base64,")
-            .expect("pictures are embedded, not linked");
-        let png = base64::engine::general_purpose::STANDARD
-            .decode(b64)
-            .unwrap();
-        decodes(&png, "an embedded picture");
+    let (mut charts, mut frames) = (0, 0);
+    for f in &figures {
+        let svg = f.children().find(|n| n.tag_name().name() == "svg");
+        let img = f.children().find(|n| n.has_tag_name("img"));
+        match (svg, img) {
+            (Some(svg), None) => {
+                let text: String = svg
+                    .descendants()
+                    .filter(|n| n.tag_name().name() == "text")
+                    .filter_map(|n| n.text())
+                    .collect::<Vec<_>>()
+                    .join(" ");
+                assert!(
+                    [
+                        "recall",
+                        "false positive rate",
+                        "frame",
+                        "training step",
+                        "value"
+                    ]
+                    .iter()
+                    .any(|axis| text.contains(axis)),
+                    "a chart names its axes: {text}"
+                );
+                charts += 1;
+            }
+            (None, Some(n)) => {
+                let src = n.attribute("src").expect("an img has a src");
+                let b64 = src
+                    .strip_prefix("data:image/png;base64,")
+                    .expect("pictures are embedded, not linked");
+                let png = base64::engine::general_purpose::STANDARD
+                    .decode(b64)
+                    .unwrap();
+                decodes(&png, "an embedded picture");
+                frames += 1;
+            }
+            _ => panic!("a figure holds one chart or one picture"),
+        }
     }
+    assert!(
+        charts > 0 && frames > 0,
+        "{charts} charts, {frames} pictures"
+    );
     let cells: Vec<String> = doc
         .descendants()
         .filter(|n| n.has_tag_name("td"))
@@ -102,7 +139,7 @@ fn check_report(out: &Path) {
         .collect();
     assert_eq!(
         links.len(),
-        imgs.len(),
+        figures.len(),
         "both renderings show the same pictures"
     );
     for l in links {
@@ -151,7 +188,7 @@ fn the_demo_runs_end_to_end_writes_its_report_and_reuses_finished_stages() {
             r.method()
         );
     }
-    assert!(report::is_demo(&out));
+    assert!(is_demo(&out));
     check_report(&out);
 
     // Nothing changed: nothing reruns and no file is touched.

@@ -1,20 +1,16 @@
-//! The demo pipeline and the report.
+//! The demo pipeline, closed-loop rollouts, and a critic run's report.
 //!
 //! [`demo::run`] simulates a labeled dataset, trains the flow critic, the
 //! scene-only critic, the baselines' policy and FAIL-Detect, judges them
-//! all on the same held-out episodes and writes the report; each stage
+//! all on the same held-out episodes and has the report drawn; each stage
 //! records the configuration it ran with ([`stage`]) so a re-run redoes only
-//! what changed. [`report::write`] turns a finished demo folder, or a single
-//! critic run, into `report.html` (self-contained) and `report.md`.
+//! what changed. [`run_report::write_run`] judges one critic run and draws
+//! its report. The pictures and pages themselves come from `sidefx-draw`.
 
 pub mod demo;
-pub mod overview;
-pub mod plots;
-pub mod render;
-pub mod report;
 pub mod rollout;
+pub mod run_report;
 pub mod stage;
-pub mod strip;
 
 #[cfg(test)]
 mod tests;
@@ -36,6 +32,8 @@ pub enum ReportError {
     },
     #[error("stage {stage}: {message}")]
     Stage { stage: String, message: String },
+    #[error(transparent)]
+    Draw(#[from] sidefx_draw::DrawError),
 }
 
 impl ReportError {

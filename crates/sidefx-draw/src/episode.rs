@@ -4,9 +4,9 @@
 //! each frame on its border. Works for any LeRobot dataset with image
 //! features and side-effect labels, simulated or recorded.
 
+use crate::canvas::{Canvas, kind_rgb};
 use sidefx_core::StepLabel;
 use sidefx_dataset::DatasetError;
-pub use sidefx_dataset::canvas::{Canvas, kind_rgb};
 use sidefx_dataset::image::RgbImage;
 use sidefx_dataset::reader::{Columns, Dataset};
 use std::path::{Path, PathBuf};

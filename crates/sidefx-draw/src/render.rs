@@ -1,6 +1,6 @@
 //! The report as Markdown (pictures linked under `report/`) and as one
-//! self-contained HTML page (pictures embedded as data URIs), well-formed
-//! enough to read as XML.
+//! self-contained HTML page (charts inlined as SVG, camera frames embedded
+//! as PNG data URIs), well-formed enough to read as XML.
 
 use crate::report::{Picture, Report};
 use base64::Engine as _;
@@ -124,16 +124,26 @@ pub fn markdown(r: &Report) -> String {
         if let Some(l) = leader(&s.rows) {
             let _ = writeln!(m, "Highest MCC: **{}** ({:.3}).\n", l.method(), l.mcc);
         }
+        if let Some(p) = &r.bars {
+            md_picture(&mut m, p);
+        }
         for r in &s.rows {
             let _ = writeln!(m, "- {}: `{}`", r.method(), r.record.run.display());
         }
         m.push('\n');
     }
     m.push_str("## Per method\n\n");
-    for (name, confusion, pr) in &r.methods {
-        let _ = writeln!(m, "### {name}\n");
-        md_picture(&mut m, confusion);
-        md_picture(&mut m, pr);
+    for p in &r.methods {
+        let _ = writeln!(m, "### {}\n", p.method);
+        md_picture(&mut m, &p.confusion);
+        md_picture(&mut m, &p.pr);
+        md_picture(&mut m, &p.roc);
+    }
+    if !r.learning.is_empty() {
+        m.push_str("## Training\n\n");
+    }
+    for p in &r.learning {
+        md_picture(&mut m, p);
     }
     m.push_str("## Caught side effects\n\n");
     if r.caught.is_empty() {
@@ -192,18 +202,30 @@ fn html_table<const N: usize>(
 }
 
 fn html_picture(h: &mut String, p: &Picture) {
-    let data = base64::engine::general_purpose::STANDARD.encode(&p.png);
-    let _ = writeln!(
-        h,
-        "<figure><img alt=\"{0}\" src=\"data:image/png;base64,{data}\"/><figcaption>{0}</figcaption></figure>",
-        esc(&p.caption)
-    );
+    match &p.svg {
+        Some(svg) => {
+            let _ = writeln!(
+                h,
+                "<figure role=\"img\" aria-label=\"{0}\">{svg}<figcaption>{0}</figcaption></figure>",
+                esc(&p.caption)
+            );
+        }
+        None => {
+            let data = base64::engine::general_purpose::STANDARD.encode(&p.png);
+            let _ = writeln!(
+                h,
+                "<figure><img alt=\"{0}\" src=\"data:image/png;base64,{data}\"/><figcaption>{0}</figcaption></figure>",
+                esc(&p.caption)
+            );
+        }
+    }
 }
 
 const STYLE: &str = "body{font-family:system-ui,sans-serif;max-width:1000px;margin:2em auto;padding:0 1em;color:#222}\
 table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:4px 10px;text-align:right}\
 td:first-child,th:first-child{text-align:left}tr.lead{font-weight:bold;background:#eef6ee}\
-figure{margin:1em 0}img{max-width:100%;image-rendering:pixelated}figcaption{color:#555;font-size:90%}\
+figure{margin:1em 0}img{max-width:100%;image-rendering:pixelated}svg{max-width:100%;height:auto}\
+figcaption{color:#555;font-size:90%}\
 .pair{display:flex;gap:1em;flex-wrap:wrap}";
 
 pub fn html(r: &Report) -> String {
@@ -236,6 +258,9 @@ pub fn html(r: &Report) -> String {
         let lead =
             leader(&s.rows).and_then(|l| s.rows.iter().position(|x| x.method() == l.method()));
         html_table(&mut h, TABLE_HEAD, &table_rows(&s.rows), lead);
+        if let Some(p) = &r.bars {
+            html_picture(&mut h, p);
+        }
         h.push_str("<ul>");
         for r in &s.rows {
             let _ = write!(
@@ -248,11 +273,18 @@ pub fn html(r: &Report) -> String {
         h.push_str("</ul>\n");
     }
     h.push_str("<h2>Per method</h2>\n");
-    for (name, confusion, pr) in &r.methods {
-        let _ = write!(h, "<h3>{}</h3><div class=\"pair\">", esc(name));
-        html_picture(&mut h, confusion);
-        html_picture(&mut h, pr);
+    for p in &r.methods {
+        let _ = write!(h, "<h3>{}</h3><div class=\"pair\">", esc(&p.method));
+        html_picture(&mut h, &p.confusion);
+        html_picture(&mut h, &p.pr);
+        html_picture(&mut h, &p.roc);
         h.push_str("</div>\n");
+    }
+    if !r.learning.is_empty() {
+        h.push_str("<h2>Training</h2>\n");
+    }
+    for p in &r.learning {
+        html_picture(&mut h, p);
     }
     h.push_str("<h2>Caught side effects</h2>\n");
     if r.caught.is_empty() {

@@ -1,0 +1,119 @@
+//! Table I as files: `table.md` for people, `table.json` (with every row's
+//! evaluation record) for machines and the report, and a confusion matrix
+//! picture per row.
+
+use crate::confusion::confusion_png;
+use sidefx_baselines::table::{METHODS, Table};
+use sidefx_core::FlowStart;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// Table I as Markdown: one row per method, three columns per dataset.
+pub fn markdown(t: &Table) -> String {
+    let mut m = String::from("# Table I: chunk-level side-effect prediction\n\n");
+    for s in &t.sections {
+        let _ = writeln!(
+            m,
+            "- **{}** (`{}`): {} held-out episodes, {} chunks of H = {} starting every {} frames; a chunk is predicted positive when any action scores ≥ 0.5 (FAIL-Detect: when its score reaches the conformal band).",
+            s.name,
+            s.data.display(),
+            s.held_out_episodes,
+            s.chunks,
+            s.horizon,
+            s.stride
+        );
+    }
+    let _ = write!(m, "\n| Method |");
+    for s in &t.sections {
+        let _ = write!(m, " {0} Recall | {0} Bal. acc. | {0} MCC |", s.name);
+    }
+    let _ = write!(m, "\n|---|");
+    for _ in &t.sections {
+        m.push_str("---|---|---|");
+    }
+    m.push('\n');
+    for method in METHODS {
+        if !t
+            .sections
+            .iter()
+            .any(|s| s.rows.iter().any(|r| r.method() == method))
+        {
+            continue;
+        }
+        let _ = write!(m, "| {method} |");
+        for s in &t.sections {
+            match s.rows.iter().find(|r| r.method() == method) {
+                Some(r) => {
+                    let _ = write!(
+                        m,
+                        " {:.3} | {:.3} | {:.3} |",
+                        r.recall, r.balanced_accuracy, r.mcc
+                    );
+                }
+                None => m.push_str(" – | – | – |"),
+            }
+        }
+        m.push('\n');
+    }
+    let median: Vec<&str> = t
+        .sections
+        .iter()
+        .flat_map(|s| &s.rows)
+        .filter(|r| r.record.flow_start == Some(FlowStart::Median))
+        .map(|r| r.method())
+        .collect();
+    if !median.is_empty() {
+        let _ = writeln!(
+            m,
+            "\nFlow sampling starts at the noise median (as these runs were validated) for: {}.",
+            median.join(", ")
+        );
+    }
+    m
+}
+
+/// A file-name-safe version of `s`.
+pub fn slug(s: &str) -> String {
+    let mut out: String = s
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() {
+                c.to_ascii_lowercase()
+            } else {
+                '-'
+            }
+        })
+        .collect();
+    while out.contains("--") {
+        out = out.replace("--", "-");
+    }
+    out.trim_matches('-').to_string()
+}
+
+/// Writes `table.md`, `table.json` and `confusion-<dataset>-<method>.png`
+/// into `dir` (each to a temporary name, then renamed).
+pub fn write_all(t: &Table, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(dir)?;
+    let mut files: Vec<(String, Vec<u8>)> = vec![
+        ("table.md".into(), markdown(t).into_bytes()),
+        (
+            "table.json".into(),
+            serde_json::to_vec(t).map_err(std::io::Error::other)?,
+        ),
+    ];
+    for s in &t.sections {
+        for r in &s.rows {
+            files.push((
+                format!("confusion-{}-{}.png", slug(&s.name), slug(r.method())),
+                confusion_png(&format!("{}: {}", s.name, r.method()), &r.confusion),
+            ));
+        }
+    }
+    let mut out = Vec::new();
+    for (name, bytes) in files {
+        let path = dir.join(&name);
+        sidefx_core::write_atomic(&path, &bytes).map_err(|(_, e)| e)?;
+        out.push(path);
+    }
+    Ok(out)
+}
