@@ -22,9 +22,10 @@
 //!   cumulative mode ([`Mode::Cumulative`]) the running sum of the
 //!   episode's scores is compared with one calibrated constant instead.
 
+use crate::BaselineError;
 use crate::logpzo::{LogpZo, LogpZoConfig};
 use crate::policy::Policy;
-use crate::policy_train::{BaselineError, PolicyMeta, clean_episodes, load_policy, load_windows};
+use crate::policy_train::{PolicyMeta, clean_episodes, load_policy, load_windows};
 use crate::rnd::{Rnd, RndConfig};
 use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
@@ -41,8 +42,9 @@ use sidefx_critic::checkpoint::{
     self, CheckpointError, DatasetFingerprint, Kind, Sections, read_container, write_container,
 };
 use sidefx_critic::data::ChunkSet;
+use sidefx_critic::draws::normals;
 use sidefx_critic::fit::{self, Goal, NoCheckpoints, Objective, RunState, Schedule};
-use sidefx_critic::optim::{OptimConfig, Trainer, normals};
+use sidefx_critic::optim::{OptimConfig, Trainer};
 use sidefx_dataset::reader::Dataset;
 use std::ops::Range;
 use std::path::{Path, PathBuf};

@@ -6,6 +6,7 @@
 //! - [`logpzo`] and [`rnd`]: FAIL-Detect's two best scores.
 //! - The conformal bands they are thresholded with live in
 //!   `sidefx_core::conformal`.
+pub mod error;
 pub mod faildetect;
 pub mod logpzo;
 pub mod mlp;
@@ -15,6 +16,7 @@ pub mod rnd;
 pub mod runner;
 pub mod table;
 
+pub use error::BaselineError;
 pub use sidefx_critic::burn;
 
 #[cfg(test)]

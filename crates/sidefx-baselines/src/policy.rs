@@ -16,7 +16,7 @@ use burn::tensor::{Device, Tensor};
 use sidefx_critic::backbone::{Backbone, PrefixCache};
 use sidefx_critic::burn;
 use sidefx_critic::encoder::{ObservationEncoder, table};
-use sidefx_critic::model::{CriticConfig, CriticInput, euler, time_features};
+use sidefx_critic::model::{CriticConfig, ModelInput, euler, time_features};
 
 #[derive(Config, Debug)]
 pub struct PolicyConfig {
@@ -75,7 +75,7 @@ pub struct Policy {
 
 impl Policy {
     /// The observation's prefix cache and its features `[batch, d]`.
-    pub fn encode(&self, x: &CriticInput) -> (PrefixCache, Tensor<2>) {
+    pub fn encode(&self, x: &ModelInput) -> (PrefixCache, Tensor<2>) {
         let tokens = self.obs.tokens(&x.images, &x.text, &x.state);
         let (cache, hidden) = self.backbone.encode_prefix_with_hidden(tokens);
         let [b, _, d] = hidden.dims();
@@ -83,7 +83,7 @@ impl Policy {
     }
 
     /// Observation features `[batch, d]` (what FAIL-Detect monitors).
-    pub fn features(&self, x: &CriticInput) -> Tensor<2> {
+    pub fn features(&self, x: &ModelInput) -> Tensor<2> {
         self.encode(x).1
     }
 
@@ -103,7 +103,7 @@ impl Policy {
     /// real actions where `mask` (`[b, H]`) is 1.
     pub fn loss(
         &self,
-        x: &CriticInput,
+        x: &ModelInput,
         mask: Tensor<2>,
         noise: Tensor<3>,
         t: Tensor<1>,
@@ -123,7 +123,7 @@ impl Policy {
 
     /// A chunk `[b, H, A]` (normalised) for each observation of `x` (its
     /// actions are ignored), integrating from `noise` `[b, H, A]`.
-    pub fn sample(&self, x: &CriticInput, noise: Tensor<3>) -> Tensor<3> {
+    pub fn sample(&self, x: &ModelInput, noise: Tensor<3>) -> Tensor<3> {
         let (prefix, _) = self.encode(x);
         euler(noise, self.flow_steps, |x_t, t| {
             self.velocity(&prefix, x_t, t)

@@ -10,6 +10,7 @@
 //! episodes, with fixed draws so validations compare) picks the best
 //! policy, written to `policy.sfxp`.
 
+use crate::BaselineError;
 use crate::policy::{Policy, PolicyConfig};
 use burn::tensor::{Bytes, Device, Tensor, TensorData};
 use rand::{RngExt, SeedableRng};
@@ -21,11 +22,12 @@ use sidefx_critic::burn;
 use sidefx_critic::checkpoint::{
     self, CheckpointError, DatasetFingerprint, Kind, Sections, read_container, write_container,
 };
-use sidefx_critic::data::{ChunkSet, DataError, DataSpec, Normalizer};
+use sidefx_critic::data::{ChunkSet, DataSpec, Normalizer};
+use sidefx_critic::draws::{flow_time, normals};
 use sidefx_critic::fit::{Checkpoints, Goal, Objective, RunState, Schedule, fit};
-use sidefx_critic::optim::{OptimConfig, Trainer, flow_time, normals};
+use sidefx_critic::optim::{OptimConfig, Trainer};
 use sidefx_critic::processor::Processor;
-use sidefx_critic::split::{Split, SplitConfig, SplitError};
+use sidefx_critic::split::{Split, SplitConfig};
 use sidefx_dataset::reader::Dataset;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
@@ -88,27 +90,6 @@ impl PolicyMeta {
     pub fn processor(&self) -> Processor {
         Processor::new(&self.config.base, &self.spec, self.norm.clone())
     }
-}
-
-#[derive(Debug, thiserror::Error)]
-pub enum BaselineError {
-    #[error(transparent)]
-    Data(#[from] DataError),
-    #[error(transparent)]
-    Split(#[from] SplitError),
-    #[error(transparent)]
-    Checkpoint(#[from] CheckpointError),
-    #[error(transparent)]
-    Dataset(#[from] sidefx_dataset::DatasetError),
-    #[error(transparent)]
-    Conformal(#[from] sidefx_core::conformal::ConformalError),
-    #[error("{0}")]
-    Config(String),
-    #[error("{path}: {source}")]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
 }
 
 /// Writes a policy checkpoint (with the optimizer state for `last.sfxp`).

@@ -3,13 +3,14 @@
 //! dataset's units out. What closed-loop rollouts call. The observation
 //! goes through the policy's processor, exactly as its training data did.
 
+use crate::BaselineError;
 use crate::burn;
 use crate::policy::Policy;
-use crate::policy_train::{BaselineError, PolicyMeta};
+use crate::policy_train::PolicyMeta;
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use sidefx_critic::optim::normals;
+use sidefx_critic::draws::normals;
 use sidefx_critic::processor::{Chunk, Observation, Processor};
 use sidefx_dataset::RgbImage;
 

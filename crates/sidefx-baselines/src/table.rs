@@ -4,9 +4,9 @@
 //! level (recall, balanced accuracy, MCC), with a confusion-matrix picture
 //! per row.
 
+use crate::BaselineError;
 use crate::burn;
 use crate::faildetect::{Mode, load_fail_detect, score_episodes};
-use crate::policy_train::BaselineError;
 use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
 use sidefx_core::EvaluationRecord;

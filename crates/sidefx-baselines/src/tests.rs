@@ -6,9 +6,10 @@ use burn::module::Module;
 use burn::tensor::{Device, Gradients, Int, Tensor, TensorData};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use sidefx_critic::draws::normals;
 use sidefx_critic::grads::coverage;
-use sidefx_critic::model::{CriticConfig, CriticInput, HeadKind};
-use sidefx_critic::optim::{OptimConfig, Trainer, normals};
+use sidefx_critic::model::{CriticConfig, HeadKind, ModelInput};
+use sidefx_critic::optim::{OptimConfig, Trainer};
 use sidefx_critic::seeding::seeded;
 
 fn rng(seed: u64) -> ChaCha8Rng {
@@ -28,7 +29,7 @@ fn uniform(r: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
 }
 
 /// A random batch of `b` observations and chunks for `cfg`.
-fn input(cfg: &CriticConfig, b: usize, seed: u64, device: &Device) -> CriticInput {
+fn input(cfg: &CriticConfig, b: usize, seed: u64, device: &Device) -> ModelInput {
     let mut r = rng(seed);
     let s = cfg.image_size;
     let images: Vec<f32> = (0..b * cfg.cameras * 3 * s * s)
@@ -37,7 +38,7 @@ fn input(cfg: &CriticConfig, b: usize, seed: u64, device: &Device) -> CriticInpu
     let text: Vec<i64> = (0..b * cfg.text_len)
         .map(|_| r.random_range(1i64..200))
         .collect();
-    CriticInput {
+    ModelInput {
         images: Tensor::from_data(TensorData::new(images, [b, cfg.cameras, 3, s, s]), device),
         text: Tensor::<2, Int>::from_data(TensorData::new(text, [b, cfg.text_len]), device),
         state: t2(
@@ -121,7 +122,7 @@ fn the_policy_learns_to_reproduce_a_demonstrated_chunk() {
     }
     let plain = p.valid();
     let xv = x.clone();
-    let xv = CriticInput {
+    let xv = ModelInput {
         images: xv.images.inner(),
         text: xv.text.inner(),
         state: xv.state.inner(),

@@ -2,10 +2,11 @@
 //! what the prefix cache saves, training throughput and peak memory. The
 //! weights are freshly initialised: timings do not depend on their values.
 
+use crate::draws::{flow_time, normals};
 use crate::fit::{Goal, NoCheckpoints, Objective, RunState, Schedule, fit};
 use crate::judge::score_candidates;
-use crate::model::{Critic, CriticConfig, CriticInput};
-use crate::optim::{OptimConfig, Trainer, flow_time, normals};
+use crate::model::{Critic, CriticConfig, ModelInput};
+use crate::optim::{OptimConfig, Trainer};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -86,7 +87,7 @@ pub struct CriticBench {
     pub peak_rss_mib: Option<f64>,
 }
 
-fn input(cfg: &CriticConfig, b: usize, rng: &mut ChaCha8Rng, device: &Device) -> CriticInput {
+fn input(cfg: &CriticConfig, b: usize, rng: &mut ChaCha8Rng, device: &Device) -> ModelInput {
     let s = cfg.image_size;
     let mut uniform = |n: usize, lo: f32, hi: f32| -> Vec<f32> {
         (0..n).map(|_| rng.random_range(lo..hi)).collect()
@@ -97,7 +98,7 @@ fn input(cfg: &CriticConfig, b: usize, rng: &mut ChaCha8Rng, device: &Device) ->
     let text: Vec<i64> = (0..b)
         .flat_map(|_| crate::model::text_ids("put the red blocks in the red zone", cfg.text_len))
         .collect();
-    CriticInput {
+    ModelInput {
         images: Tensor::from_data(TensorData::new(images, [b, cfg.cameras, 3, s, s]), device),
         text: Tensor::<2, Int>::from_data(TensorData::new(text, [b, cfg.text_len]), device),
         state: Tensor::from_data(TensorData::new(state, [b, cfg.state_dim]), device),
@@ -125,7 +126,7 @@ fn time(repeat: usize, mut f: impl FnMut()) -> Timing {
 /// flow times and noise drawn from the step.
 struct BenchObjective<'a> {
     cfg: &'a CriticConfig,
-    input: CriticInput,
+    input: ModelInput,
     batch: usize,
     device: Device,
 }
@@ -151,7 +152,7 @@ impl Objective for BenchObjective<'_> {
     fn loss(&self, critic: &Critic, (noise, t): &Self::Draw, part: Range<usize>) -> Tensor<1> {
         let (h, b, dev) = (self.cfg.horizon, part.len(), &self.device);
         let rows = |x: Tensor<2>| x.narrow(0, part.start, b);
-        let input = CriticInput {
+        let input = ModelInput {
             images: self.input.images.clone().narrow(0, part.start, b),
             text: self.input.text.clone().narrow(0, part.start, b),
             state: rows(self.input.state.clone()),
@@ -239,7 +240,7 @@ pub fn run(
     progress("K candidates, two threads");
     let k_chunks_two_threads = on(2);
     progress("K candidates uncached");
-    let batched = CriticInput {
+    let batched = ModelInput {
         images: obs.images.clone().repeat_dim(0, k),
         text: obs.text.clone().repeat_dim(0, k),
         state: obs.state.clone().repeat_dim(0, k),

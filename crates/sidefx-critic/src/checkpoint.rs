@@ -69,7 +69,7 @@ pub struct CheckpointMeta {
     pub split: Split,
     pub dataset: DatasetFingerprint,
     /// The training settings, as given.
-    pub train: crate::train::TrainConfig,
+    pub train: crate::train_config::TrainConfig,
     /// Where training stands, for `--resume`.
     pub progress: RunState,
 }

@@ -9,7 +9,7 @@
 //! episode's end repeat the last action (what a robot holding still would
 //! do), are masked out of the loss and are never labeled positive.
 
-use crate::model::{CriticConfig, CriticInput};
+use crate::model::{CriticConfig, ModelInput};
 use crate::normalize::{NormError, QuantileNorm};
 pub use crate::processor::{Normalizer, resize};
 use crate::processor::{Processor, push_chw};
@@ -24,14 +24,7 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-/// Which dataset features feed the critic.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-pub struct DataSpec {
-    /// Image features, in the order of the model's cameras.
-    pub cameras: Vec<String>,
-    pub state: String,
-    pub action: String,
-}
+pub use crate::processor::DataSpec;
 
 /// A dataset the critic cannot use, or a frame it cannot read.
 #[derive(Debug, thiserror::Error)]
@@ -422,7 +415,7 @@ impl ChunkSet {
         indices: &[usize],
         p: &Processor,
         device: &Device,
-    ) -> (CriticInput, Tensor<2>, Tensor<2>) {
+    ) -> (ModelInput, Tensor<2>, Tensor<2>) {
         let (b, h, s) = (indices.len(), p.horizon, p.image_size);
         let (sd, ad) = (p.state_dim, p.action_dim);
         let cameras = p.cameras.len();
@@ -451,7 +444,7 @@ impl ChunkSet {
             labels.extend(smp.label.y.iter().map(|&y| y as u8 as f32));
             mask.extend(smp.label.mask.iter().map(|&m| m as u8 as f32));
         }
-        let input = CriticInput {
+        let input = ModelInput {
             images: Tensor::from_data(TensorData::new(images, [b, cameras, 3, s, s]), device),
             text: Tensor::<2, Int>::from_data(TensorData::new(text, [b, p.text_len]), device),
             state: Tensor::from_data(TensorData::new(state, [b, sd]), device),

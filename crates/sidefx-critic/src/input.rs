@@ -1,6 +1,6 @@
 //! Checks of what the critic is given, with errors that name the field.
 
-use crate::model::{CriticConfig, CriticInput};
+use crate::model::{CriticConfig, ModelInput};
 
 /// A critic input that does not fit the model.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -52,7 +52,7 @@ fn finite(field: &'static str, t: &burn::tensor::Tensor<2>) -> Result<(), InputE
 impl CriticConfig {
     /// Checks shapes (cameras, image size, text length, state and action
     /// sizes, chunk length) and that state and actions are finite.
-    pub fn check(&self, x: &CriticInput) -> Result<(), InputError> {
+    pub fn check(&self, x: &ModelInput) -> Result<(), InputError> {
         let b = x.images.dims()[0];
         let s = self.image_size;
         shape("images", &x.images.dims(), &[b, self.cameras, 3, s, s])?;

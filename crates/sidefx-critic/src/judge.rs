@@ -5,7 +5,7 @@
 //! risky step — what a gate needs to execute, truncate or resample.
 
 use crate::checkpoint::{self, CheckpointError, CheckpointMeta, Loaded};
-use crate::model::CriticInput;
+use crate::model::ModelInput;
 use crate::model::{Critic, HeadKind};
 use crate::parallel;
 use crate::processor::{Chunk, Observation, ProcessError, Processor};
@@ -146,7 +146,7 @@ impl TrainedCritic {
 /// thread count.
 pub fn score_candidates(
     critic: &Critic,
-    obs: &CriticInput,
+    obs: &ModelInput,
     candidates: Tensor<3>,
     noise: Tensor<2>,
     threads: usize,

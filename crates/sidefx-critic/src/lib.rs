@@ -15,6 +15,7 @@ pub mod bench;
 pub mod block;
 pub mod checkpoint;
 pub mod data;
+pub mod draws;
 pub mod encoder;
 pub mod eval;
 pub mod fit;
@@ -31,6 +32,7 @@ pub mod scoring;
 pub mod seeding;
 pub mod split;
 pub mod train;
+pub mod train_config;
 
 #[cfg(test)]
 mod model_tests;

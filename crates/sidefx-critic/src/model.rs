@@ -224,7 +224,7 @@ impl Prefix {
 
 /// A batch of observations and candidate chunks, already normalised.
 #[derive(Debug, Clone)]
-pub struct CriticInput {
+pub struct ModelInput {
     /// `[batch, cameras, 3, size, size]`, values in [0, 1].
     pub images: Tensor<5>,
     /// `[batch, text_len]` byte ids (byte + 1; 0 = padding).
@@ -252,7 +252,7 @@ impl Critic {
     }
 
     /// Prefix token embeddings `[batch, prefix_len, d]`.
-    pub fn prefix_tokens(&self, x: &CriticInput) -> Tensor<3> {
+    pub fn prefix_tokens(&self, x: &ModelInput) -> Tensor<3> {
         let obs = self.obs.tokens(&x.images, &x.text, &x.state);
         if !self.action_conditioning {
             return obs;
@@ -263,14 +263,14 @@ impl Critic {
     }
 
     /// Encodes the prefix once.
-    pub fn encode(&self, x: &CriticInput) -> Prefix {
+    pub fn encode(&self, x: &ModelInput) -> Prefix {
         Prefix {
             cache: self.backbone.encode_prefix(self.prefix_tokens(x)),
             actions: self.suffix_actions(x),
         }
     }
 
-    fn suffix_actions(&self, x: &CriticInput) -> Option<Tensor<3>> {
+    fn suffix_actions(&self, x: &ModelInput) -> Option<Tensor<3>> {
         self.suffix_action
             .as_ref()
             .map(|l| l.forward(x.actions.clone()))
@@ -317,7 +317,7 @@ impl Critic {
     /// whole prefix and suffix through the backbone in one joint pass under
     /// the prefix/suffix mask. Same result as [`Critic::scores`]; kept to
     /// measure what the cache saves and to test that it saves nothing else.
-    pub fn scores_uncached(&self, x: &CriticInput, noise: Tensor<2>) -> Tensor<2> {
+    pub fn scores_uncached(&self, x: &ModelInput, noise: Tensor<2>) -> Tensor<2> {
         let [b, h] = noise.dims();
         let device = noise.device();
         let prefix = self.prefix_tokens(x);
@@ -351,7 +351,7 @@ impl Critic {
     /// Per-action scores in [0, 1]. The flow head integrates
     /// `flow_steps` Euler steps from `noise` (`[batch, H]`, standard normal)
     /// at t = 1 down to t = 0, reusing the prefix at every step.
-    pub fn scores(&self, x: &CriticInput, noise: Tensor<2>) -> Tensor<2> {
+    pub fn scores(&self, x: &ModelInput, noise: Tensor<2>) -> Tensor<2> {
         self.scores_from(&self.encode(x), noise)
     }
 
@@ -362,7 +362,7 @@ impl Critic {
     /// positives weighted by `pos_weight`.
     pub fn loss(
         &self,
-        x: &CriticInput,
+        x: &ModelInput,
         y: Tensor<2>,
         mask: Tensor<2>,
         noise: Tensor<2>,
@@ -444,13 +444,13 @@ impl Critic {
     /// way each prefix is encoded once and reused by every flow step.
     pub fn score_candidates(
         &self,
-        obs: &CriticInput,
+        obs: &ModelInput,
         candidates: Tensor<3>,
         noise: Tensor<2>,
     ) -> Tensor<2> {
         let [k, _, _] = candidates.dims();
         let prefix = if self.action_conditioning {
-            let x = CriticInput {
+            let x = ModelInput {
                 images: obs.images.clone().repeat_dim(0, k),
                 text: obs.text.clone().repeat_dim(0, k),
                 state: obs.state.clone().repeat_dim(0, k),

@@ -1,4 +1,4 @@
-use crate::model::{CriticConfig, CriticInput, HeadKind, text_ids};
+use crate::model::{CriticConfig, HeadKind, ModelInput, text_ids};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use rand::{RngExt, SeedableRng};
 
@@ -7,12 +7,12 @@ fn rand_vec(n: usize, seed: u64, lo: f32, hi: f32) -> Vec<f32> {
     (0..n).map(|_| rng.random_range(lo..hi)).collect()
 }
 
-fn batch(cfg: &CriticConfig, b: usize, seed: u64, device: &Device) -> CriticInput {
+fn batch(cfg: &CriticConfig, b: usize, seed: u64, device: &Device) -> ModelInput {
     let s = cfg.image_size;
     let text: Vec<i64> = (0..b)
         .flat_map(|i| text_ids(&format!("put block {i} in the zone"), cfg.text_len))
         .collect();
-    CriticInput {
+    ModelInput {
         images: Tensor::from_data(
             TensorData::new(rand_vec(b * 2 * 3 * s * s, seed, 0.0, 1.0), [b, 2, 3, s, s]),
             device,

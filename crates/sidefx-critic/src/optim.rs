@@ -2,7 +2,7 @@
 //! gradient clipping by global norm, and a linear warm-up followed by a
 //! cosine decay of the learning rate.
 
-use crate::model::{Critic, CriticInput};
+use crate::model::{Critic, ModelInput};
 use burn::config::Config;
 use burn::module::Module;
 use burn::optim::grad_clipping::GradientClippingConfig;
@@ -44,18 +44,12 @@ impl OptimConfig {
 /// (not padded) actions, and the flow noise and times drawn by the caller.
 #[derive(Debug, Clone)]
 pub struct TrainBatch {
-    pub input: CriticInput,
+    pub input: ModelInput,
     pub labels: Tensor<2>,
     pub mask: Tensor<2>,
     pub noise: Tensor<2>,
     pub t: Tensor<1>,
     pub pos_weight: f64,
-}
-
-/// Flow times from uniform draws `u ∈ [0, 1)`: Beta(1.5, 1) by inverting
-/// its CDF `t^1.5` (π0.5's time distribution).
-pub fn flow_time(u: f64) -> f64 {
-    u.powf(1.0 / 1.5)
 }
 
 pub struct Trainer {
@@ -109,17 +103,6 @@ impl Trainer {
         self.step += 1;
         self.optim.step(lr, module, grads)
     }
-}
-
-/// `n` standard normal draws (Box–Muller), for flow noise.
-pub fn normals(rng: &mut impl rand::Rng, n: usize) -> Vec<f32> {
-    use rand::RngExt;
-    (0..n)
-        .map(|_| {
-            let (u1, u2): (f64, f64) = (rng.random::<f64>().max(1e-12), rng.random());
-            ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
-        })
-        .collect()
 }
 
 impl Trainer {

@@ -9,13 +9,22 @@
 //! already stores (the model's sizes, the data spec's camera keys, the
 //! normalisation), so [`Processor::new`] rebuilds it from any checkpoint.
 
-use crate::data::DataSpec;
-use crate::model::{CriticConfig, CriticInput, text_ids};
+use crate::model::{CriticConfig, ModelInput, text_ids};
 use crate::normalize::QuantileNorm;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 use sidefx_dataset::RgbImage;
 use std::collections::BTreeMap;
+
+/// Which dataset features feed the model (named by their dataset keys;
+/// [`DataSpec::standard`] picks them from a dataset).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DataSpec {
+    /// Image features, in the order of the model's cameras.
+    pub cameras: Vec<String>,
+    pub state: String,
+    pub action: String,
+}
 
 /// State and action normalisation, fitted on training episodes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -160,7 +169,7 @@ impl Processor {
         &self,
         obs: &Observation,
         device: &Device,
-    ) -> Result<CriticInput, ProcessError> {
+    ) -> Result<ModelInput, ProcessError> {
         let s = self.image_size;
         let mut images = Vec::with_capacity(self.cameras.len() * 3 * s * s);
         for cam in &self.cameras {
@@ -193,7 +202,7 @@ impl Processor {
         let mut state = Vec::with_capacity(self.state_dim);
         self.push_state(&obs.state, &mut state);
         let (c, h, a) = (self.cameras.len(), self.horizon, self.action_dim);
-        Ok(CriticInput {
+        Ok(ModelInput {
             images: Tensor::from_data(TensorData::new(images, [1, c, 3, s, s]), device),
             text: Tensor::<2, Int>::from_data(TensorData::new(text, [1, self.text_len]), device),
             state: Tensor::from_data(TensorData::new(state, [1, self.state_dim]), device),

@@ -3,8 +3,8 @@
 //! depend on the batch it lands in or on the order of evaluation.
 
 use crate::data::ChunkSet;
+use crate::draws::normals;
 use crate::model::Critic;
-use crate::optim::normals;
 use crate::parallel;
 use crate::processor::Processor;
 use burn::tensor::{Device, Tensor, TensorData};

@@ -22,69 +22,27 @@
 
 use crate::checkpoint::{self, CheckpointError, CheckpointMeta, DatasetFingerprint};
 use crate::data::{ChunkSet, DataError, DataSpec};
+use crate::draws::{flow_time, normals};
 use crate::fit::{Checkpoints, Goal, Objective, RunState, Schedule, fit};
 use crate::model::{Critic, CriticConfig};
-use crate::optim::{OptimConfig, Trainer, flow_time, normals};
+use crate::optim::Trainer;
 use crate::processor::Processor;
 use crate::scoring::{FlowStart, outcomes, score_samples};
-use crate::split::{SplitConfig, SplitError};
+use crate::split::SplitError;
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use sidefx_core::metrics::ConfusionMatrix;
 use sidefx_core::{EndPolicy, Progress, WindowConfig};
 use sidefx_dataset::reader::Dataset;
 use std::ops::Range;
+
+pub use crate::train_config::TrainConfig;
 use std::path::{Path, PathBuf};
 
 pub const BEST: &str = "critic.sfxc";
 pub const LAST: &str = "last.sfxc";
-
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct TrainConfig {
-    pub split: SplitConfig,
-    /// Frames between training window starts.
-    pub stride: usize,
-    /// Frames between validation window starts.
-    pub val_stride: usize,
-    pub batch_size: usize,
-    pub max_steps: usize,
-    pub eval_every: usize,
-    /// Validations without a better MCC before stopping.
-    pub patience: usize,
-    /// Probability that a batch element is a positive chunk (0 = uniform).
-    pub positive_fraction: f64,
-    /// BCE weight of positive actions, on top of the sampling.
-    pub pos_weight: f64,
-    pub optim: OptimConfig,
-    pub seed: u64,
-    /// How validation reads the flow head (the best checkpoint is chosen by it).
-    #[serde(default)]
-    pub flow_start: FlowStart,
-    /// Threads reading the dataset (0 = all cores).
-    pub threads: usize,
-}
-
-impl Default for TrainConfig {
-    fn default() -> Self {
-        TrainConfig {
-            split: SplitConfig::default(),
-            stride: 5,
-            val_stride: 10,
-            batch_size: 32,
-            max_steps: 2000,
-            eval_every: 200,
-            patience: 4,
-            positive_fraction: 0.25,
-            pos_weight: 1.0,
-            optim: OptimConfig::new(),
-            seed: 0,
-            flow_start: FlowStart::Noise,
-            threads: 0,
-        }
-    }
-}
 
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {

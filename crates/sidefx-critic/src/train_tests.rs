@@ -1,12 +1,13 @@
-use crate::model::{CriticConfig, CriticInput, HeadKind, text_ids};
-use crate::optim::{OptimConfig, TrainBatch, Trainer, flow_time};
+use crate::draws::flow_time;
+use crate::model::{CriticConfig, HeadKind, ModelInput, text_ids};
+use crate::optim::{OptimConfig, TrainBatch, Trainer};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use rand::{RngExt, SeedableRng};
 use sidefx_core::metrics::ConfusionMatrix;
 
 /// Eight chunks whose per-action label is "the action's first coordinate
 /// is over 0.5"; half the chunks hold no such action.
-fn data(cfg: &CriticConfig, device: &Device) -> (CriticInput, Vec<f32>) {
+fn data(cfg: &CriticConfig, device: &Device) -> (ModelInput, Vec<f32>) {
     let (b, h) = (8, cfg.horizon);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
     let s = cfg.image_size;
@@ -33,7 +34,7 @@ fn data(cfg: &CriticConfig, device: &Device) -> (CriticInput, Vec<f32>) {
     let text: Vec<i64> = (0..b)
         .flat_map(|_| text_ids("sort the blocks", cfg.text_len))
         .collect();
-    let input = CriticInput {
+    let input = ModelInput {
         images: Tensor::from_data(TensorData::new(images, [b, 2, 3, s, s]), device),
         text: Tensor::<2, Int>::from_data(TensorData::new(text, [b, cfg.text_len]), device),
         state: Tensor::zeros([b, 7], device),

@@ -15,6 +15,7 @@
 pub mod canvas;
 pub mod chart;
 pub mod confusion;
+pub mod document;
 pub mod episode;
 pub mod eval;
 pub mod overview;

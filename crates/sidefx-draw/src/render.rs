@@ -2,7 +2,7 @@
 //! self-contained HTML page (charts inlined as SVG, camera frames embedded
 //! as PNG data URIs), well-formed enough to read as XML.
 
-use crate::report::{Picture, Report};
+use crate::document::{Picture, Report};
 use base64::Engine as _;
 use sidefx_baselines::table::TableRow;
 use std::fmt::Write as _;

@@ -4,11 +4,12 @@
 //! `report.html` (pictures embedded).
 
 use crate::chart::{
-    Chart, Episode, Line, learning_curve, method_rgb, metric_bars, pr_curve, roc_curve, timelines,
+    Episode, Line, learning_curve, method_rgb, metric_bars, pr_curve, roc_curve, timelines,
 };
 use crate::confusion::confusion_png;
-use crate::overview::{Overview, overview};
-use crate::strip::{Caught, find, strip_png};
+pub use crate::document::{MethodPictures, Picture, Report};
+use crate::overview::overview;
+use crate::strip::{find, strip_png};
 use crate::table::slug;
 use crate::{DrawError, render, write_atomic};
 use sidefx_baselines::table::{METHODS, Table};
@@ -39,63 +40,6 @@ impl Default for ReportConfig {
             caught: 3,
         }
     }
-}
-
-/// A picture of the report: its file under `report/` (PNG, for Markdown),
-/// what it shows, and for charts the SVG that `report.html` inlines.
-#[derive(Debug, Clone)]
-pub struct Picture {
-    pub file: String,
-    pub caption: String,
-    pub png: Vec<u8>,
-    pub svg: Option<String>,
-}
-
-impl Picture {
-    fn chart(file: String, caption: String, c: Chart) -> Picture {
-        Picture {
-            file,
-            caption,
-            png: c.png,
-            svg: Some(c.svg),
-        }
-    }
-
-    fn frames(file: String, caption: String, png: Vec<u8>) -> Picture {
-        Picture {
-            file,
-            caption,
-            png,
-            svg: None,
-        }
-    }
-}
-
-/// One Table I row's pictures.
-#[derive(Debug, Clone)]
-pub struct MethodPictures {
-    pub method: String,
-    pub confusion: Picture,
-    pub pr: Picture,
-    pub roc: Picture,
-}
-
-/// Everything the report says.
-#[derive(Debug, Clone)]
-pub struct Report {
-    pub dataset: PathBuf,
-    pub overview: Overview,
-    pub table: Table,
-    /// Table I's figures as bars.
-    pub bars: Option<Picture>,
-    /// Per Table I row: its confusion matrix, PR and ROC curves.
-    pub methods: Vec<MethodPictures>,
-    /// Training loss and validation figure of each critic run.
-    pub learning: Vec<Picture>,
-    pub timelines: Vec<Picture>,
-    /// The method whose catches are shown, and the catches.
-    pub caught_by: Option<String>,
-    pub caught: Vec<(Caught, Picture)>,
 }
 
 /// The files written.

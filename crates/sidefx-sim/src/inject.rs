@@ -52,7 +52,7 @@ impl InjectionConfig {
         }
         let block = 2 * kinds.len();
         let (b, pos) = (j / block, j % block);
-        let mut rng = ChaCha8Rng::seed_from_u64(crate::episode::episode_seed(
+        let mut rng = ChaCha8Rng::seed_from_u64(crate::seed::episode_seed(
             seed ^ 0x1_4EC7,
             (task as u64) << 40 | b as u64,
         ));

@@ -19,5 +19,6 @@ pub mod primitive;
 pub mod record;
 pub mod render;
 pub mod scene;
+pub mod seed;
 pub mod tasks;
 pub mod world;

@@ -1,0 +1,52 @@
+//! The settings of a critic training run. A checkpoint stores them, so a
+//! resumed run and an evaluation read the run as it was trained.
+
+use crate::optim::OptimConfig;
+use crate::scoring::FlowStart;
+use crate::split::SplitConfig;
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TrainConfig {
+    pub split: SplitConfig,
+    /// Frames between training window starts.
+    pub stride: usize,
+    /// Frames between validation window starts.
+    pub val_stride: usize,
+    pub batch_size: usize,
+    pub max_steps: usize,
+    pub eval_every: usize,
+    /// Validations without a better MCC before stopping.
+    pub patience: usize,
+    /// Probability that a batch element is a positive chunk (0 = uniform).
+    pub positive_fraction: f64,
+    /// BCE weight of positive actions, on top of the sampling.
+    pub pos_weight: f64,
+    pub optim: OptimConfig,
+    pub seed: u64,
+    /// How validation reads the flow head (the best checkpoint is chosen by it).
+    #[serde(default)]
+    pub flow_start: FlowStart,
+    /// Threads reading the dataset (0 = all cores).
+    pub threads: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            split: SplitConfig::default(),
+            stride: 5,
+            val_stride: 10,
+            batch_size: 32,
+            max_steps: 2000,
+            eval_every: 200,
+            patience: 4,
+            positive_fraction: 0.25,
+            pos_weight: 1.0,
+            optim: OptimConfig::new(),
+            seed: 0,
+            flow_start: FlowStart::Noise,
+            threads: 0,
+        }
+    }
+}
