@@ -270,7 +270,7 @@ impl Objective for FitObjective<'_> {
     }
 
     fn draw(&self, step: usize) -> Self::Draw {
-        let seed = self.fc.seed ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        let seed = fit::step_seed(self.fc.seed, step);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let (b, d) = (self.fc.batch_size, self.dims.2);
         let idx: Vec<usize> = (0..b).map(|_| rng.random_range(0..self.fit.n)).collect();

@@ -250,7 +250,7 @@ impl Objective for PolicyObjective<'_> {
     }
 
     fn draw(&self, step: usize) -> Self::Draw {
-        let seed = self.tc.seed ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        let seed = sidefx_critic::fit::step_seed(self.tc.seed, step);
         let per = self.processor.horizon * self.processor.action_dim;
         draws(seed, self.train.samples.len(), self.tc.batch_size, per)
     }

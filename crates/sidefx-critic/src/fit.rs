@@ -28,6 +28,13 @@ use std::ops::Range;
 /// Parts of every batch, computed on up to this many threads.
 pub const PARTS: usize = 2;
 
+/// The seed of step `step`'s draw in a run seeded with `seed`: what every
+/// objective's [`Objective::draw`] starts from, so steps are independent
+/// and a resumed run draws what an uninterrupted one would.
+pub fn step_seed(seed: u64, step: usize) -> u64 {
+    seed ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+}
+
 /// Which way a validation figure improves.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Goal {

@@ -93,8 +93,7 @@ fn draw(
     h: usize,
     step: usize,
 ) -> (Vec<usize>, Vec<f32>, Vec<f32>) {
-    let mut rng =
-        ChaCha8Rng::seed_from_u64(tc.seed ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    let mut rng = ChaCha8Rng::seed_from_u64(crate::fit::step_seed(tc.seed, step));
     let b = tc.batch_size;
     let idx: Vec<usize> = (0..b)
         .map(|_| {

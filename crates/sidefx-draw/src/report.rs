@@ -15,7 +15,7 @@ use crate::{DrawError, render, write_atomic};
 use sidefx_baselines::table::{METHODS, Table};
 use sidefx_core::{Progress, WindowConfig};
 use sidefx_critic::checkpoint;
-use sidefx_critic::train::BEST;
+use sidefx_critic::train::{BEST, LAST};
 use sidefx_dataset::reader::Dataset;
 use std::path::{Path, PathBuf};
 
@@ -113,20 +113,26 @@ pub fn build(
             pr,
             roc,
         });
-        // A critic run's checkpoint holds its training history (the record
-        // names the checkpoint file, or its run folder).
-        let ckpt = if r.record.run.is_dir() {
-            r.record.run.join(BEST)
+        // A critic run's latest checkpoint holds its whole training
+        // history (the best one's stops at its best step); the record names
+        // the best checkpoint or its run folder.
+        let run = &r.record.run;
+        let folder = if run.is_dir() {
+            run.as_path()
         } else {
-            r.record.run.clone()
+            run.parent().unwrap_or(run)
         };
+        let ckpt = [folder.join(LAST), folder.join(BEST)]
+            .into_iter()
+            .find(|f| f.is_file())
+            .unwrap_or_else(|| run.clone());
         if let Ok(meta) = checkpoint::read_meta(&ckpt) {
             let h = &meta.progress.history;
             learning.push(Picture::chart(
                 format!("{PICTURES}/learning-{s}.png"),
                 format!(
-                    "{m}: mean training loss between validations and validation MCC, {} steps (best at step {})",
-                    meta.progress.step, meta.progress.best_step
+                    "{m}: mean training loss between validations and validation MCC, {} steps (best {:.3} at step {})",
+                    meta.progress.step, meta.progress.best, meta.progress.best_step
                 ),
                 learning_curve(&format!("{m}: training"), h, "MCC"),
             ));
