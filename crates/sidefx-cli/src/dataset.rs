@@ -90,13 +90,6 @@ pub fn run(cmd: DatasetCommand) -> Result<ExitCode> {
     }
 }
 
-/// FNV-1a, 64 bit: a dependency-free fingerprint that scripts can recompute.
-fn fnv1a64(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
-        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
-    })
-}
-
 fn value_json(v: &Value) -> Result<serde_json::Value> {
     Ok(match v {
         Value::Numeric(n) => match n {
@@ -114,19 +107,8 @@ fn value_json(v: &Value) -> Result<serde_json::Value> {
         Value::String(s) => serde_json::json!(s),
         Value::Image(img) => {
             let rgb = img.to_rgb().map_err(anyhow::Error::msg)?;
-            let n = (rgb.width * rgb.height).max(1) as f64;
-            let mean: Vec<f64> = (0..3)
-                .map(|c| {
-                    rgb.pixels
-                        .iter()
-                        .skip(c)
-                        .step_by(3)
-                        .map(|&p| p as f64)
-                        .sum::<f64>()
-                        / n
-                })
-                .collect();
-            serde_json::json!({"width": rgb.width, "height": rgb.height, "mean": mean, "pixels_fnv1a64": format!("{:016x}", fnv1a64(&rgb.pixels))})
+            let mean = rgb.channel_means();
+            serde_json::json!({"width": rgb.width, "height": rgb.height, "mean": mean, "pixels_fnv1a64": format!("{:016x}", rgb.fnv1a64())})
         }
     })
 }

@@ -13,6 +13,26 @@ pub struct RgbImage {
 }
 
 impl RgbImage {
+    /// The mean of each channel (R, G, B), in 0..=255.
+    pub fn channel_means(&self) -> [f64; 3] {
+        let n = (self.width as f64 * self.height as f64).max(1.0);
+        let mut sum = [0.0f64; 3];
+        for px in self.pixels.chunks_exact(3) {
+            for (s, &v) in sum.iter_mut().zip(px) {
+                *s += v as f64;
+            }
+        }
+        sum.map(|s| s / n)
+    }
+
+    /// FNV-1a (64 bit) of the pixel bytes: a fingerprint scripts can
+    /// recompute without this crate.
+    pub fn fnv1a64(&self) -> u64 {
+        self.pixels.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
+            (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+        })
+    }
+
     /// A black image.
     pub fn new(width: u32, height: u32) -> Self {
         RgbImage {

@@ -7,6 +7,13 @@ use base64::Engine as _;
 use sidefx_baselines::table::TableRow;
 use std::fmt::Write as _;
 
+/// How a flow critic's row was read (its record's flow start).
+fn read_as(r: &TableRow) -> String {
+    r.record.flow_start.map_or(String::new(), |f| {
+        format!(", flow sampling from {}", f.describe())
+    })
+}
+
 /// The row with the highest MCC.
 fn leader(rows: &[TableRow]) -> Option<&TableRow> {
     rows.iter().max_by(|a, b| a.mcc.total_cmp(&b.mcc))
@@ -128,7 +135,13 @@ pub fn markdown(r: &Report) -> String {
             md_picture(&mut m, p);
         }
         for r in &s.rows {
-            let _ = writeln!(m, "- {}: `{}`", r.method(), r.record.run.display());
+            let _ = writeln!(
+                m,
+                "- {}: `{}`{}",
+                r.method(),
+                r.record.run.display(),
+                read_as(r)
+            );
         }
         m.push('\n');
     }
@@ -265,9 +278,10 @@ pub fn html(r: &Report) -> String {
         for r in &s.rows {
             let _ = write!(
                 h,
-                "<li>{}: <code>{}</code></li>",
+                "<li>{}: <code>{}</code>{}</li>",
                 esc(r.method()),
-                esc(&r.record.run.display().to_string())
+                esc(&r.record.run.display().to_string()),
+                esc(&read_as(r))
             );
         }
         h.push_str("</ul>\n");

@@ -190,6 +190,27 @@ fn the_demo_runs_end_to_end_writes_its_report_and_reuses_finished_stages() {
     }
     assert!(is_demo(&out));
     check_report(&out);
+    // The record's horizon and flow start reach the report as evaluated.
+    let md = std::fs::read_to_string(out.join(MARKDOWN)).unwrap();
+    let sec = &first.table.sections[0];
+    assert!(
+        md.contains(&format!(
+            "chunks of H = {} every {} frames",
+            sec.horizon, sec.stride
+        )),
+        "{md}"
+    );
+    for r in &sec.rows {
+        if let Some(f) = r.record.flow_start {
+            let line = format!(
+                "- {}: `{}`, flow sampling from {}",
+                r.method(),
+                r.record.run.display(),
+                f.describe()
+            );
+            assert!(md.contains(&line), "{line}");
+        }
+    }
 
     // Nothing changed: nothing reruns and no file is touched.
     let before = snapshot(&out);
