@@ -24,7 +24,7 @@ use sidefx_critic::checkpoint::{
 };
 use sidefx_critic::data::{ChunkSet, DataSpec, Normalizer};
 use sidefx_critic::draws::{flow_time, normals};
-use sidefx_critic::fit::{Checkpoints, Goal, Objective, RunState, Schedule, fit};
+use sidefx_critic::fit::{self, Checkpoints, Goal, Objective, RunState, Schedule, fit};
 use sidefx_critic::optim::{OptimConfig, Trainer};
 use sidefx_critic::processor::Processor;
 use sidefx_critic::split::{Split, SplitConfig};
@@ -331,12 +331,7 @@ pub fn train_policy(
             .map_err(|e| BaselineError::Config(format!("{}: {e}", last_path.display())))?;
         Some((meta, policy, optimizer))
     } else {
-        if last_path.exists() {
-            return Err(BaselineError::Config(format!(
-                "{} already holds a run; resume it or choose another output folder",
-                run.display()
-            )));
-        }
+        fit::refuse_overwrite(run, &last_path).map_err(BaselineError::Config)?;
         None
     };
     let (cfg, tc) = match &resumed {
@@ -372,17 +367,9 @@ pub fn train_policy(
     let optim = tc.optim.clone().with_total_steps(tc.max_steps);
     let (policy, mut trainer, state) = match resumed {
         Some((meta, policy, optimizer)) => {
-            if optimizer.is_empty() {
-                return Err(BaselineError::Config(format!(
-                    "{}: no optimizer state to resume from",
-                    last_path.display()
-                )));
-            }
-            let step = meta.progress.step;
-            let trainer =
-                Trainer::resume(optim, step, Bytes::from_bytes_vec(optimizer)).map_err(|e| {
-                    BaselineError::Config(format!("{}: optimizer state: {e}", last_path.display()))
-                })?;
+            let state = (!optimizer.is_empty()).then(|| Bytes::from_bytes_vec(optimizer));
+            let trainer = fit::resume_trainer(optim, &last_path, meta.progress.step, state)
+                .map_err(BaselineError::Config)?;
             (policy, trainer, meta.progress)
         }
         None => {

@@ -16,7 +16,7 @@
 //!   [`Checkpoints::last`] (resume starts from it); training stops after
 //!   `patience` validations without improvement.
 
-use crate::optim::Trainer;
+use crate::optim::{OptimConfig, Trainer};
 use crate::parallel;
 use burn::module::Module;
 use burn::optim::{GradientsAccumulator, GradientsParams};
@@ -24,6 +24,7 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use sidefx_core::Progress;
 use std::ops::Range;
+use std::path::Path;
 
 /// Parts of every batch, computed on up to this many threads.
 pub const PARTS: usize = 2;
@@ -33,6 +34,32 @@ pub const PARTS: usize = 2;
 /// and a resumed run draws what an uninterrupted one would.
 pub fn step_seed(seed: u64, step: usize) -> u64 {
     seed ^ (step as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+}
+
+/// Refuses to start a fresh run in `run` over the one whose latest
+/// checkpoint is `last`.
+pub fn refuse_overwrite(run: &Path, last: &Path) -> Result<(), String> {
+    match last.exists() {
+        true => Err(format!(
+            "{} already holds a run; pass --resume to continue it or choose another --out",
+            run.display()
+        )),
+        false => Ok(()),
+    }
+}
+
+/// The optimizer of a run resumed at `step` from the latest checkpoint
+/// `last`, whose saved optimizer state is `state` (`None`: it has none).
+pub fn resume_trainer(
+    config: OptimConfig,
+    last: &Path,
+    step: usize,
+    state: Option<burn::tensor::Bytes>,
+) -> Result<Trainer, String> {
+    let state =
+        state.ok_or_else(|| format!("{}: no optimizer state to resume from", last.display()))?;
+    Trainer::resume(config, step, state)
+        .map_err(|e| format!("{}: optimizer state: {e}", last.display()))
 }
 
 /// Which way a validation figure improves.

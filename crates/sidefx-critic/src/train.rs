@@ -23,7 +23,7 @@
 use crate::checkpoint::{self, CheckpointError, CheckpointMeta, DatasetFingerprint};
 use crate::data::{ChunkSet, DataError, DataSpec};
 use crate::draws::{flow_time, normals};
-use crate::fit::{Checkpoints, Goal, Objective, RunState, Schedule, fit};
+use crate::fit::{self, Checkpoints, Goal, Objective, RunState, Schedule, fit};
 use crate::model::{Critic, CriticConfig};
 use crate::optim::Trainer;
 use crate::processor::Processor;
@@ -238,12 +238,7 @@ pub fn train(
         l.meta.dataset.check(ds).map_err(TrainError::Config)?;
         Some(l)
     } else {
-        if last_path.exists() {
-            return Err(TrainError::Config(format!(
-                "{} already holds a run; pass --resume to continue it or choose another --out",
-                run.display()
-            )));
-        }
+        fit::refuse_overwrite(run, &last_path).map_err(TrainError::Config)?;
         None
     };
     let (cfg, tc, spec, split) = match &resumed {
@@ -290,16 +285,9 @@ pub fn train(
     let ad = device.clone().autodiff();
     let (critic, mut trainer, state) = match resumed {
         Some(l) => {
-            let state = l.optimizer.ok_or_else(|| {
-                TrainError::Config(format!(
-                    "{}: no optimizer state to resume from",
-                    last_path.display()
-                ))
-            })?;
-            let trainer =
-                Trainer::resume(tc.optim.clone(), l.meta.progress.step, state).map_err(|e| {
-                    TrainError::Config(format!("{}: optimizer state: {e}", last_path.display()))
-                })?;
+            let step = l.meta.progress.step;
+            let trainer = fit::resume_trainer(tc.optim.clone(), &last_path, step, l.optimizer)
+                .map_err(TrainError::Config)?;
             (l.critic, trainer, l.meta.progress)
         }
         None => {
