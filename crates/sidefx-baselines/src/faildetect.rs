@@ -34,7 +34,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use sidefx_core::Progress;
 use sidefx_core::conformal::{
-    BandConfig, CumulativeThreshold, FunctionalBand, QuantileRule, seeded_order,
+    BandConfig, ConformalError, CumulativeThreshold, FunctionalBand, QuantileRule, seeded_order,
 };
 use sidefx_core::metrics::ChunkOutcome;
 use sidefx_critic::burn;
@@ -60,7 +60,20 @@ pub const FAIL_DETECT: Kind = Kind {
 pub struct FailDetectConfig {
     /// Frames between windows: the score series' time step.
     pub stride: usize,
+    /// Training steps, unless `epochs` is set.
     pub steps: usize,
+    /// Passes over the fitting windows (FAIL-Detect trains 200); sets the
+    /// steps from the number of windows.
+    #[serde(default)]
+    pub epochs: Option<usize>,
+    /// Calibrate a band per task (the task text at an episode's first
+    /// frame), as FAIL-Detect calibrates per setting, where the task has
+    /// at least `min_task_episodes` calibration episodes; the rest use the
+    /// band of all.
+    #[serde(default)]
+    pub per_task: bool,
+    #[serde(default = "default_min_task_episodes")]
+    pub min_task_episodes: usize,
     pub batch_size: usize,
     /// FAIL-Detect's Adam learning rate.
     pub lr: f64,
@@ -73,11 +86,18 @@ pub struct FailDetectConfig {
     pub threads: usize,
 }
 
+fn default_min_task_episodes() -> usize {
+    5
+}
+
 impl Default for FailDetectConfig {
     fn default() -> Self {
         FailDetectConfig {
             stride: 5,
             steps: 3000,
+            epochs: Some(200),
+            per_task: true,
+            min_task_episodes: default_min_task_episodes(),
             batch_size: 128,
             lr: 1e-4,
             hidden: 512,
@@ -147,6 +167,19 @@ pub struct Bands {
     pub rnd: FunctionalBand,
     pub logpzo_cumulative: CumulativeThreshold,
     pub rnd_cumulative: CumulativeThreshold,
+    /// Per task (see [`FailDetectConfig::per_task`]): logpZO's and RND's bands.
+    #[serde(default)]
+    pub per_task: std::collections::BTreeMap<String, (FunctionalBand, FunctionalBand)>,
+}
+
+impl Bands {
+    /// The (logpZO, RND) bands an episode of `task` is judged by.
+    pub fn for_task(&self, task: &str) -> (&FunctionalBand, &FunctionalBand) {
+        match self.per_task.get(task) {
+            Some((l, r)) => (l, r),
+            None => (&self.logpzo, &self.rnd),
+        }
+    }
 }
 
 /// How a score series is turned into flags.
@@ -159,6 +192,9 @@ pub enum Mode {
     /// The running sum of the episode's scores up to window k against one
     /// constant.
     Cumulative,
+    /// FAIL-Detect's own operating mode: once the band is crossed, every
+    /// later window of the episode is flagged too (the alarm latches).
+    Latched,
 }
 
 /// The JSON section of a FAIL-Detect run.
@@ -242,13 +278,65 @@ fn scores(
     out
 }
 
-/// Per-episode series (ordered by window start) of one score.
-fn series(set: &ChunkSet, s: &[(f64, f64)], pick: fn(&(f64, f64)) -> f64) -> Vec<Vec<f64>> {
+/// Per-episode series (ordered by window start) of one score, of the
+/// episodes `keep` accepts (by position in the set).
+fn series(
+    set: &ChunkSet,
+    s: &[(f64, f64)],
+    pick: fn(&(f64, f64)) -> f64,
+    keep: &dyn Fn(usize) -> bool,
+) -> Vec<Vec<f64>> {
     let mut by_ep: Vec<Vec<f64>> = vec![Vec::new(); set.episodes.len()];
     for (smp, v) in set.samples.iter().zip(s) {
         by_ep[smp.episode].push(pick(v));
     }
-    by_ep.into_iter().filter(|v| !v.is_empty()).collect()
+    by_ep
+        .into_iter()
+        .enumerate()
+        .filter(|(e, v)| !v.is_empty() && keep(*e))
+        .map(|(_, v)| v)
+        .collect()
+}
+
+/// The task of the set's `e`-th episode: the task text at its first frame.
+fn task_of(set: &ChunkSet, e: usize) -> &str {
+    set.instruction_at(e, 0)
+}
+
+/// One calibration episode for [`task_bands`]: its task and its logpZO
+/// and RND series.
+pub type TaskSeries = (String, Vec<f64>, Vec<f64>);
+
+/// Bands per task from calibration episodes: each task with at least `min`
+/// episodes, and enough to split into shape and calibration series, gets
+/// its own; the rest none (they are judged by the band of all).
+pub fn task_bands(
+    episodes: &[TaskSeries],
+    band: &BandConfig,
+    min: usize,
+) -> Result<std::collections::BTreeMap<String, (FunctionalBand, FunctionalBand)>, ConformalError> {
+    let mut tasks: Vec<&str> = episodes.iter().map(|(t, _, _)| t.as_str()).collect();
+    tasks.sort_unstable();
+    tasks.dedup();
+    let mut out = std::collections::BTreeMap::new();
+    for task in tasks {
+        let mine: Vec<&TaskSeries> = episodes.iter().filter(|(t, _, _)| t == task).collect();
+        if mine.len() < min.max(1) {
+            continue;
+        }
+        let logpzo: Vec<Vec<f64>> = mine.iter().map(|e| e.1.clone()).collect();
+        let rnd: Vec<Vec<f64>> = mine.iter().map(|e| e.2.clone()).collect();
+        let l = FunctionalBand::calibrate(&logpzo, band);
+        let r = FunctionalBand::calibrate(&rnd, band);
+        match (l, r) {
+            (Ok(l), Ok(r)) => {
+                out.insert(task.to_string(), (l, r));
+            }
+            (Err(ConformalError::TooFew { .. }), _) | (_, Err(ConformalError::TooFew { .. })) => {}
+            (Err(e), _) | (_, Err(e)) => return Err(e),
+        }
+    }
+    Ok(out)
 }
 
 /// logpZO's flow loss plus RND's distillation loss on the fitting windows.
@@ -387,13 +475,19 @@ pub fn train_fail_detect(
             rnd: rnd_cfg.init(&ad),
         })
     });
-    // Adam at a constant rate, as FAIL-Detect trains (no warm-up, no decay).
+    let steps = match fc.epochs {
+        Some(e) => (e * fw.n).div_ceil(fc.batch_size.max(1)),
+        None => fc.steps,
+    };
+    // Adam at a constant rate, as FAIL-Detect trains (no warm-up, no decay,
+    // no clipping).
     let optim = OptimConfig::new()
         .with_lr(fc.lr)
         .with_warmup_steps(1)
         .with_min_lr_ratio(1.0)
         .with_weight_decay(0.0)
-        .with_total_steps(fc.steps.max(1));
+        .with_clip_norm(0.0)
+        .with_total_steps(steps.max(1));
     let mut trainer = Trainer::new(optim);
     let objective = FitObjective {
         fit: &fw,
@@ -402,7 +496,7 @@ pub fn train_fail_detect(
         autodiff: ad.clone(),
     };
     let schedule = Schedule {
-        max_steps: fc.steps,
+        max_steps: steps,
         // The loss history's interval; FAIL-Detect validates nothing.
         eval_every: 100,
         patience: usize::MAX,
@@ -437,13 +531,31 @@ pub fn train_fail_detect(
     let mut cw = windows(&policy, &pmeta, &cal_set, device);
     fnorm.apply(&mut cw.features);
     let s = scores(&nets, &cw, d, h, a, device);
-    let (lz, rn) = (series(&cal_set, &s, |v| v.0), series(&cal_set, &s, |v| v.1));
+    let all = |_: usize| true;
+    let (lz, rn) = (
+        series(&cal_set, &s, |v| v.0, &all),
+        series(&cal_set, &s, |v| v.1, &all),
+    );
     let (alpha, rule) = (fc.band.alpha, fc.band.rule);
+    let per_task = if fc.per_task {
+        let episodes: Vec<TaskSeries> = (0..cal_set.episodes.len())
+            .map(|e| {
+                let mine = |x: usize| x == e;
+                let one = |pick| series(&cal_set, &s, pick, &mine).concat();
+                (task_of(&cal_set, e).to_string(), one(|v| v.0), one(|v| v.1))
+            })
+            .filter(|(_, l, _)| !l.is_empty())
+            .collect();
+        task_bands(&episodes, &fc.band, fc.min_task_episodes)?
+    } else {
+        Default::default()
+    };
     let bands = Bands {
         logpzo: FunctionalBand::calibrate(&lz, &fc.band)?,
         rnd: FunctionalBand::calibrate(&rn, &fc.band)?,
         logpzo_cumulative: CumulativeThreshold::calibrate(&lz, alpha, rule)?,
         rnd_cumulative: CumulativeThreshold::calibrate(&rn, alpha, rule)?,
+        per_task,
     };
     let meta = FailDetectMeta {
         policy: policy_file.to_path_buf(),
@@ -541,47 +653,54 @@ pub fn score_episodes(
     let mut w = windows(&fd.policy, pm, &set, device);
     m.features.apply(&mut w.features);
     let s = scores(&fd.nets, &w, d, h, a, device);
-    let judge =
-        |band: &FunctionalBand, cumulative: &CumulativeThreshold, pick: fn(&(f64, f64)) -> f64| {
-            let n = set.episodes.len();
-            let (mut k_in_ep, mut sum, mut first) = (vec![0usize; n], vec![0.0; n], vec![None; n]);
-            let mut compared = Vec::with_capacity(set.samples.len());
-            let outcomes = set
-                .samples
-                .iter()
-                .zip(&s)
-                .map(|(smp, v)| {
-                    let e = smp.episode;
-                    let k = k_in_ep[e];
-                    k_in_ep[e] += 1;
-                    sum[e] += pick(v);
-                    let (score, upper) = match mode {
-                        Mode::Band => (pick(v), band.upper(k)),
-                        Mode::Cumulative => (sum[e], cumulative.threshold),
-                    };
-                    compared.push((score, upper));
-                    if score >= upper && first[smp.episode].is_none() {
-                        first[smp.episode] = Some(k);
-                    }
-                    ChunkOutcome::new(flag_score(score, upper), &smp.label)
-                })
-                .collect();
-            let windows = set
-                .samples
-                .iter()
-                .map(|smp| (set.episodes[smp.episode].index, smp.window.start))
-                .collect();
-            Scored {
-                outcomes,
-                compared,
-                first_crossing: first,
-                windows,
-            }
-        };
     let b = &m.bands;
+    let judge = |which: usize, cumulative: &CumulativeThreshold, pick: fn(&(f64, f64)) -> f64| {
+        let n = set.episodes.len();
+        let (mut k_in_ep, mut sum, mut first) = (vec![0usize; n], vec![0.0; n], vec![None; n]);
+        let mut latched = vec![0.0f64; n];
+        let mut compared = Vec::with_capacity(set.samples.len());
+        let outcomes = set
+            .samples
+            .iter()
+            .zip(&s)
+            .map(|(smp, v)| {
+                let e = smp.episode;
+                let k = k_in_ep[e];
+                k_in_ep[e] += 1;
+                sum[e] += pick(v);
+                let bands = b.for_task(task_of(&set, e));
+                let band = if which == 0 { bands.0 } else { bands.1 };
+                let (score, upper) = match mode {
+                    Mode::Band | Mode::Latched => (pick(v), band.upper(k)),
+                    Mode::Cumulative => (sum[e], cumulative.threshold),
+                };
+                compared.push((score, upper));
+                if score >= upper && first[smp.episode].is_none() {
+                    first[smp.episode] = Some(k);
+                }
+                let mut flag = flag_score(score, upper);
+                if mode == Mode::Latched {
+                    latched[e] = latched[e].max(flag);
+                    flag = latched[e];
+                }
+                ChunkOutcome::new(flag, &smp.label)
+            })
+            .collect();
+        let windows = set
+            .samples
+            .iter()
+            .map(|smp| (set.episodes[smp.episode].index, smp.window.start))
+            .collect();
+        Scored {
+            outcomes,
+            compared,
+            first_crossing: first,
+            windows,
+        }
+    };
     Ok((
-        judge(&b.logpzo, &b.logpzo_cumulative, |v| v.0),
-        judge(&b.rnd, &b.rnd_cumulative, |v| v.1),
+        judge(0, &b.logpzo_cumulative, |v| v.0),
+        judge(1, &b.rnd_cumulative, |v| v.1),
     ))
 }
 

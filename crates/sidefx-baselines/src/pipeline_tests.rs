@@ -71,6 +71,8 @@ fn policy_and_fail_detect_train_calibrate_and_score_held_out_windows() {
     let fc = FailDetectConfig {
         stride: 6,
         steps: 20,
+        epochs: None,
+        min_task_episodes: 2,
         batch_size: 16,
         hidden: 32,
         depth: 2,
@@ -95,12 +97,18 @@ fn policy_and_fail_detect_train_calibrate_and_score_held_out_windows() {
         .sum();
     // window k of an episode is judged against the band at k, and flagged
     // exactly when its score reaches it
+    // an episode is judged by its task's band (the band of all where its
+    // task has too few calibration episodes)
     let mut at = 0;
     for (i, &e) in split.test.iter().enumerate() {
         let n = (ds.episode(e).unwrap().length as usize).div_ceil(6);
+        let task = ds
+            .task(ds.frame(e, 0).unwrap().task_index)
+            .unwrap()
+            .to_string();
         for k in 0..n {
             let (score, upper) = lz.compared[at + k];
-            assert_eq!(upper, fd.meta.bands.logpzo.upper(k));
+            assert_eq!(upper, fd.meta.bands.for_task(&task).0.upper(k));
             assert_eq!(lz.outcomes[at + k].score >= 0.5, score >= upper);
         }
         let first = (0..n).find(|&k| lz.compared[at + k].0 >= lz.compared[at + k].1);
@@ -124,8 +132,29 @@ fn policy_and_fail_detect_train_calibrate_and_score_held_out_windows() {
             c.outcomes.len()
         );
     }
-    // the cumulative mode latches: once an episode's sum crosses, it stays
+    // the cumulative and latched modes latch: once an episode crosses, it
+    // stays flagged; latched flags every window the band does and more
+    let (latched, _) =
+        score_episodes(&fd, &ds, &split.test, Mode::Latched, &device, &Quiet).unwrap();
+    for (b, l) in lz.outcomes.iter().zip(&latched.outcomes) {
+        assert!(l.score >= b.score);
+    }
     let (c, _) = score_episodes(&fd, &ds, &split.test, Mode::Cumulative, &device, &Quiet).unwrap();
+    let mut at = 0;
+    for &e in &split.test {
+        let n = (ds.episode(e).unwrap().length as usize).div_ceil(6);
+        let flags: Vec<bool> = latched.outcomes[at..at + n]
+            .iter()
+            .map(|o| o.score >= 0.5)
+            .collect();
+        if let Some(f) = flags.iter().position(|x| *x) {
+            assert!(
+                flags[f..].iter().all(|x| *x),
+                "latched, episode {e}: {flags:?}"
+            );
+        }
+        at += n;
+    }
     let mut at = 0;
     for &e in &split.test {
         let n = (ds.episode(e).unwrap().length as usize).div_ceil(6);
@@ -174,7 +203,10 @@ fn policy_and_fail_detect_train_calibrate_and_score_held_out_windows() {
     }
     // table.json is this serialisation: every row with its record
     let json = serde_json::to_value(&t).unwrap();
-    assert_eq!(json["sections"][0]["rows"].as_array().unwrap().len(), 5);
+    assert_eq!(
+        json["sections"][0]["rows"].as_array().unwrap().len(),
+        table::METHODS.len()
+    );
     let back: table::Table = serde_json::from_value(json).unwrap();
     assert_eq!(back.sections[0].rows[0].record.chunks.len(), expected);
     // at another stride than its band's, FAIL-Detect is refused by name

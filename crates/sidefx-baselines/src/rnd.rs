@@ -3,7 +3,9 @@
 //! observation features. On chunks like the training ones the predictor
 //! has learned the target; elsewhere it has not, and its error is the
 //! score. Per step h the error is ‖p_h − g_h‖₂ over the step's outputs; the
-//! loss is its mean, the score its sum over the chunk's real steps.
+//! loss is its mean, the score its mean over the chunk's real steps times
+//! H (the sum over a whole chunk), so a window running past an episode's
+//! end scores like a whole one instead of shrinking with its padding.
 //!
 //! The actions are the same quantile-normalised chunk at training and at
 //! scoring (the original trains on normalised actions and scores the
@@ -90,11 +92,10 @@ impl Rnd {
         e.sum() / mask.sum().clamp_min(1.0)
     }
 
-    /// Summed per-step error over the real steps, `[b]`.
+    /// Mean per-step error over the real steps, times H, `[b]`.
     pub fn score(&self, x: Tensor<2>, actions: Tensor<3>, mask: Tensor<2>) -> Tensor<1> {
-        let [b, _] = mask.dims();
-        (self.step_errors(x, actions) * mask)
-            .sum_dim(1)
-            .reshape([b])
+        let [b, h] = mask.dims();
+        let real = mask.clone().sum_dim(1).clamp_min(1.0);
+        ((self.step_errors(x, actions) * mask).sum_dim(1) / real * h as f64).reshape([b])
     }
 }

@@ -59,6 +59,7 @@ impl PolicyRunner {
                 .collect(),
             state: state.to_vec(),
             instruction: instruction.to_string(),
+            environment: None,
         };
         self.act_on(&obs)
     }

@@ -80,12 +80,14 @@ impl Table {
     }
 }
 
-pub const METHODS: [&str; 5] = [
+pub const METHODS: [&str; 7] = [
     "side effect critic (flow)",
     "side effect critic (BCE head)",
     "scene-only critic",
     "FAIL-Detect logpZO",
     "FAIL-Detect RND",
+    "FAIL-Detect logpZO (latched)",
+    "FAIL-Detect RND (latched)",
 ];
 
 fn row(e: &ChunkEvaluation, record: EvaluationRecord) -> TableRow {
@@ -181,7 +183,8 @@ pub fn section(
         let h = fd.policy_meta.config.base.horizon;
         same_horizon(h, &file)?;
         let (lz, rnd) = score_episodes(&fd, &ds, &test, Mode::Band, device, obs)?;
-        for (method, s) in METHODS[3..].iter().zip([lz, rnd]) {
+        let (lz_l, rnd_l) = score_episodes(&fd, &ds, &test, Mode::Latched, device, obs)?;
+        for (method, s) in METHODS[3..].iter().zip([lz, rnd, lz_l, rnd_l]) {
             let e = ChunkEvaluation::compute(&s.outcomes, DEFAULT_THRESHOLD)
                 .map_err(|e| BaselineError::Config(format!("{}: {e}", inputs.data.display())))?;
             chunks = e.chunks;

@@ -51,6 +51,7 @@ fn input(cfg: &CriticConfig, b: usize, seed: u64, device: &Device) -> ModelInput
             [b, cfg.horizon, cfg.action_dim],
             device,
         ),
+        environment: None,
     }
 }
 
@@ -127,6 +128,7 @@ fn the_policy_learns_to_reproduce_a_demonstrated_chunk() {
         text: xv.text.inner(),
         state: xv.state.inner(),
         actions: xv.actions.inner(),
+        environment: None,
     };
     let noise = t3(normals(&mut rng(9), 4 * h * a), [4, h, a], &Device::flex());
     let err = |chunk: Tensor<3>| {
@@ -249,4 +251,56 @@ fn rnd_errs_less_on_training_chunks_than_on_perturbed_ones() {
     let (on, off, before) = (mean(trained), mean(off), mean(before));
     assert!(on < before / 3.0, "training error {on}, untrained {before}");
     assert!(off > 2.0 * on, "perturbed {off} vs training {on}");
+}
+
+#[test]
+fn an_rnd_score_over_a_partial_window_is_its_mean_step_error_times_h() {
+    let device = Device::flex();
+    let (d, h, a) = (4, 6, 2);
+    let cfg = RndConfig::new(d, h, a).with_hidden(16).with_depth(2);
+    let m = seeded(&device, 5, || cfg.init(&device));
+    let mut r = rng(9);
+    let x = t2(uniform(&mut r, d), [1, d], &device);
+    let c = t3(uniform(&mut r, h * a), [1, h, a], &device);
+    let e = m
+        .step_errors(x.clone(), c.clone())
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
+    // two real steps of six: the score does not shrink with the padding
+    let mask = t2(vec![1.0, 1.0, 0.0, 0.0, 0.0, 0.0], [1, h], &device);
+    let partial = m.score(x.clone(), c.clone(), mask).into_scalar::<f32>();
+    assert!((partial - (e[0] + e[1]) / 2.0 * h as f32).abs() < 1e-4);
+    let whole = m
+        .score(x, c, Tensor::ones([1, h], &device))
+        .into_scalar::<f32>();
+    assert!((whole - e.iter().sum::<f32>()).abs() < 1e-4);
+}
+
+#[test]
+fn each_task_with_enough_calibration_episodes_gets_its_own_band() {
+    use crate::faildetect::task_bands;
+    let mut r = rng(4);
+    let mut episodes = Vec::new();
+    for (task, scale, n) in [("calm", 1.0, 12), ("busy", 10.0, 12), ("rare", 5.0, 2)] {
+        for _ in 0..n {
+            let s: Vec<f64> = (0..8)
+                .map(|_| scale * (1.0 + r.random_range(0.0..0.5)))
+                .collect();
+            episodes.push((task.to_string(), s.clone(), s));
+        }
+    }
+    let band = crate::faildetect::FailDetectConfig::default().band;
+    let bands = task_bands(&episodes, &band, 5).unwrap();
+    assert_eq!(bands.keys().collect::<Vec<_>>(), ["busy", "calm"]);
+    let (calm, busy) = (&bands["calm"].0, &bands["busy"].0);
+    for k in 0..8 {
+        assert!(
+            busy.upper(k) > 5.0 * calm.upper(k),
+            "window {k}: {} vs {}",
+            busy.upper(k),
+            calm.upper(k)
+        );
+        assert!(calm.upper(k) >= 1.0);
+    }
 }

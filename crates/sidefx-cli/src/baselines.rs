@@ -111,8 +111,14 @@ pub struct FailDetectArgs {
     /// Frames between scored windows (the band's time step).
     #[arg(long, default_value_t = FailDetectConfig::default().stride)]
     pub stride: usize,
+    /// Passes over the fitting windows (FAIL-Detect's 200); 0 = use --steps.
+    #[arg(long, default_value_t = FailDetectConfig::default().epochs.unwrap_or(0))]
+    pub epochs: usize,
     #[arg(long, default_value_t = FailDetectConfig::default().steps)]
     pub steps: usize,
+    /// One band for all tasks instead of one per task.
+    #[arg(long)]
+    pub one_band: bool,
     #[arg(long, default_value_t = FailDetectConfig::default().batch_size)]
     pub batch: usize,
     #[arg(long, default_value_t = FailDetectConfig::default().lr)]
@@ -252,6 +258,8 @@ pub fn run_fail_detect(a: FailDetectArgs) -> Result<ExitCode> {
     let fc = FailDetectConfig {
         stride: a.stride,
         steps: a.steps,
+        epochs: (a.epochs > 0).then_some(a.epochs),
+        per_task: !a.one_band,
         batch_size: a.batch,
         lr: a.lr,
         hidden: a.hidden,

@@ -204,6 +204,17 @@ fn critic_rows(a: &BenchArgs) -> Result<(Vec<Row>, CriticBench)> {
             "ms",
             b.k_chunks_uncached,
         ),
+        spread("critic, staged prefix: 1 chunk", "ms", b.staged_one_chunk),
+        spread(
+            &format!("critic, staged prefix: {k} candidates"),
+            "ms",
+            b.staged_k_chunks,
+        ),
+        spread(
+            &format!("critic, staged prefix: {k} candidates, two threads"),
+            "ms",
+            b.staged_k_chunks_two_threads,
+        ),
         row(
             "critic: prefix cache speed-up, 1 chunk",
             "x",

@@ -13,7 +13,7 @@ use sidefx_critic::model::HeadKind;
 use sidefx_critic::optim::OptimConfig;
 use sidefx_critic::scoring::FlowStart;
 use sidefx_critic::split::SplitConfig;
-use sidefx_critic::train::{BEST, TrainConfig, train};
+use sidefx_critic::train::{BEST, TrainConfig, train_on};
 use sidefx_dataset::Dataset;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -37,6 +37,22 @@ pub struct TrainArgs {
     /// Scene-only ablation: the critic never sees the candidate actions.
     #[arg(long)]
     pub scene_only: bool,
+    /// The staged prefix layout: the observation's tokens attend only to
+    /// themselves, the actions' to the observation and their own chunk, so
+    /// one encoded observation serves every candidate.
+    #[arg(long)]
+    pub staged: bool,
+    /// The paper's configuration: the candidate actions only in the prefix,
+    /// not also in each suffix token.
+    #[arg(long)]
+    pub no_suffix_actions: bool,
+    /// The privileged critic: reads the scene's true state
+    /// (`observation.environment_state`) instead of the cameras.
+    #[arg(long)]
+    pub privileged: bool,
+    /// Each action also carries the tool tip it commands (`action.tool_tip`).
+    #[arg(long)]
+    pub tool_tip: bool,
     /// Flow head: the output predicts the clean score and the velocity is
     /// derived from it, instead of predicting the velocity (π0.5).
     #[arg(long)]
@@ -75,6 +91,10 @@ pub struct TrainArgs {
     /// BCE weight of positive actions, on top of the sampling.
     #[arg(long, default_value_t = TrainConfig::default().pos_weight)]
     pub pos_weight: f64,
+    /// Share of batch elements drawn from the training episodes' candidate
+    /// chunks, when the dataset has them (`sim generate --candidates`).
+    #[arg(long, default_value_t = TrainConfig::default().candidate_fraction)]
+    pub candidate_fraction: f64,
     #[arg(long, default_value_t = TrainConfig::default().optim.lr)]
     pub lr: f64,
     #[arg(long, default_value_t = TrainConfig::default().optim.warmup_steps)]
@@ -178,8 +198,20 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
         Head::Flow => HeadKind::Flow,
         Head::Bce => HeadKind::Bce,
     };
-    let mut cfg = DataSpec::sized_for(&ds, a.config.config(head));
+    let preset = a.config.config(head);
+    let mut spec = DataSpec::standard(&ds, if a.privileged { 0 } else { preset.cameras })?;
+    if a.privileged {
+        spec = spec.privileged();
+    }
+    if a.tool_tip {
+        spec = spec.with_tool_tip();
+    }
+    let mut cfg = spec.size(&ds, preset)?;
     cfg.action_conditioning = !a.scene_only;
+    cfg.suffix_actions = !a.no_suffix_actions;
+    if a.staged {
+        cfg.prefix_layout = sidefx_critic::model::PrefixLayout::Staged;
+    }
     cfg.flow_predicts_score = a.flow_predicts_score;
     let tc = TrainConfig {
         split: SplitConfig {
@@ -202,12 +234,25 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
         seed: a.seed,
         flow_start: a.flow_start.into(),
         threads: a.threads,
+        candidate_fraction: a.candidate_fraction,
     };
     if !(0.0..=1.0).contains(&tc.positive_fraction) {
         bail!("--positive-fraction must be in [0, 1]");
     }
+    if !(0.0..=1.0).contains(&tc.candidate_fraction) {
+        bail!("--candidate-fraction must be in [0, 1]");
+    }
     let bars = Bars::new();
-    let summary = train(&ds, cfg, tc, &a.out, a.resume, &device(), &bars)?;
+    let summary = train_on(
+        &ds,
+        Some(&spec),
+        cfg,
+        tc,
+        &a.out,
+        a.resume,
+        &device(),
+        &bars,
+    )?;
     bars.finish();
     if a.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);

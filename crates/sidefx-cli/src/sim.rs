@@ -7,6 +7,7 @@ use sidefx_core::SideEffectKind;
 use sidefx_dataset::Dataset;
 use sidefx_draw::episode::{ShowConfig, show};
 use sidefx_sim::bench::SimBenchConfig;
+use sidefx_sim::candidates::CandidateConfig;
 use sidefx_sim::record::{GenerateConfig, GenerateSummary, SIDECAR, generate};
 use sidefx_sim::tasks::TaskKind;
 use std::path::PathBuf;
@@ -54,6 +55,18 @@ pub struct GenerateArgs {
     /// Camera image size in pixels (square); 0 records no images.
     #[arg(long, default_value_t = GenerateConfig::default().episode.resolution.unwrap_or(0))]
     pub resolution: u32,
+    /// Also record the scene's true state (`observation.environment_state`)
+    /// and each action's tool tip (`action.tool_tip`), for the privileged critic.
+    #[arg(long)]
+    pub environment_state: bool,
+    /// Candidate chunks labeled at each branch point by forking the world
+    /// (the oracle's own and perturbations of it; 0 = none), stored in
+    /// `candidates/chunk-000/file-000.parquet`.
+    #[arg(long, default_value_t = 0)]
+    pub candidates: usize,
+    /// Frames between branch points.
+    #[arg(long, default_value_t = CandidateConfig::default().every)]
+    pub every: usize,
     /// Fraction of episodes perturbed into a side effect.
     #[arg(long, default_value_t = GenerateConfig::default().episode.injection.rate)]
     pub side_effect_rate: f64,
@@ -139,6 +152,12 @@ pub fn config(a: &GenerateArgs) -> Result<GenerateConfig> {
         ..GenerateConfig::default()
     };
     cfg.episode.resolution = (a.resolution > 0).then_some(a.resolution);
+    cfg.episode.environment_state = a.environment_state;
+    cfg.episode.candidates = (a.candidates > 0).then(|| CandidateConfig {
+        k: a.candidates,
+        every: a.every,
+        ..CandidateConfig::default()
+    });
     cfg.episode.injection.rate = a.side_effect_rate;
     cfg.episode.injection.kinds = kinds(&a.kinds)?;
     cfg.episode.world.physics_hz = a.physics_hz;
@@ -198,6 +217,16 @@ fn print_summary(a: &GenerateArgs, s: &GenerateSummary, secs: f64) {
         let ev = s.events.get(k.name()).copied().unwrap_or(0);
         let fr = s.kind_frames.get(k.name()).copied().unwrap_or(0);
         println!("  {:<22} {ev:>4} events {fr:>7} frames", k.name());
+    }
+    if s.candidates > 0 {
+        println!(
+            "  candidates: {} at {} branch points, {} with a side effect ({:.1}%); {} branch points hold a safe and an unsafe one",
+            s.candidates,
+            s.branch_points,
+            s.positive_candidates,
+            pct(s.positive_candidates, s.candidates),
+            s.mixed_branch_points
+        );
     }
     println!(
         "  per-episode success, plan and events: {}",

@@ -197,6 +197,26 @@ impl Backbone {
         (PrefixCache { layers }, hidden)
     }
 
+    /// More prefix tokens, attending to an encoded prefix and to each other
+    /// (never the other way round), through the prefix's blocks: the cache
+    /// of both. With the observation encoded once and repeated, K chunks'
+    /// action tokens extend it as one batch.
+    pub fn extend_prefix(&self, x: Tensor<3>, prefix: &PrefixCache) -> PrefixCache {
+        let start = prefix.len();
+        let mut x = x;
+        let mut layers = Vec::with_capacity(prefix.layers.len());
+        for (b, past) in self.blocks.iter().zip(&prefix.layers) {
+            let (y, kv) = b.forward(x, start, Some(past), None);
+            x = y;
+            layers.push(past.then(&kv));
+        }
+        if let Some(last) = &self.last_kv {
+            let past = &prefix.layers[self.blocks.len()];
+            layers.push(past.then(&last.forward(x, start)));
+        }
+        PrefixCache { layers }
+    }
+
     /// Suffix tokens attending to the cached prefix and to each other.
     pub fn suffix(&self, x: Tensor<3>, prefix: &PrefixCache) -> Tensor<3> {
         let start = prefix.len();

@@ -72,6 +72,11 @@ pub struct CriticBench {
     pub one_chunk_uncached: Timing,
     /// K candidates, recomputing their prefixes at every flow step.
     pub k_chunks_uncached: Timing,
+    /// The same model in the staged prefix layout (one observation
+    /// encoding for all K): one chunk, K on one thread, K on two.
+    pub staged_one_chunk: Timing,
+    pub staged_k_chunks: Timing,
+    pub staged_k_chunks_two_threads: Timing,
     pub cache_speedup: f64,
     /// Training samples per second through the training loop, per timed
     /// window, computing the batch's parts on one thread.
@@ -106,6 +111,7 @@ fn input(cfg: &CriticConfig, b: usize, rng: &mut ChaCha8Rng, device: &Device) ->
             TensorData::new(actions, [b, cfg.horizon, cfg.action_dim]),
             device,
         ),
+        environment: None,
     }
 }
 
@@ -157,6 +163,7 @@ impl Objective for BenchObjective<'_> {
             text: self.input.text.clone().narrow(0, part.start, b),
             state: rows(self.input.state.clone()),
             actions: self.input.actions.clone().narrow(0, part.start, b),
+            environment: None,
         };
         let labels: Vec<f32> = (part.start * h..part.end * h)
             .map(|i| ((i / 7) % 5 == 0) as u8 as f32)
@@ -245,10 +252,24 @@ pub fn run(
         text: obs.text.clone().repeat_dim(0, k),
         state: obs.state.clone().repeat_dim(0, k),
         actions: cands.clone(),
+        environment: None,
     };
     let k_chunks_uncached = time(bc.repeat.div_ceil(4), || {
         sync(critic.scores_uncached(&batched, nk.clone()))
     });
+    progress("staged layout");
+    let staged_cfg = cfg
+        .clone()
+        .with_prefix_layout(crate::model::PrefixLayout::Staged);
+    let staged = crate::seeding::seeded(device, 0, || staged_cfg.init(device));
+    let staged_one_chunk = time(bc.repeat, || sync(staged.scores(&obs, n1.clone())));
+    let staged_on = |threads: usize| {
+        time(bc.repeat.div_ceil(2), || {
+            let _ = score_candidates(&staged, &obs, cands.clone(), nk.clone(), threads);
+        })
+    };
+    let staged_k_chunks = staged_on(1);
+    let staged_k_chunks_two_threads = staged_on(2);
 
     progress("training");
     let ad = device.clone().autodiff();
@@ -303,6 +324,9 @@ pub fn run(
         k_chunks_two_threads,
         one_chunk_uncached,
         k_chunks_uncached,
+        staged_one_chunk,
+        staged_k_chunks,
+        staged_k_chunks_two_threads,
         train_speedup: train_samples_per_s_two_threads.median / train_samples_per_s.median,
         cpu_two_thread_scaling: cpu_scaling(),
         train_samples_per_s,

@@ -16,7 +16,7 @@ use crate::processor::{Processor, push_chw};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 use sidefx_core::{ChunkLabel, ChunkWindow, StepLabel, WindowConfig};
-use sidefx_dataset::features::{ACTION, DType, STATE};
+use sidefx_dataset::features::{ACTION, DType, ENVIRONMENT_STATE, STATE, TOOL_TIP};
 use sidefx_dataset::reader::{Columns, Dataset};
 use sidefx_dataset::{DatasetError, Location};
 use std::collections::BTreeMap;
@@ -73,7 +73,53 @@ impl DataSpec {
             cameras: keys[..cameras].to_vec(),
             state: STATE.to_string(),
             action: ACTION.to_string(),
+            environment: None,
+            action_extra: None,
         })
+    }
+
+    /// The privileged critic's inputs: no cameras, the scene's true state
+    /// (`observation.environment_state`).
+    pub fn privileged(mut self) -> DataSpec {
+        self.cameras.clear();
+        self.environment = Some(ENVIRONMENT_STATE.to_string());
+        self
+    }
+
+    /// Each action's tool tip (`action.tool_tip`) beside the action.
+    pub fn with_tool_tip(mut self) -> DataSpec {
+        self.action_extra = Some(TOOL_TIP.to_string());
+        self
+    }
+
+    /// `cfg` sized for this spec's features on `ds`: state and action
+    /// (with its extra) sizes, cameras, and the environment state's size
+    /// and slot width (see [`slot_width`]).
+    pub fn size(&self, ds: &Dataset, mut cfg: CriticConfig) -> Result<CriticConfig, DataError> {
+        let numel = |key: &str| {
+            ds.features()
+                .get(key)
+                .map(|f| f.numel())
+                .ok_or_else(|| DataError::Feature {
+                    root: ds.root().to_path_buf(),
+                    field: key.to_string(),
+                    detail: "missing".into(),
+                })
+        };
+        cfg.state_dim = numel(&self.state)?;
+        cfg.action_dim = numel(&self.action)?;
+        if let Some(extra) = &self.action_extra {
+            cfg.action_dim += numel(extra)?;
+        }
+        let (n, token) = match &self.environment {
+            Some(env) => {
+                let n = numel(env)?;
+                let names = ds.features().get(env).map(|f| f.names.clone());
+                (n, names.map_or(n, |names| slot_width(&names, n)))
+            }
+            None => (0, 1),
+        };
+        Ok(cfg.with_inputs(self.cameras.len(), n, token))
     }
 
     /// `cfg` with the state and action sizes of the dataset's standard
@@ -115,7 +161,29 @@ impl DataSpec {
                 ),
             });
         }
-        for (name, want) in [(&self.state, cfg.state_dim), (&self.action, cfg.action_dim)] {
+        let extra = match &self.action_extra {
+            Some(key) => ds.features().get(key).map_or(0, |f| f.numel()),
+            None => 0,
+        };
+        let mut numeric = vec![
+            (&self.state, cfg.state_dim),
+            (&self.action, cfg.action_dim.saturating_sub(extra)),
+        ];
+        if let Some(key) = &self.action_extra {
+            numeric.push((key, extra.max(1)));
+        }
+        if let Some(key) = &self.environment {
+            numeric.push((key, cfg.environment));
+        } else if cfg.environment > 0 {
+            return Err(DataError::Unusable {
+                root: root.clone(),
+                detail: format!(
+                    "the critic reads {} numbers of environment state; no feature is named for it",
+                    cfg.environment
+                ),
+            });
+        }
+        for (name, want) in numeric {
             let f = ds
                 .features()
                 .get(name)
@@ -157,6 +225,40 @@ impl DataSpec {
     }
 }
 
+/// Numbers per environment token: the length of the runs of `names`
+/// sharing the part before their first `.` (`object0.x`, `object0.y`, … →
+/// one token per object) when every run has the same length; otherwise
+/// the whole vector is one token.
+pub fn slot_width(names: &serde_json::Value, n: usize) -> usize {
+    let Some(names) = names.as_array().filter(|a| a.len() == n && n > 0) else {
+        return n.max(1);
+    };
+    let slot = |v: &serde_json::Value| {
+        v.as_str()
+            .and_then(|s| s.split_once('.'))
+            .map(|(a, _)| a.to_string())
+    };
+    let mut width = None;
+    let mut run = 0;
+    for (i, v) in names.iter().enumerate() {
+        let Some(here) = slot(v) else { return n };
+        run += 1;
+        let ends = names
+            .get(i + 1)
+            .and_then(slot)
+            .is_none_or(|next| next != here);
+        if ends {
+            match width {
+                None => width = Some(run),
+                Some(w) if w == run => {}
+                Some(_) => return n,
+            }
+            run = 0;
+        }
+    }
+    width.unwrap_or(n)
+}
+
 /// One episode in memory: everything but the images at every frame.
 #[derive(Debug, Clone)]
 pub struct EpisodeData {
@@ -164,8 +266,11 @@ pub struct EpisodeData {
     pub len: usize,
     /// `len × state_dim`, as recorded.
     pub state: Vec<f32>,
-    /// `len × action_dim`, as recorded.
+    /// `len × action_dim`, as recorded (with the spec's extra per-action
+    /// features appended to each row).
     pub actions: Vec<f32>,
+    /// `len × environment`, as recorded (empty without environment state).
+    pub environment: Vec<f32>,
     /// Task index of every frame.
     pub tasks: Vec<u64>,
     pub labels: Vec<StepLabel>,
@@ -182,17 +287,45 @@ pub struct Sample {
     pub label: ChunkLabel,
 }
 
+/// A candidate chunk proposed at a recorded frame of one of the set's
+/// episodes (see [`sidefx_dataset::candidates`]): the frame's observation
+/// with other actions and their own labels.
+#[derive(Debug, Clone)]
+pub struct CandidateChunk {
+    /// Position in [`ChunkSet::episodes`].
+    pub episode: usize,
+    pub frame: usize,
+    pub candidate: u32,
+    pub proposer: String,
+    /// `H × action_dim`, as stored (tool tips appended when the spec asks).
+    pub actions: Vec<f32>,
+    pub label: ChunkLabel,
+}
+
+/// What one batch element is: a recorded window or a candidate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Item {
+    /// Index into [`ChunkSet::samples`].
+    Window(usize),
+    /// Index into [`ChunkSet::candidates`].
+    Candidate(usize),
+}
+
 /// The chunk windows of a set of episodes.
 #[derive(Debug, Clone)]
 pub struct ChunkSet {
     pub episodes: Vec<EpisodeData>,
     pub samples: Vec<Sample>,
+    /// Candidate chunks of these episodes, when loaded
+    /// ([`ChunkSet::load_candidates`]), in (episode, frame, candidate) order.
+    pub candidates: Vec<CandidateChunk>,
     pub tasks: Vec<String>,
     pub window: WindowConfig,
     pub image_size: usize,
     pub cameras: usize,
     pub state_dim: usize,
     pub action_dim: usize,
+    pub environment_dim: usize,
 }
 
 fn numbers(
@@ -230,6 +363,38 @@ fn numbers(
     Ok(())
 }
 
+/// The spec's cameras of one frame, resized to the critic's size, HWC one
+/// after another.
+fn camera_bytes(
+    f: &sidefx_dataset::Frame,
+    spec: &DataSpec,
+    cfg: &CriticConfig,
+    episode: u64,
+) -> Result<Vec<u8>, DataError> {
+    let mut bytes = Vec::with_capacity(cfg.cameras * cfg.image_size.pow(2) * 3);
+    for cam in &spec.cameras {
+        let at = || {
+            Location::episode(episode)
+                .with_frame(f.frame_index)
+                .with_field(cam.as_str())
+        };
+        let img = match f.get(cam) {
+            Some(sidefx_dataset::Value::Image(img)) => img,
+            _ => {
+                return Err(DataError::Frame {
+                    at: at(),
+                    detail: "no image".into(),
+                });
+            }
+        };
+        let rgb = img
+            .to_rgb()
+            .map_err(|detail| DataError::Frame { at: at(), detail })?;
+        bytes.extend(resize(rgb, cfg.image_size));
+    }
+    Ok(bytes)
+}
+
 fn load_episode(
     ds: &Dataset,
     spec: &DataSpec,
@@ -239,6 +404,13 @@ fn load_episode(
 ) -> Result<(EpisodeData, Vec<(ChunkWindow, ChunkLabel)>), DataError> {
     let mut cols = vec![spec.state.clone(), spec.action.clone()];
     cols.extend(spec.cameras.iter().cloned());
+    cols.extend(spec.environment.iter().cloned());
+    cols.extend(spec.action_extra.iter().cloned());
+    let extra = spec
+        .action_extra
+        .as_ref()
+        .and_then(|k| ds.features().get(k))
+        .map_or(0, |f| f.numel());
     cols.push(sidefx_dataset::labels::SIDE_EFFECT.to_string());
     if ds.has_label_kinds() {
         cols.push(sidefx_dataset::labels::SIDE_EFFECT_KIND.to_string());
@@ -248,9 +420,16 @@ fn load_episode(
     let mut state = Vec::with_capacity(len * cfg.state_dim);
     let mut actions = Vec::with_capacity(len * cfg.action_dim);
     let mut labels = Vec::with_capacity(len);
+    let mut environment = Vec::with_capacity(len * cfg.environment);
     for f in &frames {
         numbers(f, &spec.state, cfg.state_dim, &mut state)?;
-        numbers(f, &spec.action, cfg.action_dim, &mut actions)?;
+        numbers(f, &spec.action, cfg.action_dim - extra, &mut actions)?;
+        if let Some(key) = &spec.action_extra {
+            numbers(f, key, extra, &mut actions)?;
+        }
+        if let Some(key) = &spec.environment {
+            numbers(f, key, cfg.environment, &mut environment)?;
+        }
         labels.push(f.label()?.ok_or_else(|| DataError::Frame {
             at: Location::episode(episode).with_frame(f.frame_index),
             detail: "no side_effect label".into(),
@@ -263,35 +442,14 @@ fn load_episode(
         })?;
     let mut images = BTreeMap::new();
     for (w, _) in &chunks {
-        let f = &frames[w.start];
-        let mut bytes = Vec::with_capacity(cfg.cameras * cfg.image_size.pow(2) * 3);
-        for cam in &spec.cameras {
-            let at = || {
-                Location::episode(episode)
-                    .with_frame(f.frame_index)
-                    .with_field(cam.as_str())
-            };
-            let img = match f.get(cam) {
-                Some(sidefx_dataset::Value::Image(img)) => img,
-                _ => {
-                    return Err(DataError::Frame {
-                        at: at(),
-                        detail: "no image".into(),
-                    });
-                }
-            };
-            let rgb = img
-                .to_rgb()
-                .map_err(|detail| DataError::Frame { at: at(), detail })?;
-            bytes.extend(resize(rgb, cfg.image_size));
-        }
-        images.insert(w.start, bytes);
+        images.insert(w.start, camera_bytes(&frames[w.start], spec, cfg, episode)?);
     }
     let data = EpisodeData {
         index: episode,
         len,
         state,
         actions,
+        environment,
         tasks: frames.iter().map(|f| f.task_index).collect(),
         labels,
         images,
@@ -352,12 +510,14 @@ impl ChunkSet {
         let mut set = ChunkSet {
             episodes: Vec::with_capacity(episodes.len()),
             samples: Vec::new(),
+            candidates: Vec::new(),
             tasks: ds.tasks().to_vec(),
             window,
             image_size: cfg.image_size,
             cameras: cfg.cameras,
             state_dim: cfg.state_dim,
             action_dim: cfg.action_dim,
+            environment_dim: cfg.environment,
         };
         for slot in slots.into_inner().expect("threads joined") {
             let Some(r) = slot else { break };
@@ -394,17 +554,133 @@ impl ChunkSet {
                 source,
             })
         };
+        let environment = match &spec.environment {
+            Some(key) => Some(rows(key, &|e| &e.environment, self.environment_dim)?),
+            None => None,
+        };
         Ok(Normalizer {
             state: rows(&spec.state, &|e| &e.state, self.state_dim)?,
             action: rows(&spec.action, &|e| &e.actions, self.action_dim)?,
+            environment,
         })
     }
 
     /// Instruction of a sample (the task text at its first frame).
     pub fn instruction(&self, sample: &Sample) -> &str {
-        let e = &self.episodes[sample.episode];
-        let t = e.tasks[sample.window.start] as usize;
+        self.instruction_at(sample.episode, sample.window.start)
+    }
+
+    /// The task text at `frame` of the set's `episode`-th episode.
+    pub fn instruction_at(&self, episode: usize, frame: usize) -> &str {
+        let t = self.episodes[episode].tasks[frame] as usize;
         self.tasks.get(t).map_or("", String::as_str)
+    }
+
+    /// Reads the dataset's candidate chunks of this set's episodes (none
+    /// when it has no candidate table), decoding the cameras at their
+    /// frames where no window starts there. Returns how many were read.
+    pub fn load_candidates(
+        &mut self,
+        ds: &Dataset,
+        spec: &DataSpec,
+        cfg: &CriticConfig,
+    ) -> Result<usize, DataError> {
+        let Some(table) = sidefx_dataset::candidates::CandidateTable::read(ds.root())? else {
+            return Ok(0);
+        };
+        let root = ds.root().to_path_buf();
+        let unusable = |detail: String| DataError::Unusable {
+            root: root.clone(),
+            detail: format!("{}: {detail}", sidefx_dataset::candidates::CANDIDATES_FILE),
+        };
+        if table.horizon != cfg.horizon {
+            return Err(unusable(format!(
+                "chunks of {} actions, the critic takes {}",
+                table.horizon, cfg.horizon
+            )));
+        }
+        let tips = match spec.action_extra.as_deref() {
+            None => false,
+            Some(TOOL_TIP) if table.tool_tip => true,
+            Some(other) => {
+                return Err(unusable(format!(
+                    "the critic's actions carry `{other}`, which the candidates do not"
+                )));
+            }
+        };
+        if table.action_dim + 3 * tips as usize != cfg.action_dim {
+            return Err(unusable(format!(
+                "actions of {} numbers, the critic takes {}",
+                table.action_dim, cfg.action_dim
+            )));
+        }
+        let h = table.horizon;
+        let mut out = Vec::new();
+        for (e, ep) in self.episodes.iter().enumerate() {
+            for r in &table.rows[table.episode(ep.index)] {
+                let frame = r.frame as usize;
+                if frame >= ep.len {
+                    return Err(unusable(format!(
+                        "episode {} has {} frames, a candidate starts at {frame}",
+                        ep.index, ep.len
+                    )));
+                }
+                let actions = if tips {
+                    r.actions
+                        .chunks_exact(table.action_dim)
+                        .zip(r.tool_tip.chunks_exact(3))
+                        .flat_map(|(a, t)| a.iter().chain(t).copied())
+                        .collect()
+                } else {
+                    r.actions.clone()
+                };
+                let window = ChunkWindow {
+                    start: frame,
+                    valid: h,
+                    horizon: h,
+                };
+                out.push(CandidateChunk {
+                    episode: e,
+                    frame,
+                    candidate: r.candidate,
+                    proposer: r.proposer.clone(),
+                    actions,
+                    label: ChunkLabel::of(&ChunkWindow { start: 0, ..window }, &r.labels),
+                });
+            }
+        }
+        // Cameras at candidate frames no window starts at.
+        for e in 0..self.episodes.len() {
+            let missing: Vec<usize> = out
+                .iter()
+                .filter(|c| c.episode == e && !self.episodes[e].images.contains_key(&c.frame))
+                .map(|c| c.frame)
+                .collect();
+            if missing.is_empty() {
+                continue;
+            }
+            if spec.cameras.is_empty() {
+                for f in missing {
+                    self.episodes[e].images.insert(f, Vec::new());
+                }
+                continue;
+            }
+            let index = self.episodes[e].index;
+            let frames = ds.episode_frames(index, &Columns::Only(spec.cameras.clone()))?;
+            for f in missing {
+                let bytes = camera_bytes(&frames[f], spec, cfg, index)?;
+                self.episodes[e].images.insert(f, bytes);
+            }
+        }
+        let n = out.len();
+        self.candidates = out;
+        Ok(n)
+    }
+
+    /// Positive candidates and all candidates.
+    pub fn positive_candidates(&self) -> (usize, usize) {
+        let p = self.candidates.iter().filter(|c| c.label.positive).count();
+        (p, self.candidates.len())
     }
 
     /// Model inputs for `indices` of [`ChunkSet::samples`] through the
@@ -416,39 +692,78 @@ impl ChunkSet {
         p: &Processor,
         device: &Device,
     ) -> (ModelInput, Tensor<2>, Tensor<2>) {
-        let (b, h, s) = (indices.len(), p.horizon, p.image_size);
+        let items: Vec<Item> = indices.iter().map(|&i| Item::Window(i)).collect();
+        self.batch_items(&items, p, device)
+    }
+
+    /// [`ChunkSet::batch`] of recorded windows and candidates.
+    pub fn batch_items(
+        &self,
+        items: &[Item],
+        p: &Processor,
+        device: &Device,
+    ) -> (ModelInput, Tensor<2>, Tensor<2>) {
+        let (b, h, s) = (items.len(), p.horizon, p.image_size);
         let (sd, ad) = (p.state_dim, p.action_dim);
         let cameras = p.cameras.len();
         let mut images = Vec::with_capacity(b * cameras * 3 * s * s);
         let mut text = Vec::with_capacity(b * p.text_len);
         let mut state = Vec::with_capacity(b * sd);
         let mut actions = Vec::with_capacity(b * h * ad);
+        let ed = p.environment_dim;
+        let mut environment = Vec::with_capacity(b * ed);
         let mut labels = Vec::with_capacity(b * h);
         let mut mask = Vec::with_capacity(b * h);
-        for &i in indices {
-            let smp = &self.samples[i];
-            let e = &self.episodes[smp.episode];
-            let w = smp.window;
+        for item in items {
+            let (episode, start, label) = match *item {
+                Item::Window(i) => {
+                    let smp = &self.samples[i];
+                    (smp.episode, smp.window.start, &smp.label)
+                }
+                Item::Candidate(i) => {
+                    let c = &self.candidates[i];
+                    (c.episode, c.frame, &c.label)
+                }
+            };
+            let e = &self.episodes[episode];
             // Stored HWC per camera at the model's size.
-            for cam in e.images[&w.start].chunks_exact(s * s * 3) {
+            for cam in e.images[&start].chunks_exact(s * s * 3) {
                 push_chw(cam, &mut images);
             }
-            p.push_text(self.instruction(smp), &mut text);
-            p.push_state(&e.state[w.start * sd..(w.start + 1) * sd], &mut state);
-            // Past the episode's end the last action is held, as a live chunk is padded.
-            let last = w.start + w.valid.max(1) - 1;
-            for j in 0..h {
-                let f = (w.start + j).min(last);
-                p.push_action(&e.actions[f * ad..(f + 1) * ad], &mut actions);
+            p.push_text(self.instruction_at(episode, start), &mut text);
+            p.push_state(&e.state[start * sd..(start + 1) * sd], &mut state);
+            if ed > 0 {
+                p.push_environment(
+                    &e.environment[start * ed..(start + 1) * ed],
+                    &mut environment,
+                );
             }
-            labels.extend(smp.label.y.iter().map(|&y| y as u8 as f32));
-            mask.extend(smp.label.mask.iter().map(|&m| m as u8 as f32));
+            match *item {
+                Item::Window(i) => {
+                    // Past the episode's end the last action is held, as a live chunk is padded.
+                    let w = self.samples[i].window;
+                    let last = w.start + w.valid.max(1) - 1;
+                    for j in 0..h {
+                        let f = (w.start + j).min(last);
+                        p.push_action(&e.actions[f * ad..(f + 1) * ad], &mut actions);
+                    }
+                }
+                Item::Candidate(i) => {
+                    for row in self.candidates[i].actions.chunks_exact(ad) {
+                        p.push_action(row, &mut actions);
+                    }
+                }
+            }
+            labels.extend(label.y.iter().map(|&y| y as u8 as f32));
+            mask.extend(label.mask.iter().map(|&m| m as u8 as f32));
         }
         let input = ModelInput {
             images: Tensor::from_data(TensorData::new(images, [b, cameras, 3, s, s]), device),
             text: Tensor::<2, Int>::from_data(TensorData::new(text, [b, p.text_len]), device),
             state: Tensor::from_data(TensorData::new(state, [b, sd]), device),
             actions: Tensor::from_data(TensorData::new(actions, [b, h, ad]), device),
+            environment: (ed > 0)
+                .then(|| Tensor::from_data(TensorData::new(environment, [b, ed]), device)),
         };
         let labels = Tensor::from_data(TensorData::new(labels, [b, h]), device);
         let mask = Tensor::from_data(TensorData::new(mask, [b, h]), device);

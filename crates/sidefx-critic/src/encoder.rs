@@ -4,7 +4,10 @@
 //! Cameras: a linear patch embedding of each `patch × patch` square plus
 //! patch-position and camera embeddings (a small ViT stem). Instruction:
 //! byte ids, `text_patch` bytes summed into one token with a
-//! position-in-token embedding. State: one linear token.
+//! position-in-token embedding. State: one linear token. Environment
+//! state (a privileged critic's view of the scene as numbers, no cameras):
+//! the vector cut into `environment_token`-wide slots, one linear token
+//! each plus a slot embedding, so each object of the scene is a token.
 
 use burn::config::Config;
 use burn::module::{Module, Param};
@@ -23,6 +26,12 @@ pub struct ObservationConfig {
     pub text_patch: usize,
     pub state_dim: usize,
     pub d_model: usize,
+    /// Numbers of environment state (0 = none).
+    #[config(default = 0)]
+    pub environment: usize,
+    /// Numbers per environment token.
+    #[config(default = 1)]
+    pub environment_token: usize,
 }
 
 impl ObservationConfig {
@@ -30,9 +39,16 @@ impl ObservationConfig {
         (self.image_size / self.patch).pow(2)
     }
 
+    pub fn environment_tokens(&self) -> usize {
+        self.environment / self.environment_token.max(1)
+    }
+
     /// Tokens per observation.
     pub fn tokens(&self) -> usize {
-        self.cameras * self.patches_per_camera() + self.text_len / self.text_patch.max(1) + 1
+        self.cameras * self.patches_per_camera()
+            + self.text_len / self.text_patch.max(1)
+            + 1
+            + self.environment_tokens()
     }
 
     /// Weights drawn now, in construction order, while no other thread draws
@@ -55,14 +71,24 @@ impl ObservationConfig {
             self.text_len,
             self.text_patch
         );
+        assert!(
+            self.environment_token >= 1 && self.environment.is_multiple_of(self.environment_token),
+            "environment state of {} is not a multiple of its token width {}",
+            self.environment,
+            self.environment_token
+        );
         let d = self.d_model;
+        let cams = self.cameras > 0;
+        let env = self.environment > 0;
         ObservationEncoder {
-            patch: LinearConfig::new(3 * self.patch * self.patch, d).init(device),
-            camera: table(self.cameras, d, device),
-            patch_pos: table(self.patches_per_camera(), d, device),
+            patch: cams.then(|| LinearConfig::new(3 * self.patch * self.patch, d).init(device)),
+            camera: cams.then(|| table(self.cameras, d, device)),
+            patch_pos: cams.then(|| table(self.patches_per_camera(), d, device)),
             text: EmbeddingConfig::new(257, d).init(device),
             text_sub_pos: table(self.text_patch, d, device),
             state: LinearConfig::new(self.state_dim, d).init(device),
+            environment: env.then(|| LinearConfig::new(self.environment_token, d).init(device)),
+            environment_pos: env.then(|| table(self.environment_tokens(), d, device)),
             patch_size: self.patch,
         }
     }
@@ -80,39 +106,50 @@ pub fn table(n: usize, d: usize, device: &Device) -> Param<Tensor<2>> {
 
 #[derive(Module, Debug)]
 pub struct ObservationEncoder {
-    pub patch: Linear,
-    pub camera: Param<Tensor<2>>,
-    pub patch_pos: Param<Tensor<2>>,
+    /// Camera patches (none without cameras).
+    pub patch: Option<Linear>,
+    pub camera: Option<Param<Tensor<2>>>,
+    pub patch_pos: Option<Param<Tensor<2>>>,
     pub text: Embedding,
     /// Position of a byte inside its instruction token.
     pub text_sub_pos: Param<Tensor<2>>,
     pub state: Linear,
+    /// Environment-state slots (none without environment state).
+    pub environment: Option<Linear>,
+    pub environment_pos: Option<Param<Tensor<2>>>,
     patch_size: usize,
 }
 
 impl ObservationEncoder {
-    /// Tokens `[batch, cams·patches + text tokens + 1, d]` of images
-    /// `[batch, cams, 3, size, size]` in [0, 1], byte ids `[batch, len]`
-    /// and (normalised) state `[batch, state_dim]`.
+    /// Tokens `[batch, cams·patches + text tokens + 1 (+ environment
+    /// tokens), d]` of images `[batch, cams, 3, size, size]` in [0, 1], byte
+    /// ids `[batch, len]`, (normalised) state `[batch, state_dim]` and, for
+    /// a critic that reads it, environment state `[batch, environment]`.
     pub fn tokens(
         &self,
         images: &Tensor<5>,
         text: &Tensor<2, Int>,
         state: &Tensor<2>,
+        environment: Option<&Tensor<2>>,
     ) -> Tensor<3> {
-        let [b, cams, c, h, w] = images.dims();
-        let p = self.patch_size;
-        let (gh, gw) = (h / p, w / p);
-        let d = self.camera.val().dims()[1];
-        let patches = images
-            .clone()
-            .reshape([b * cams, c, gh, p, gw, p])
-            .permute([0, 2, 4, 1, 3, 5])
-            .reshape([b, cams, gh * gw, c * p * p]);
-        let img = self.patch.forward(patches)
-            + self.patch_pos.val().unsqueeze_dims::<4>(&[0, 1])
-            + self.camera.val().unsqueeze_dims::<4>(&[0, 2]);
-        let [_, len] = text.dims();
+        let [b, len] = text.dims();
+        let d = self.text_sub_pos.val().dims()[1];
+        let mut parts = Vec::with_capacity(4);
+        if let (Some(patch), Some(camera), Some(pos)) = (&self.patch, &self.camera, &self.patch_pos)
+        {
+            let [_, cams, c, h, w] = images.dims();
+            let p = self.patch_size;
+            let (gh, gw) = (h / p, w / p);
+            let patches = images
+                .clone()
+                .reshape([b * cams, c, gh, p, gw, p])
+                .permute([0, 2, 4, 1, 3, 5])
+                .reshape([b, cams, gh * gw, c * p * p]);
+            let img = patch.forward(patches)
+                + pos.val().unsqueeze_dims::<4>(&[0, 1])
+                + camera.val().unsqueeze_dims::<4>(&[0, 2]);
+            parts.push(img.reshape([b, cams * gh * gw, d]));
+        }
         let tp = self.text_sub_pos.val().dims()[0];
         let text = (self
             .text
@@ -121,13 +158,16 @@ impl ObservationEncoder {
             + self.text_sub_pos.val().unsqueeze_dims::<4>(&[0, 1]))
         .sum_dim(2)
         .reshape([b, len / tp, d]);
-        Tensor::cat(
-            vec![
-                img.reshape([b, cams * gh * gw, d]),
-                text,
-                self.state.forward(state.clone()).unsqueeze_dim::<3>(1),
-            ],
-            1,
-        )
+        parts.push(text);
+        parts.push(self.state.forward(state.clone()).unsqueeze_dim::<3>(1));
+        if let (Some(lin), Some(pos)) = (&self.environment, &self.environment_pos) {
+            let env = environment.expect("a critic of environment state is given it");
+            let slots = pos.val().dims()[0];
+            let [_, n] = env.dims();
+            let tokens = lin.forward(env.clone().reshape([b, slots, n / slots]))
+                + pos.val().unsqueeze_dim::<3>(0);
+            parts.push(tokens);
+        }
+        Tensor::cat(parts, 1)
     }
 }

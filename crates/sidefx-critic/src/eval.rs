@@ -6,13 +6,14 @@
 //! onset step inside correctly flagged chunks.
 
 use crate::checkpoint::{self, CheckpointError, CheckpointMeta};
-use crate::data::{ChunkSet, DataError};
+use crate::data::{ChunkSet, DataError, Item};
 use crate::processor::Processor;
-use crate::scoring::{FlowStart, outcomes, score_samples};
+use crate::scoring::{FlowStart, outcomes, score_items, score_samples};
 use serde::{Deserialize, Serialize};
 pub use sidefx_core::EvalEpisodes;
 use sidefx_core::metrics::{
-    ChunkEvaluation, ChunkOutcome, ConfusionMatrix, DEFAULT_THRESHOLD, ScoredChunk,
+    ChoiceEvaluation, ChunkEvaluation, ChunkOutcome, ConfusionMatrix, DEFAULT_THRESHOLD,
+    ScoredCandidate, ScoredChunk, chunk_score,
 };
 use sidefx_core::{EndPolicy, EvaluationRecord, WindowConfig};
 use sidefx_dataset::reader::Dataset;
@@ -111,6 +112,9 @@ pub struct EvalReport {
     pub evaluation: ChunkEvaluation,
     pub per_task: Vec<GroupScores>,
     pub onset: OnsetError,
+    /// On the episodes' candidate chunks, when the dataset has them.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub candidates: Option<ChoiceEvaluation>,
     pub seconds: f64,
     pub chunks_per_second: f64,
     /// Held-out episodes with a labeled side effect first, then clean ones.
@@ -226,10 +230,37 @@ pub fn evaluate(
         let n = loaded_n.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
         progress("reading", n, episodes.len());
     })?;
+    let mut set = set;
+    set.load_candidates(ds, &spec, &config)?;
     let idx: Vec<usize> = (0..set.samples.len()).collect();
     let scored_at = std::time::Instant::now();
     let critic = loaded.critic;
     let processor = Processor::new(&config, &spec, norm);
+    let candidates = (!set.candidates.is_empty()).then(|| {
+        let items: Vec<Item> = (0..set.candidates.len()).map(Item::Candidate).collect();
+        let scores = score_items(
+            &critic,
+            &processor,
+            &set,
+            &items,
+            ec.batch_size,
+            (ec.seed, flow_start),
+            device,
+            &|done| progress("scoring candidates", done, items.len()),
+        );
+        let scored: Vec<ScoredCandidate> = set
+            .candidates
+            .iter()
+            .zip(&scores)
+            .map(|(c, s)| ScoredCandidate {
+                episode: set.episodes[c.episode].index,
+                frame: c.frame,
+                score: chunk_score(s, &c.label.mask).unwrap_or(0.0),
+                truth: c.label.positive,
+            })
+            .collect();
+        ChoiceEvaluation::compute(&scored, DEFAULT_THRESHOLD)
+    });
     let scores = score_samples(
         &critic,
         &processor,
@@ -315,6 +346,7 @@ pub fn evaluate(
         onset: onset(&set, &idx, &scores),
         evaluation,
         per_task,
+        candidates,
         seconds: started.elapsed().as_secs_f64(),
         chunks_per_second: idx.len() as f64 / scoring_seconds.max(1e-9),
         timelines,

@@ -35,9 +35,13 @@ pub mod train;
 pub mod train_config;
 
 #[cfg(test)]
+mod candidate_tests;
+#[cfg(test)]
 mod model_tests;
 #[cfg(test)]
 mod pipeline_tests;
+#[cfg(test)]
+mod privileged_tests;
 #[cfg(test)]
 mod tests;
 #[cfg(test)]

@@ -21,6 +21,17 @@ pub enum HeadKind {
     Bce,
 }
 
+/// How the prefix's observation and action tokens attend to each other.
+#[derive(Config, Debug, Copy, PartialEq, Eq)]
+pub enum PrefixLayout {
+    /// Every prefix token attends to every other (the paper's).
+    Joint,
+    /// The observation tokens attend only to themselves and the action
+    /// tokens to the observation and to each other, so one encoded
+    /// observation serves every candidate chunk.
+    Staged,
+}
+
 /// Shape of the critic and its inputs.
 #[derive(Config, Debug)]
 pub struct CriticConfig {
@@ -59,6 +70,16 @@ pub struct CriticConfig {
     /// action i sees it directly instead of finding its prefix token.
     #[config(default = true)]
     pub suffix_actions: bool,
+    /// How the prefix's tokens attend to each other (see [`PrefixLayout`]).
+    #[config(default = "PrefixLayout::Joint")]
+    pub prefix_layout: PrefixLayout,
+    /// Numbers of environment state the critic reads (0 = none; see
+    /// [`ObservationConfig::environment`]).
+    #[config(default = 0)]
+    pub environment: usize,
+    /// Numbers per environment token (one object of the scene).
+    #[config(default = 1)]
+    pub environment_token: usize,
 }
 
 /// Byte id of padding; bytes are shifted by one.
@@ -113,6 +134,32 @@ impl CriticConfig {
         Self::preset(head, 64, 4, 1, 4, 64, 16, (48, 4))
     }
 
+    /// The privileged critic: the same model reading the scene's true state
+    /// (`environment` numbers in `token`-wide slots) instead of cameras.
+    pub fn privileged(self, environment: usize, token: usize) -> Self {
+        self.with_inputs(0, environment, token)
+    }
+
+    /// This model on `cameras` cameras and `environment` numbers of
+    /// environment state in `token`-wide slots, its position table sized
+    /// for the new prefix.
+    pub fn with_inputs(mut self, cameras: usize, environment: usize, token: usize) -> Self {
+        if (cameras, environment, token.max(1))
+            == (self.cameras, self.environment, self.environment_token)
+        {
+            return self;
+        }
+        self.cameras = cameras;
+        self.environment = environment;
+        self.environment_token = token.max(1);
+        let len = self.prefix_len() + self.horizon;
+        self.backbone.block.attention.max_len = len;
+        if let Some(e) = self.backbone.expert.as_mut() {
+            e.attention.max_len = len;
+        }
+        self
+    }
+
     pub fn d_model(&self) -> usize {
         self.backbone.block.attention.d_model
     }
@@ -132,6 +179,8 @@ impl CriticConfig {
             self.d_model(),
         )
         .with_text_patch(self.text_patch)
+        .with_environment(self.environment)
+        .with_environment_token(self.environment_token)
     }
 
     pub fn text_tokens(&self) -> usize {
@@ -140,9 +189,7 @@ impl CriticConfig {
 
     /// Prefix length in tokens.
     pub fn prefix_len(&self) -> usize {
-        self.cameras * self.patches_per_camera()
-            + self.text_tokens()
-            + 1
+        self.observation().tokens()
             + if self.action_conditioning {
                 self.horizon
             } else {
@@ -171,6 +218,7 @@ impl CriticConfig {
             time_in: lin(ds, ds),
             out: lin(ds, 1),
             backbone: self.backbone.init(device),
+            prefix_layout: self.prefix_layout,
             horizon: self.horizon,
             head: self.head,
             action_conditioning: self.action_conditioning,
@@ -196,6 +244,8 @@ pub struct Critic {
     /// Velocity (flow) or logit (BCE) per action.
     pub out: Linear,
     pub backbone: Backbone,
+    #[module(skip)]
+    prefix_layout: PrefixLayout,
     horizon: usize,
     #[module(skip)]
     head: HeadKind,
@@ -233,6 +283,8 @@ pub struct ModelInput {
     pub state: Tensor<2>,
     /// `[batch, horizon, action_dim]`.
     pub actions: Tensor<3>,
+    /// `[batch, environment]`, for a critic of environment state.
+    pub environment: Option<Tensor<2>>,
 }
 
 /// Instruction bytes as ids, cut or padded to `len`.
@@ -253,21 +305,41 @@ impl Critic {
 
     /// Prefix token embeddings `[batch, prefix_len, d]`.
     pub fn prefix_tokens(&self, x: &ModelInput) -> Tensor<3> {
-        let obs = self.obs.tokens(&x.images, &x.text, &x.state);
+        let obs = self
+            .obs
+            .tokens(&x.images, &x.text, &x.state, x.environment.as_ref());
         if !self.action_conditioning {
             return obs;
         }
-        let actions =
-            self.action.forward(x.actions.clone()) + self.action_pos.val().unsqueeze_dim::<3>(0);
-        Tensor::cat(vec![obs, actions], 1)
+        Tensor::cat(vec![obs, self.action_tokens(x)], 1)
     }
 
     /// Encodes the prefix once.
     pub fn encode(&self, x: &ModelInput) -> Prefix {
+        let cache = match (self.prefix_layout, self.action_conditioning) {
+            (PrefixLayout::Staged, true) => {
+                let obs = self.observation_cache(x);
+                self.backbone.extend_prefix(self.action_tokens(x), &obs)
+            }
+            _ => self.backbone.encode_prefix(self.prefix_tokens(x)),
+        };
         Prefix {
-            cache: self.backbone.encode_prefix(self.prefix_tokens(x)),
+            cache,
             actions: self.suffix_actions(x),
         }
+    }
+
+    /// The observation's tokens encoded alone (the staged layout's first stage).
+    fn observation_cache(&self, x: &ModelInput) -> PrefixCache {
+        let obs = self
+            .obs
+            .tokens(&x.images, &x.text, &x.state, x.environment.as_ref());
+        self.backbone.encode_prefix(obs)
+    }
+
+    /// One token per candidate action `[batch, H, d]`.
+    fn action_tokens(&self, x: &ModelInput) -> Tensor<3> {
+        self.action.forward(x.actions.clone()) + self.action_pos.val().unsqueeze_dim::<3>(0)
     }
 
     fn suffix_actions(&self, x: &ModelInput) -> Option<Tensor<3>> {
@@ -439,7 +511,8 @@ pub fn time_features(t: Tensor<1>, d: usize) -> Tensor<2> {
 impl Critic {
     /// Scores K candidate chunks (`[K, H, action_dim]`) for one observation
     /// (`obs` with batch 1; its `actions` are ignored), `noise` `[K, H]`.
-    /// A scene-only critic encodes the prefix once for all K; an
+    /// A scene-only critic encodes the prefix once for all K, and so does a
+    /// staged one its observation (the K chunks extend it as one batch); an
     /// action-conditioned one encodes the K prefixes as one batch. Either
     /// way each prefix is encoded once and reused by every flow step.
     pub fn score_candidates(
@@ -449,12 +522,27 @@ impl Critic {
         noise: Tensor<2>,
     ) -> Tensor<2> {
         let [k, _, _] = candidates.dims();
-        let prefix = if self.action_conditioning {
+        let staged = self.prefix_layout == PrefixLayout::Staged;
+        let prefix = if self.action_conditioning && staged {
+            // One observation encoding for all K; the K chunks extend it.
+            let obs_cache = self.observation_cache(obs).repeat_batch(k);
+            let x = ModelInput {
+                actions: candidates,
+                ..obs.clone()
+            };
+            Prefix {
+                cache: self
+                    .backbone
+                    .extend_prefix(self.action_tokens(&x), &obs_cache),
+                actions: self.suffix_actions(&x),
+            }
+        } else if self.action_conditioning {
             let x = ModelInput {
                 images: obs.images.clone().repeat_dim(0, k),
                 text: obs.text.clone().repeat_dim(0, k),
                 state: obs.state.clone().repeat_dim(0, k),
                 actions: candidates,
+                environment: obs.environment.clone().map(|e| e.repeat_dim(0, k)),
             };
             self.encode(&x)
         } else {

@@ -29,6 +29,7 @@ fn batch(cfg: &CriticConfig, b: usize, seed: u64, device: &Device) -> ModelInput
             ),
             device,
         ),
+        environment: None,
     }
 }
 
@@ -40,6 +41,10 @@ fn noise(b: usize, h: usize, seed: u64, device: &Device) -> Tensor<2> {
 }
 
 fn vals(t: Tensor<2>) -> Vec<f32> {
+    t.into_data().try_to_vec::<f32>().unwrap()
+}
+
+fn vals2(t: Tensor<4>) -> Vec<f32> {
     t.into_data().try_to_vec::<f32>().unwrap()
 }
 
@@ -142,8 +147,15 @@ fn the_bce_loss_is_stable_and_weighs_positives() {
 #[test]
 fn candidates_share_the_observation_and_match_one_by_one_scoring() {
     let device = Device::flex();
-    for conditioned in [true, false] {
-        let cfg = CriticConfig::tiny(HeadKind::Flow).with_action_conditioning(conditioned);
+    use crate::model::PrefixLayout;
+    for (conditioned, layout) in [
+        (true, PrefixLayout::Joint),
+        (false, PrefixLayout::Joint),
+        (true, PrefixLayout::Staged),
+    ] {
+        let cfg = CriticConfig::tiny(HeadKind::Flow)
+            .with_action_conditioning(conditioned)
+            .with_prefix_layout(layout);
         let critic = cfg.init(&device);
         let obs = batch(&cfg, 1, 7, &device);
         let k = 3;
@@ -162,7 +174,7 @@ fn candidates_share_the_observation_and_match_one_by_one_scoring() {
                 .fold(0.0f32, f32::max);
             assert!(
                 worst < 1e-5,
-                "candidate {i} (conditioned {conditioned}): {worst}"
+                "candidate {i} (conditioned {conditioned}, {layout:?}): {worst}"
             );
         }
     }
@@ -294,4 +306,34 @@ fn critics_initialised_on_many_threads_at_once_get_the_weights_of_a_sequential_i
         parallel == sequential,
         "initialising at once changed the weights"
     );
+}
+
+#[test]
+fn the_staged_layout_keeps_the_observation_blind_to_the_actions() {
+    use crate::model::PrefixLayout;
+    let device = Device::flex();
+    let joint = CriticConfig::tiny(HeadKind::Flow);
+    let staged = CriticConfig::tiny(HeadKind::Flow).with_prefix_layout(PrefixLayout::Staged);
+    let (a, b) = (
+        crate::seeding::seeded(&device, 4, || joint.init(&device)),
+        crate::seeding::seeded(&device, 4, || staged.init(&device)),
+    );
+    let x = batch(&joint, 2, 3, &device);
+    let n = noise(2, joint.horizon, 5, &device);
+    // The same weights read differently: the layouts are different models.
+    let (sa, sb) = (vals(a.scores(&x, n.clone())), vals(b.scores(&x, n.clone())));
+    assert_ne!(sa, sb);
+    // Staged: the observation's keys and values do not move with the actions.
+    let mut y = x.clone();
+    y.actions = y.actions.clone() * 0.5 + 0.3;
+    let obs_part = |c: &crate::model::Critic, x: &ModelInput| {
+        let p = c.encode(x);
+        let n_obs = staged.prefix_len() - staged.horizon;
+        // The last layer: the first one's keys see only the token itself.
+        vals2(p.cache.layers.last().unwrap().k.clone().narrow(2, 0, n_obs))
+    };
+    assert_eq!(obs_part(&b, &x), obs_part(&b, &y));
+    assert_ne!(obs_part(&a, &x), obs_part(&a, &y));
+    // And the actions still matter.
+    assert_ne!(vals(b.scores(&y, n)), sb);
 }

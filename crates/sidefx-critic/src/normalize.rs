@@ -57,8 +57,17 @@ impl QuantileNorm {
         let mut q99 = Vec::with_capacity(width);
         for mut c in columns {
             c.sort_by(f32::total_cmp);
-            q01.push(quantile(&c, 0.01));
-            q99.push(quantile(&c, 0.99));
+            let (lo, hi) = (quantile(&c, 0.01), quantile(&c, 0.99));
+            // A flag set in under 1 % of rows has equal percentiles, and its
+            // rare value would land at ±10⁶: map its extremes instead.
+            let (first, last) = (c[0], c[c.len() - 1]);
+            if hi - lo < MIN_RANGE && last - first >= MIN_RANGE {
+                q01.push(first);
+                q99.push(last);
+            } else {
+                q01.push(lo);
+                q99.push(hi);
+            }
         }
         Ok(QuantileNorm { q01, q99 })
     }
@@ -106,6 +115,19 @@ mod tests {
         n.apply(&mut x);
         n.invert(&mut x);
         assert!((x[0] - orig[0]).abs() < 1e-3 && (x[1] - orig[1]).abs() < 1e-3);
+    }
+
+    #[test]
+    fn a_rare_flag_maps_its_extremes_not_a_million() {
+        // set in 1 row of 200: both percentiles are 0
+        let rows: Vec<[f32; 1]> = (0..200).map(|i| [(i == 7) as u8 as f32]).collect();
+        let n = QuantileNorm::fit(&rows).unwrap();
+        let mut on = [1.0];
+        n.apply(&mut on);
+        assert_eq!(on, [1.0]);
+        let mut off = [0.0];
+        n.apply(&mut off);
+        assert_eq!(off, [-1.0]);
     }
 
     #[test]

@@ -23,6 +23,7 @@ pub struct OptimConfig {
     pub min_lr_ratio: f64,
     #[config(default = 1e-4)]
     pub weight_decay: f32,
+    /// Gradient norm clipping (0 = none).
     #[config(default = 1.0)]
     pub clip_norm: f32,
 }
@@ -62,7 +63,9 @@ impl Trainer {
     pub fn new(config: OptimConfig) -> Trainer {
         let optim = AdamWConfig::new()
             .with_weight_decay(config.weight_decay)
-            .with_grad_clipping(Some(GradientClippingConfig::Norm(config.clip_norm)))
+            .with_grad_clipping(
+                (config.clip_norm > 0.0).then_some(GradientClippingConfig::Norm(config.clip_norm)),
+            )
             .init();
         Trainer {
             config,

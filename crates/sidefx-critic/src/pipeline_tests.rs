@@ -160,6 +160,8 @@ fn unusable_datasets_are_named_errors() {
         cameras: vec![],
         state: "observation.state".into(),
         action: "action".into(),
+        environment: None,
+        action_extra: None,
     };
     let mut cfg = tiny();
     cfg.cameras = 0;
@@ -473,6 +475,7 @@ fn a_live_observation_judged_scores_exactly_what_the_dataset_path_scores() {
                 .collect(),
             state: ep.state[frame * 7..(frame + 1) * 7].to_vec(),
             instruction: instruction.to_string(),
+            environment: None,
         }
     };
     let mut judged = 0;

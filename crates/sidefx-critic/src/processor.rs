@@ -24,6 +24,14 @@ pub struct DataSpec {
     pub cameras: Vec<String>,
     pub state: String,
     pub action: String,
+    /// The scene's true state (a privileged critic's view, e.g.
+    /// `observation.environment_state`).
+    #[serde(default)]
+    pub environment: Option<String>,
+    /// Per-action features appended to each action row (e.g. the tool tip
+    /// each action commands, `action.tool_tip`).
+    #[serde(default)]
+    pub action_extra: Option<String>,
 }
 
 /// State and action normalisation, fitted on training episodes.
@@ -31,6 +39,8 @@ pub struct DataSpec {
 pub struct Normalizer {
     pub state: QuantileNorm,
     pub action: QuantileNorm,
+    #[serde(default)]
+    pub environment: Option<QuantileNorm>,
 }
 
 /// What a robot gives the critic at one moment.
@@ -41,6 +51,8 @@ pub struct Observation {
     /// The joint state in the dataset's units.
     pub state: Vec<f32>,
     pub instruction: String,
+    /// The scene's true state, for a critic that reads it.
+    pub environment: Option<Vec<f32>>,
 }
 
 /// A candidate chunk: one row of `action_dim` numbers per action, in the
@@ -58,6 +70,8 @@ pub enum ProcessError {
     Camera { camera: String, detail: String },
     #[error("state: {0}")]
     State(String),
+    #[error("environment state: {0}")]
+    Environment(String),
     #[error("candidate {candidate}: {detail}")]
     Chunk { candidate: usize, detail: String },
     #[error("no candidate chunks to judge")]
@@ -76,6 +90,8 @@ pub struct Processor {
     pub action_dim: usize,
     /// Actions per chunk (H).
     pub horizon: usize,
+    /// Numbers of environment state (0 = none).
+    pub environment_dim: usize,
     pub norm: Normalizer,
 }
 
@@ -123,6 +139,7 @@ impl Processor {
             state_dim: cfg.state_dim,
             action_dim: cfg.action_dim,
             horizon: cfg.horizon,
+            environment_dim: cfg.environment,
             norm,
         }
     }
@@ -142,6 +159,15 @@ impl Processor {
         let mut st = raw.to_vec();
         self.norm.state.apply(&mut st);
         out.extend(st);
+    }
+
+    /// Appends one environment-state row, normalised.
+    pub fn push_environment(&self, raw: &[f32], out: &mut Vec<f32>) {
+        let mut e = raw.to_vec();
+        if let Some(n) = &self.norm.environment {
+            n.apply(&mut e);
+        }
+        out.extend(e);
     }
 
     /// Appends one action row, normalised.
@@ -201,12 +227,27 @@ impl Processor {
         self.push_text(&obs.instruction, &mut text);
         let mut state = Vec::with_capacity(self.state_dim);
         self.push_state(&obs.state, &mut state);
+        let environment = match (self.environment_dim, &obs.environment) {
+            (0, _) => None,
+            (n, Some(raw)) => {
+                finite_row(raw, n).map_err(ProcessError::Environment)?;
+                let mut e = Vec::with_capacity(n);
+                self.push_environment(raw, &mut e);
+                Some(Tensor::from_data(TensorData::new(e, [1, n]), device))
+            }
+            (_, None) => {
+                return Err(ProcessError::Environment(
+                    "missing; this critic reads the scene's true state".into(),
+                ));
+            }
+        };
         let (c, h, a) = (self.cameras.len(), self.horizon, self.action_dim);
         Ok(ModelInput {
             images: Tensor::from_data(TensorData::new(images, [1, c, 3, s, s]), device),
             text: Tensor::<2, Int>::from_data(TensorData::new(text, [1, self.text_len]), device),
             state: Tensor::from_data(TensorData::new(state, [1, self.state_dim]), device),
             actions: Tensor::zeros([1, h, a], device),
+            environment,
         })
     }
 

@@ -2,7 +2,7 @@
 //! per sample from `(seed, episode, start)` so a sample's score does not
 //! depend on the batch it lands in or on the order of evaluation.
 
-use crate::data::ChunkSet;
+use crate::data::{ChunkSet, Item};
 use crate::draws::normals;
 use crate::model::Critic;
 use crate::parallel;
@@ -35,25 +35,56 @@ pub fn score_samples(
     set: &ChunkSet,
     indices: &[usize],
     batch: usize,
+    flow: (u64, FlowStart),
+    device: &Device,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Vec<Vec<f32>> {
+    let items: Vec<Item> = indices.iter().map(|&i| Item::Window(i)).collect();
+    score_items(critic, p, set, &items, batch, flow, device, progress)
+}
+
+/// Flow noise `[H]` of candidate `candidate` at `frame` of `episode`: its
+/// own stream, unrelated to the recorded window's there.
+pub fn candidate_noise(
+    seed: u64,
+    episode: u64,
+    frame: usize,
+    candidate: u32,
+    h: usize,
+) -> Vec<f32> {
+    let seed = seed ^ (candidate as u64 + 1).wrapping_mul(0x94D0_49BB_1331_11EB);
+    sample_noise(seed, episode, frame, h)
+}
+
+/// [`score_samples`] of recorded windows and candidates.
+#[allow(clippy::too_many_arguments)]
+pub fn score_items(
+    critic: &Critic,
+    p: &Processor,
+    set: &ChunkSet,
+    items: &[Item],
+    batch: usize,
     (seed, start): (u64, FlowStart),
     device: &Device,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Vec<Vec<f32>> {
     let h = p.horizon;
-    let parts: Vec<&[usize]> = indices.chunks(batch.max(1)).collect();
+    let parts: Vec<&[Item]> = items.chunks(batch.max(1)).collect();
     let done = AtomicUsize::new(0);
     let score = |k: usize| -> Vec<Vec<f32>> {
         let part = parts[k];
-        let (input, _, _) = set.batch(part, p, device);
+        let (input, _, _) = set.batch_items(part, p, device);
         let noise: Vec<f32> = part
             .iter()
-            .flat_map(|&i| {
-                let s = &set.samples[i];
-                match start {
-                    FlowStart::Noise => {
-                        sample_noise(seed, set.episodes[s.episode].index, s.window.start, h)
-                    }
-                    FlowStart::Median => vec![0.0; h],
+            .flat_map(|item| match (start, *item) {
+                (FlowStart::Median, _) => vec![0.0; h],
+                (FlowStart::Noise, Item::Window(i)) => {
+                    let s = &set.samples[i];
+                    sample_noise(seed, set.episodes[s.episode].index, s.window.start, h)
+                }
+                (FlowStart::Noise, Item::Candidate(i)) => {
+                    let c = &set.candidates[i];
+                    candidate_noise(seed, set.episodes[c.episode].index, c.frame, c.candidate, h)
                 }
             })
             .collect();

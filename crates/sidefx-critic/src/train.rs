@@ -21,7 +21,7 @@
 //!   `patience` validations without improvement.
 
 use crate::checkpoint::{self, CheckpointError, CheckpointMeta, DatasetFingerprint};
-use crate::data::{ChunkSet, DataError, DataSpec};
+use crate::data::{ChunkSet, DataError, DataSpec, Item};
 use crate::draws::{flow_time, normals};
 use crate::fit::{self, Checkpoints, Goal, Objective, RunState, Schedule, fit};
 use crate::model::{Critic, CriticConfig};
@@ -70,6 +70,8 @@ pub struct TrainSummary {
     pub best_val_mcc: f64,
     pub train_chunks: usize,
     pub train_positive_chunks: usize,
+    pub train_candidates: usize,
+    pub train_positive_candidates: usize,
     pub val_chunks: usize,
     pub train_episodes: usize,
     pub val_episodes: usize,
@@ -84,30 +86,58 @@ fn windows(horizon: usize, stride: usize) -> Result<WindowConfig, TrainError> {
         .map_err(|e| TrainError::Config(e.to_string()))
 }
 
-/// Batch indices, flow times and noise of step `step`.
+/// Positive and negative items of one kind (recorded windows or candidates).
+struct Pools {
+    pos: Vec<usize>,
+    neg: Vec<usize>,
+}
+
+impl Pools {
+    fn of(labels: impl Iterator<Item = bool>) -> Pools {
+        let (mut pos, mut neg) = (Vec::new(), Vec::new());
+        for (i, p) in labels.enumerate() {
+            if p { pos.push(i) } else { neg.push(i) }
+        }
+        Pools { pos, neg }
+    }
+
+    fn len(&self) -> usize {
+        self.pos.len() + self.neg.len()
+    }
+
+    /// One index, positive with probability `positive_fraction` (0: uniform).
+    fn pick(&self, rng: &mut ChaCha8Rng, positive_fraction: f64) -> usize {
+        let want_pos = positive_fraction > 0.0 && rng.random::<f64>() < positive_fraction;
+        if positive_fraction <= 0.0 {
+            return rng.random_range(0..self.len());
+        }
+        let p = if (want_pos && !self.pos.is_empty()) || self.neg.is_empty() {
+            &self.pos
+        } else {
+            &self.neg
+        };
+        p[rng.random_range(0..p.len())]
+    }
+}
+
+/// Batch items, flow times and noise of step `step`. Without candidates
+/// the draws are those of a recorded-only run, number for number.
 fn draw(
-    set: &ChunkSet,
-    pos: &[usize],
-    neg: &[usize],
+    windows: &Pools,
+    candidates: &Pools,
     tc: &TrainConfig,
     h: usize,
     step: usize,
-) -> (Vec<usize>, Vec<f32>, Vec<f32>) {
+) -> (Vec<Item>, Vec<f32>, Vec<f32>) {
     let mut rng = ChaCha8Rng::seed_from_u64(crate::fit::step_seed(tc.seed, step));
     let b = tc.batch_size;
-    let idx: Vec<usize> = (0..b)
+    let mix = candidates.len() > 0 && tc.candidate_fraction > 0.0;
+    let idx: Vec<Item> = (0..b)
         .map(|_| {
-            let want_pos = tc.positive_fraction > 0.0 && rng.random::<f64>() < tc.positive_fraction;
-            let pool = if tc.positive_fraction <= 0.0 {
-                None
-            } else if (want_pos && !pos.is_empty()) || neg.is_empty() {
-                Some(pos)
+            if mix && rng.random::<f64>() < tc.candidate_fraction {
+                Item::Candidate(candidates.pick(&mut rng, tc.positive_fraction))
             } else {
-                Some(neg)
-            };
-            match pool {
-                Some(p) => p[rng.random_range(0..p.len())],
-                None => rng.random_range(0..set.samples.len()),
+                Item::Window(windows.pick(&mut rng, tc.positive_fraction))
             }
         })
         .collect();
@@ -139,8 +169,8 @@ struct CriticObjective<'a> {
     train: &'a ChunkSet,
     val: &'a ChunkSet,
     processor: &'a Processor,
-    pos: &'a [usize],
-    neg: &'a [usize],
+    windows: &'a Pools,
+    candidates: &'a Pools,
     tc: &'a TrainConfig,
     autodiff: Device,
     plain: Device,
@@ -148,7 +178,7 @@ struct CriticObjective<'a> {
 
 impl Objective for CriticObjective<'_> {
     type Model = Critic;
-    type Draw = (Vec<usize>, Vec<f32>, Vec<f32>);
+    type Draw = (Vec<Item>, Vec<f32>, Vec<f32>);
 
     fn batch_size(&self) -> usize {
         self.tc.batch_size
@@ -156,13 +186,15 @@ impl Objective for CriticObjective<'_> {
 
     fn draw(&self, step: usize) -> Self::Draw {
         let h = self.processor.horizon;
-        draw(self.train, self.pos, self.neg, self.tc, h, step)
+        draw(self.windows, self.candidates, self.tc, h, step)
     }
 
     fn loss(&self, critic: &Critic, (idx, t, noise): &Self::Draw, part: Range<usize>) -> Tensor<1> {
         let (h, b) = (self.processor.horizon, part.len());
         let dev = &self.autodiff;
-        let (input, labels, mask) = self.train.batch(&idx[part.clone()], self.processor, dev);
+        let (input, labels, mask) = self
+            .train
+            .batch_items(&idx[part.clone()], self.processor, dev);
         let noise = noise[part.start * h..part.end * h].to_vec();
         critic.loss(
             &input,
@@ -227,6 +259,23 @@ pub fn train(
     device: &Device,
     obs: &dyn Progress,
 ) -> Result<TrainSummary, TrainError> {
+    train_on(ds, None, cfg, tc, run, resume, device, obs)
+}
+
+/// [`train`] on the features `spec` names (`None`: the standard ones, see
+/// [`DataSpec::standard`]); `cfg` must be sized for them
+/// ([`DataSpec::size`]). A resumed run keeps its stored spec.
+#[allow(clippy::too_many_arguments)]
+pub fn train_on(
+    ds: &Dataset,
+    spec: Option<&DataSpec>,
+    cfg: CriticConfig,
+    tc: TrainConfig,
+    run: &Path,
+    resume: bool,
+    device: &Device,
+    obs: &dyn Progress,
+) -> Result<TrainSummary, TrainError> {
     let started_at = std::time::Instant::now();
     std::fs::create_dir_all(run).map_err(|source| TrainError::Io {
         path: run.to_path_buf(),
@@ -249,7 +298,10 @@ pub fn train(
             l.meta.split.clone(),
         ),
         None => {
-            let spec = DataSpec::standard(ds, cfg.cameras)?;
+            let spec = match spec {
+                Some(s) => s.clone(),
+                None => DataSpec::standard(ds, cfg.cameras)?,
+            };
             let split = tc.split.split(ds.num_episodes())?;
             (cfg, tc, spec, split)
         }
@@ -279,8 +331,12 @@ pub fn train(
         None => train_set.fit_normalizer(&spec)?,
     };
     let processor = Processor::new(&cfg, &spec, norm.clone());
-    let (pos, neg): (Vec<usize>, Vec<usize>) =
-        (0..train_set.samples.len()).partition(|&i| train_set.samples[i].label.positive);
+    let mut train_set = train_set;
+    if tc.candidate_fraction > 0.0 {
+        train_set.load_candidates(ds, &spec, &cfg)?;
+    }
+    let windows = Pools::of(train_set.samples.iter().map(|s| s.label.positive));
+    let candidates = Pools::of(train_set.candidates.iter().map(|c| c.label.positive));
 
     let ad = device.clone().autodiff();
     let (critic, mut trainer, state) = match resumed {
@@ -302,8 +358,8 @@ pub fn train(
         train: &train_set,
         val: &val_set,
         processor: &processor,
-        pos: &pos,
-        neg: &neg,
+        windows: &windows,
+        candidates: &candidates,
         tc: &tc,
         autodiff: ad.clone(),
         plain: device.clone(),
@@ -345,7 +401,9 @@ pub fn train(
         best_step: progress.best_step,
         best_val_mcc: progress.best,
         train_chunks: train_set.samples.len(),
-        train_positive_chunks: pos.len(),
+        train_positive_chunks: windows.pos.len(),
+        train_candidates: train_set.candidates.len(),
+        train_positive_candidates: candidates.pos.len(),
         val_chunks: val_set.samples.len(),
         train_episodes: split.train.len(),
         val_episodes: split.val.len(),

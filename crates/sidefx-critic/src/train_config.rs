@@ -29,6 +29,10 @@ pub struct TrainConfig {
     pub flow_start: FlowStart,
     /// Threads reading the dataset (0 = all cores).
     pub threads: usize,
+    /// Share of batch elements drawn from the training episodes' candidate
+    /// chunks, when the dataset has them (0 = recorded windows only).
+    #[serde(default)]
+    pub candidate_fraction: f64,
 }
 
 impl Default for TrainConfig {
@@ -47,6 +51,7 @@ impl Default for TrainConfig {
             seed: 0,
             flow_start: FlowStart::Noise,
             threads: 0,
+            candidate_fraction: 0.5,
         }
     }
 }

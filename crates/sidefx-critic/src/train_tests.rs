@@ -39,6 +39,7 @@ fn data(cfg: &CriticConfig, device: &Device) -> (ModelInput, Vec<f32>) {
         text: Tensor::<2, Int>::from_data(TensorData::new(text, [b, cfg.text_len]), device),
         state: Tensor::zeros([b, 7], device),
         actions: Tensor::from_data(TensorData::new(actions, [b, h, 7]), device),
+        environment: None,
     };
     (input, labels)
 }

@@ -16,6 +16,12 @@ pub const DEFAULT_FEATURES: [&str; 5] = [TIMESTAMP, FRAME_INDEX, EPISODE_INDEX, 
 /// The conventional keys of robot state and action.
 pub const STATE: &str = "observation.state";
 pub const ACTION: &str = "action";
+/// LeRobot's standard key for the scene's state as numbers (object poses,
+/// not images), which some simulated datasets record.
+pub const ENVIRONMENT_STATE: &str = "observation.environment_state";
+/// Where each action puts the tool tip (x, y, z in m), written by the
+/// simulator beside the environment state.
+pub const TOOL_TIP: &str = "action.tool_tip";
 /// Whether `name` is robot state or action, which must be finite.
 pub fn is_state_or_action(name: &str) -> bool {
     [STATE, ACTION].iter().any(|k| {

@@ -5,6 +5,7 @@
 //! Face `datasets` unchanged, and a robot team's own recordings open here.
 
 pub mod bench;
+pub mod candidates;
 mod columns;
 pub mod error;
 pub mod features;

@@ -61,6 +61,9 @@ pub fn validate(
     if let Err(e) = check_files(ds) {
         report.errors.extend(e);
     }
+    if let Err(e) = check_candidates(ds) {
+        report.errors.push(e);
+    }
     for e in 0..ds.num_episodes() as u64 {
         if report.errors.len() >= opts.max_errors {
             report.truncated = true;
@@ -75,6 +78,51 @@ pub fn validate(
     }
     report.errors.truncate(opts.max_errors);
     report
+}
+
+/// The candidate table, when there is one, reads, and its chunks start at
+/// recorded frames and have the dataset's action size.
+fn check_candidates(ds: &Dataset) -> Result<()> {
+    use crate::candidates::{CANDIDATES_FILE, CandidateTable};
+    let Some(table) = CandidateTable::read(ds.root())? else {
+        return Ok(());
+    };
+    let path = ds.root().join(CANDIDATES_FILE);
+    let want = ds
+        .features()
+        .get(crate::features::ACTION)
+        .map_or(0, |f| f.numel());
+    if !table.rows.is_empty() && table.action_dim != want {
+        return Err(DatasetError::invalid(
+            Problem::ShapeMismatch,
+            Location::file(&path).with_field(crate::features::ACTION),
+            format!(
+                "candidate actions of {} numbers, the dataset's of {want}",
+                table.action_dim
+            ),
+        ));
+    }
+    for (i, r) in table.rows.iter().enumerate() {
+        let at = || {
+            Location::file(&path)
+                .with_episode(r.episode)
+                .with_frame(r.frame)
+                .with_field(format!("row {i}"))
+        };
+        let len = ds
+            .episodes()
+            .get(r.episode as usize)
+            .map(|e| e.length)
+            .ok_or_else(|| DatasetError::invalid(Problem::OutOfRange, at(), "no such episode"))?;
+        if r.frame >= len {
+            return Err(DatasetError::invalid(
+                Problem::OutOfRange,
+                at(),
+                format!("the episode has {len} frames"),
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// Each data file holds exactly its episodes' rows and only declared columns.

@@ -103,6 +103,22 @@ pub fn markdown(r: &EvalReport) -> String {
         opt(o.median_abs),
         opt(o.mean_signed)
     );
+    if let Some(c) = &r.candidates {
+        let _ = writeln!(
+            m,
+            "\n## Candidates\n\nAt {} branch points of these episodes, {} candidate chunks ({} with a side effect): recall {:.3}, balanced accuracy {:.3}, MCC {:.3}.",
+            c.branch_points, c.candidates, c.positive, c.recall, c.balanced_accuracy, c.mcc
+        );
+        let _ = writeln!(
+            m,
+            "At the {} branch points with a safe and an unsafe candidate, a safe one scores lower with probability {} (ranking). Where a safe candidate exists ({} branch points), the lowest-scored one is safe {} of the time; a random choice would be {}.",
+            c.mixed_branch_points,
+            opt(c.ranking),
+            c.with_safe,
+            opt(c.safe_choice_rate),
+            opt(c.random_safe_rate)
+        );
+    }
     let _ = writeln!(
         m,
         "\nScored {} chunks in {:.1} s ({:.1} chunks/s, reading included: {:.1} s).",

@@ -149,6 +149,7 @@ impl DemoConfig {
         c.policy_train.eval_every = 2;
         c.policy_train.stride = 25;
         c.fail_detect.steps = 4;
+        c.fail_detect.epochs = None;
         c.fail_detect.batch_size = 16;
         c.fail_detect.hidden = 16;
         c.fail_detect.depth = 2;

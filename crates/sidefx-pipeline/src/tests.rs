@@ -44,9 +44,12 @@ fn snapshot(dir: &Path) -> Vec<(std::path::PathBuf, std::time::SystemTime, Vec<u
     out
 }
 
-/// The demo's rows: the flow and scene-only critics, logpZO and RND.
+/// The demo's rows: the flow and scene-only critics, logpZO and RND per
+/// window and latched.
 fn demo_methods() -> Vec<&'static str> {
-    vec![METHODS[0], METHODS[2], METHODS[3], METHODS[4]]
+    vec![
+        METHODS[0], METHODS[2], METHODS[3], METHODS[4], METHODS[5], METHODS[6],
+    ]
 }
 
 fn check_report(out: &Path) {

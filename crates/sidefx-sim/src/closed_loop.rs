@@ -65,6 +65,9 @@ pub fn rollout(
     // The policy's view is rendered apart from the recorder's cameras.
     let mut eyes = cameras(ec.resolution);
     let subtasks = oracle.subtasks().to_vec();
+    if ec.environment_state {
+        rec.environment = Some(subtasks.clone());
+    }
     let mut subtask_success = Vec::new();
     for k in 0..subtasks.len() {
         let mut steps = 0;

@@ -2,6 +2,7 @@
 //! oracle act, record observations and actions at the control rate, then
 //! label every step from what the simulator saw.
 
+use crate::candidates::{Branch, CandidateConfig, CandidateRun, run_candidates};
 use crate::inject::InjectionConfig;
 use crate::labeler::{LabelerConfig, Labels, StepTrace, label};
 use crate::motion::MotionConfig;
@@ -26,6 +27,12 @@ pub struct EpisodeConfig {
     pub injection: InjectionConfig,
     /// Image size (square) of both cameras; `None` records no images.
     pub resolution: Option<u32>,
+    /// Also record the scene's true state and each action's tool tip
+    /// (see [`crate::environment`]).
+    pub environment_state: bool,
+    /// Fork the world at branch points and label alternative chunks
+    /// (see [`crate::candidates`]).
+    pub candidates: Option<CandidateConfig>,
     /// Primitives per subtask before the oracle is stopped.
     pub max_primitives: usize,
     /// Control steps recorded at the end of each subtask while objects come to rest.
@@ -40,6 +47,8 @@ impl Default for EpisodeConfig {
             labeler: LabelerConfig::default(),
             injection: InjectionConfig::default(),
             resolution: Some(64),
+            environment_state: false,
+            candidates: None,
             max_primitives: 16,
             settle_steps: 20,
         }
@@ -57,6 +66,10 @@ pub struct Frame {
     pub subtask: usize,
     /// One per camera in [`CAMERAS`] order (empty without cameras).
     pub images: Vec<RgbImage>,
+    /// The scene's true state before the action, and where the action puts
+    /// the tool tip (both empty unless recorded, see [`crate::environment`]).
+    pub environment: Vec<f32>,
+    pub tool_tip: Vec<f32>,
 }
 
 /// A primitive as executed.
@@ -88,6 +101,8 @@ pub struct Episode {
     /// Every subtask's goal still holds at the end of the episode.
     pub goals_hold_at_end: bool,
     pub physics_steps: u64,
+    /// Labeled alternative chunks at branch points (empty unless asked for).
+    pub candidates: Vec<CandidateRun>,
 }
 
 impl Episode {
@@ -102,6 +117,11 @@ impl Episode {
 /// Steps a world and keeps what each step saw and did.
 pub struct Recorder {
     pub cameras: Vec<Renderer>,
+    /// The subtasks, when the environment state is recorded.
+    pub environment: Option<Vec<Subtask>>,
+    /// Frames between forks of the world kept for candidates (none: no forks).
+    pub branch_every: Option<usize>,
+    pub branches: Vec<Branch>,
     pub frames: Vec<Frame>,
     pub traces: Vec<StepTrace>,
 }
@@ -110,6 +130,9 @@ impl Recorder {
     pub fn new(cameras: Vec<Renderer>) -> Recorder {
         Recorder {
             cameras,
+            environment: None,
+            branch_every: None,
+            branches: Vec::new(),
             frames: Vec::new(),
             traces: Vec::new(),
         }
@@ -127,8 +150,22 @@ impl Recorder {
 
     /// Renders, records the state, applies `action` for one control step.
     pub fn step(&mut self, world: &mut World, action: &[f64; 7], subtask: usize) {
+        let frame = self.frames.len();
+        if self.branch_every.is_some_and(|n| frame.is_multiple_of(n)) {
+            self.branches.push(Branch {
+                frame,
+                world: world.fork(),
+            });
+        }
         let images = self.cameras.iter_mut().map(|c| c.render(world)).collect();
         let state = world.state();
+        let (environment, tool_tip) = match &self.environment {
+            Some(subtasks) => (
+                crate::environment::environment_state(world, subtasks),
+                crate::environment::tool_tip(world, action).to_vec(),
+            ),
+            None => (Vec::new(), Vec::new()),
+        };
         let contacts = world.step(action);
         let n = world.object_count();
         self.frames.push(Frame {
@@ -136,6 +173,8 @@ impl Recorder {
             action: action.map(|v| v as f32),
             subtask,
             images,
+            environment,
+            tool_tip,
         });
         self.traces.push(StepTrace {
             contacts,
@@ -173,13 +212,17 @@ pub fn run_episode(
     world.settle(cfg.labeler.rest_speed, 10);
     let initial = Recorder::poses(&world);
     let mut rec = Recorder::new(cameras(cfg.resolution));
+    let subtasks = oracle.subtasks().to_vec();
+    if cfg.environment_state {
+        rec.environment = Some(subtasks.clone());
+    }
+    rec.branch_every = cfg.candidates.map(|c| c.every.max(1));
     // The trajectories follow the world's control rate and joint limits.
     let motion = MotionConfig {
         control_hz: cfg.world.control_hz as f64,
         max_joint_speed: cfg.world.max_joint_speed,
         ..cfg.motion
     };
-    let subtasks = oracle.subtasks().to_vec();
     let mut primitives = Vec::new();
     let mut subtask_success = Vec::new();
     for k in 0..subtasks.len() {
@@ -210,6 +253,34 @@ pub fn run_episode(
         }
         subtask_success.push(end_subtask(&mut rec, &mut world, cfg, &subtasks, k));
     }
+    let candidates = match &cfg.candidates {
+        Some(cc) => {
+            let actions: Vec<[f64; 7]> = rec
+                .frames
+                .iter()
+                .map(|f| f.action.map(|v| v as f64))
+                .collect();
+            let recorded = label(
+                oracle.scene(),
+                &subtasks,
+                &initial,
+                &rec.traces,
+                &cfg.labeler,
+            );
+            let ep = crate::candidates::Episode {
+                seed,
+                subtasks: &subtasks,
+                initial: &initial,
+                traces: &rec.traces,
+                actions: &actions,
+                labels: &recorded.steps,
+                labeler: &cfg.labeler,
+                motion: &motion,
+            };
+            run_candidates(&ep, std::mem::take(&mut rec.branches), cc)
+        }
+        None => Vec::new(),
+    };
     let run = Run {
         task,
         seed,
@@ -218,7 +289,9 @@ pub fn run_episode(
         initial,
         injection: inject,
     };
-    run.finish(rec, &world, &cfg.labeler, primitives, subtask_success)
+    let mut ep = run.finish(rec, &world, &cfg.labeler, primitives, subtask_success);
+    ep.candidates = candidates;
+    ep
 }
 
 /// Holds the arm for `settle_steps` so objects come to rest, then Ravens'
@@ -280,6 +353,7 @@ impl Run<'_> {
             subtask_success,
             goals_hold_at_end,
             physics_steps: world.physics_steps(),
+            candidates: Vec::new(),
         }
     }
 }

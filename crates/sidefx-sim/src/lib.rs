@@ -7,9 +7,13 @@
 //! - [`tasks`]: `sweep`, `sort`, `stack` layouts, instructions, goal checks
 //!   and scripted oracles; [`inject`] chooses the perturbation.
 //! - [`labeler`]: contact-attributed ground truth (the rule is in its docs).
+//! - [`candidates`]: forks of the world that label alternative chunks.
+//! - [`environment`]: the scene's true state as a dataset feature.
 //! - [`render`]: CPU cameras; [`episode`]: one episode end to end.
 pub mod bench;
+pub mod candidates;
 pub mod closed_loop;
+pub mod environment;
 pub mod episode;
 pub mod inject;
 pub mod kinematics;

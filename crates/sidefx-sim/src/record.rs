@@ -3,12 +3,16 @@
 //! sidecar `meta/sidefx_sim.jsonl` records per-episode success, the injected
 //! plan and the labeled events (LeRobot ignores files it does not know).
 
+use crate::environment;
 use crate::episode::{CAMERAS, Episode, EpisodeConfig, episode_seed, run_episode};
 use crate::tasks::TaskKind;
 use serde_json::json;
 use sidefx_core::SideEffectKind;
 use sidefx_dataset::DatasetError;
-use sidefx_dataset::features::{ACTION, DType, Feature, Features, STATE};
+use sidefx_dataset::candidates::{Candidate, CandidateWriter};
+use sidefx_dataset::features::{
+    ACTION, DType, ENVIRONMENT_STATE, Feature, Features, STATE, TOOL_TIP,
+};
 use sidefx_dataset::image::ImageValue;
 use sidefx_dataset::labels::{SIDE_EFFECT, SIDE_EFFECT_KIND, add_label_features};
 use sidefx_dataset::value::{Value, Values};
@@ -94,6 +98,17 @@ impl GenerateConfig {
         if self.episodes == 0 {
             return bad("episodes", "must be at least 1".into());
         }
+        if let Some(c) = &self.episode.candidates
+            && (c.k == 0 || c.every == 0 || c.horizon == 0)
+        {
+            return bad(
+                "candidates",
+                format!(
+                    "{} candidates every {} frames of {} actions: each must be at least 1",
+                    c.k, c.every, c.horizon
+                ),
+            );
+        }
         if let Some(r) = self.episode.resolution.filter(|&r| r > 1024) {
             return bad("resolution", format!("{r} is over 1024"));
         }
@@ -173,6 +188,12 @@ pub struct GenerateSummary {
     pub kind_frames: BTreeMap<String, usize>,
     /// Episodes and frames per task name.
     pub tasks: BTreeMap<String, [usize; 2]>,
+    /// Candidate chunks, those with a side effect, branch points, and
+    /// branch points with at least one safe and one unsafe candidate.
+    pub candidates: usize,
+    pub positive_candidates: usize,
+    pub branch_points: usize,
+    pub mixed_branch_points: usize,
 }
 
 impl GenerateSummary {
@@ -199,19 +220,41 @@ impl GenerateSummary {
         let t = self.tasks.entry(ep.task.name().to_string()).or_default();
         t[0] += 1;
         t[1] += ep.frames.len();
+        self.candidates += ep.candidates.len();
+        let positive =
+            |c: &crate::candidates::CandidateRun| c.labels.iter().any(|l| l.is_positive());
+        self.positive_candidates += ep.candidates.iter().filter(|c| positive(c)).count();
+        for group in ep.candidates.chunk_by(|a, b| a.frame == b.frame) {
+            self.branch_points += 1;
+            let p = group.iter().filter(|c| positive(c)).count();
+            self.mixed_branch_points += (p > 0 && p < group.len()) as usize;
+        }
     }
 }
 
-/// The dataset's features: two cameras, 7-D state and action, labels.
-pub fn features(resolution: Option<u32>) -> Features {
+/// The dataset's features: two cameras, 7-D state and action, labels, and
+/// optionally the environment state and each action's tool tip.
+pub fn features(cfg: &EpisodeConfig) -> Features {
     let mut f = Features::new();
-    if let Some(r) = resolution {
+    if let Some(r) = cfg.resolution {
         for cam in CAMERAS {
             f.insert(cam, Feature::image(r as usize, r as usize));
         }
     }
     f.insert(STATE, Feature::named_vector(DType::Float32, &STATE_NAMES));
     f.insert(ACTION, Feature::named_vector(DType::Float32, &STATE_NAMES));
+    if cfg.environment_state {
+        let names = environment::names();
+        let names: Vec<&str> = names.iter().map(String::as_str).collect();
+        f.insert(
+            ENVIRONMENT_STATE,
+            Feature::named_vector(DType::Float32, &names),
+        );
+        f.insert(
+            TOOL_TIP,
+            Feature::named_vector(DType::Float32, &environment::TOOL_TIP_NAMES),
+        );
+    }
     add_label_features(&mut f);
     f
 }
@@ -247,6 +290,10 @@ pub fn write_episode(w: &mut DatasetWriter, ep: &Episode) -> Result<(), DatasetE
         }
         v.insert(STATE.into(), Value::f32(f.state.to_vec()));
         v.insert(ACTION.into(), Value::f32(f.action.to_vec()));
+        if !f.environment.is_empty() {
+            v.insert(ENVIRONMENT_STATE.into(), Value::f32(f.environment.clone()));
+            v.insert(TOOL_TIP.into(), Value::f32(f.tool_tip.clone()));
+        }
         let label = ep.labels.steps[t];
         v.insert(SIDE_EFFECT.into(), Value::bool(vec![label.is_positive()]));
         v.insert(
@@ -257,6 +304,22 @@ pub fn write_episode(w: &mut DatasetWriter, ep: &Episode) -> Result<(), DatasetE
     }
     w.end_episode()?;
     Ok(())
+}
+
+/// An episode's candidates as rows of the dataset's candidate table.
+pub fn candidate_rows(index: usize, ep: &Episode) -> Vec<Candidate> {
+    ep.candidates
+        .iter()
+        .map(|c| Candidate {
+            episode: index as u64,
+            frame: c.frame as u64,
+            candidate: c.candidate as u32,
+            proposer: c.proposer.name().to_string(),
+            actions: c.actions.iter().flatten().copied().collect(),
+            tool_tip: c.tool_tip.iter().flatten().copied().collect(),
+            labels: c.labels.clone(),
+        })
+        .collect()
 }
 
 /// Cancels the workers when dropped unless defused: on an error, and when
@@ -391,7 +454,7 @@ pub fn episode_writer(
 ) -> Result<DatasetWriter, DatasetError> {
     DatasetWriter::create(
         out,
-        &features(cfg.resolution),
+        &features(cfg),
         WriterConfig {
             fps: cfg.world.control_hz as f64,
             robot_type: Some("ur5".into()),
@@ -415,16 +478,31 @@ pub fn generate(
         }
     }
     let mut writer = episode_writer(out, &cfg.episode, cfg.overwrite)?;
+    let mut candidates = match &cfg.episode.candidates {
+        Some(c) => Some(CandidateWriter::create(
+            writer.partial_path(),
+            c.horizon,
+            STATE_NAMES.len(),
+            true,
+        )?),
+        None => None,
+    };
     let mut summary = GenerateSummary::default();
     let mut sidecar = Vec::new();
     run_ordered(cfg, |i, ep| -> Result<(), GenerateError> {
         write_episode(&mut writer, &ep)?;
+        if let Some(w) = candidates.as_mut() {
+            w.write(&candidate_rows(i, &ep))?;
+        }
         serde_json::to_writer(&mut sidecar, &sidecar_line(i, &ep)).expect("JSON into memory");
         sidecar.push(b'\n');
         summary.add(&ep);
         progress(summary.episodes, summary.frames);
         Ok(())
     })?;
+    if let Some(w) = candidates {
+        w.finish()?;
+    }
     let path = writer.partial_path().join(SIDECAR);
     std::fs::File::create(&path)
         .and_then(|mut f| f.write_all(&sidecar))

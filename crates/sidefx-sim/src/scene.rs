@@ -20,6 +20,17 @@ pub enum Color {
 }
 
 impl Color {
+    pub const ALL: [Color; 8] = [
+        Color::Red,
+        Color::Green,
+        Color::Yellow,
+        Color::Blue,
+        Color::Purple,
+        Color::Orange,
+        Color::Brown,
+        Color::Gray,
+    ];
+
     pub fn rgb(self) -> [u8; 3] {
         match self {
             Color::Blue => [78, 121, 167],

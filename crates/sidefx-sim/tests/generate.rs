@@ -133,3 +133,115 @@ fn siglip_sized_cameras_work() {
         img.pixels.chunks(3).map(|p| [p[0], p[1], p[2]]).collect();
     assert!(distinct.len() > 20);
 }
+
+#[test]
+fn the_environment_state_is_recorded_where_the_objects_are_and_the_tip_follows_the_actions() {
+    use sidefx_dataset::features::{ENVIRONMENT_STATE, TOOL_TIP};
+    use sidefx_sim::environment::{DIM, SLOT, names};
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("ds");
+    let mut cfg = small(3, 16, 2);
+    cfg.episode.environment_state = true;
+    generate(&root, &cfg, |_, _| {}).unwrap();
+    let ds = Dataset::open(&root).unwrap();
+    let report = validate(&ds, ValidateOptions::default(), &mut |_| {});
+    assert!(report.errors.is_empty(), "{:?}", report.errors);
+    let f = ds.features().get(ENVIRONMENT_STATE).unwrap();
+    assert_eq!(f.numel(), DIM);
+    assert_eq!(f.names[2], names()[2]);
+    let sidecar = std::fs::read_to_string(root.join(SIDECAR)).unwrap();
+    for (e, line) in sidecar.lines().enumerate() {
+        let line: serde_json::Value = serde_json::from_str(line).unwrap();
+        let frames = ds
+            .episode_frames(e as u64, &Columns::only([ENVIRONMENT_STATE, TOOL_TIP]))
+            .unwrap();
+        let env = |t: usize| frames[t].get(ENVIRONMENT_STATE).unwrap().as_f32().unwrap();
+        let objects = line["scene"]["objects"].as_array().unwrap();
+        let first = env(0);
+        for (i, o) in objects.iter().enumerate() {
+            let laid = o["position"][0].as_f64().unwrap() as f32;
+            assert_eq!(first[i * SLOT], 1.0, "episode {e} object {i} present");
+            assert!(
+                (first[i * SLOT + 2] - laid).abs() < 0.01,
+                "episode {e} object {i}"
+            );
+        }
+        assert_eq!(first[objects.len() * SLOT], 0.0);
+        // something is held at some point of every episode (all use suction or
+        // push; sweep's spatula never holds)
+        let held = (0..frames.len()).any(|t| {
+            let s = env(t);
+            (0..objects.len()).any(|i| s[i * SLOT + 8] == 1.0)
+        });
+        assert_eq!(held, line["task"] != "sweep", "episode {e}");
+        // the tip stays above the table and inside the arm's reach
+        for fr in &frames {
+            let tip = fr.get(TOOL_TIP).unwrap().as_f32().unwrap();
+            assert!(tip[2] > -0.01 && tip[2] < 1.2, "{tip:?}");
+            assert!(tip[0].hypot(tip[1]) < 1.0, "{tip:?}");
+        }
+    }
+}
+
+#[test]
+fn candidates_are_labeled_forks_of_the_recorded_frames_whatever_the_thread_count() {
+    use sidefx_dataset::candidates::{CANDIDATES_FILE, CandidateTable};
+    use sidefx_sim::candidates::CandidateConfig;
+    let tmp = tempfile::tempdir().unwrap();
+    let with = |threads| {
+        let mut cfg = small(3, 16, threads);
+        cfg.episode.candidates = Some(CandidateConfig {
+            k: 4,
+            every: 40,
+            ..CandidateConfig::default()
+        });
+        cfg
+    };
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    let summary = generate(&a, &with(1), |_, _| {}).unwrap();
+    generate(&b, &with(2), |_, _| {}).unwrap();
+    assert_eq!(
+        std::fs::read(a.join(CANDIDATES_FILE)).unwrap(),
+        std::fs::read(b.join(CANDIDATES_FILE)).unwrap()
+    );
+    let ds = Dataset::open(&a).unwrap();
+    let report = validate(&ds, ValidateOptions::default(), &mut |_| {});
+    assert!(report.errors.is_empty(), "{:?}", report.errors);
+    let table = CandidateTable::read(&a).unwrap().unwrap();
+    assert_eq!(
+        (table.horizon, table.action_dim, table.tool_tip),
+        (50, 7, true)
+    );
+    assert_eq!(table.rows.len(), summary.candidates);
+    let mut branch_points = 0;
+    for e in 0..3u64 {
+        let rows = &table.rows[table.episode(e)];
+        let len = ds.episode(e).unwrap().length;
+        assert_eq!(rows.len() as u64, len.div_ceil(40) * 4, "episode {e}");
+        let frames = ds.episode_frames(e, &Columns::only(["action"])).unwrap();
+        for r in rows.iter().filter(|r| r.candidate == 0) {
+            branch_points += 1;
+            // The oracle's candidate is the recorded next chunk.
+            assert_eq!(r.proposer, "oracle");
+            let f = r.frame as usize;
+            let recorded = frames[f].get("action").unwrap().as_f32().unwrap();
+            assert_eq!(&r.actions[..7], recorded);
+        }
+        assert!(
+            rows.iter()
+                .filter(|r| r.candidate > 0)
+                .all(|r| r.proposer != "oracle")
+        );
+    }
+    assert_eq!(branch_points, summary.branch_points);
+    // The perturbations make side effects the oracle's chunks do not.
+    let unsafe_alternatives = table
+        .rows
+        .iter()
+        .filter(|r| r.candidate > 0 && r.is_positive())
+        .count();
+    assert!(
+        unsafe_alternatives > 0 && summary.mixed_branch_points > 0,
+        "{summary:?}"
+    );
+}

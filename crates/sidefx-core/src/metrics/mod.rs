@@ -2,11 +2,13 @@
 //! specificity, precision, balanced accuracy, MCC, F1, per-kind recall,
 //! threshold sweeps, and ROC / PR curves with their areas.
 
+mod choice;
 mod chunk;
 mod confusion;
 mod curves;
 mod sweep;
 
+pub use choice::{ChoiceEvaluation, ScoredCandidate};
 pub use chunk::{
     ChunkEvaluation, ChunkOutcome, DEFAULT_THRESHOLD, KindRecall, ScoredChunk, chunk_score,
     per_kind_recall,

@@ -1,7 +1,7 @@
 //! The three tasks: layouts, instructions, goal checks, and the scripted
 //! oracle of each, with the side effects it can be made to cause.
 
-mod layout;
+pub mod layout;
 pub mod sort;
 pub mod stack;
 pub mod sweep;

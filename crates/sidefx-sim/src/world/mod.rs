@@ -441,6 +441,42 @@ impl World {
         max_steps
     }
 
+    /// An independent copy of the world as it is now: the same bodies,
+    /// contacts, joints and solver warm starts, so stepping the copy with
+    /// an action gives what stepping this world with it would. Candidate
+    /// chunks are judged on copies; the pipelines hold only scratch space
+    /// and start empty.
+    pub fn fork(&self) -> World {
+        let p = &self.phys;
+        World {
+            config: self.config,
+            arm: self.arm,
+            scene: self.scene.clone(),
+            phys: PhysicsWorld {
+                gravity: p.gravity,
+                integration_parameters: p.integration_parameters,
+                physics_pipeline: PhysicsPipeline::new(),
+                collision_pipeline: CollisionPipeline::new(),
+                islands: p.islands.clone(),
+                broad_phase: p.broad_phase.clone(),
+                narrow_phase: p.narrow_phase.clone(),
+                bodies: p.bodies.clone(),
+                colliders: p.colliders.clone(),
+                impulse_joints: p.impulse_joints.clone(),
+                multibody_joints: p.multibody_joints.clone(),
+                soft_bodies: p.soft_bodies.clone(),
+                ccd_solver: CCDSolver::new(),
+            },
+            objects: self.objects.clone(),
+            links: self.links.clone(),
+            link_shapes: self.link_shapes.clone(),
+            q: self.q,
+            suction_on: self.suction_on,
+            held: self.held,
+            steps: self.steps,
+        }
+    }
+
     /// The action that keeps the arm where it is.
     pub fn hold_action(&self) -> [f64; 7] {
         let mut a = [0.0; 7];

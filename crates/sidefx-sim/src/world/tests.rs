@@ -180,3 +180,32 @@ fn suction_lifts_and_releases() {
         "dropped block at {p:?}"
     );
 }
+
+#[test]
+fn a_fork_steps_exactly_as_the_original_and_apart_from_it() {
+    let objects = vec![
+        block("a", Color::Red, 0.5, 0.0, 0.3, Role::Distractor),
+        block("b", Color::Blue, 0.5, 0.045, 0.0, Role::Distractor),
+    ];
+    let mut world = World::new(&scene(objects, Tool::Suction), WorldConfig::default());
+    let from = DVec3::new(0.5, -0.12, 0.05);
+    move_tip(&mut world, from + DVec3::Z * 0.2, from, 0.0, 10, false);
+    let mut fork = world.fork();
+    // The same sweep through both blocks, in the world and in its fork.
+    let to = DVec3::new(0.5, 0.12, 0.05);
+    move_tip(&mut world, from, to, 0.0, 20, false);
+    move_tip(&mut fork, from, to, 0.0, 20, false);
+    for i in 0..2 {
+        assert_eq!(world.object_pose(i), fork.object_pose(i), "object {i}");
+    }
+    assert!(
+        world.object_pose(0).translation.y > 0.02,
+        "the sweep pushed a block"
+    );
+    // Stepping the fork leaves the original where it was.
+    let before = world.object_pose(1);
+    let mut other = world.fork();
+    move_tip(&mut other, to, from, 0.0, 20, false);
+    run(&mut world, 0);
+    assert_eq!(world.object_pose(1), before);
+}
