@@ -116,8 +116,11 @@ impl DemoConfig {
             critic_train,
             scene_train,
             policy_train,
+            // 1000 steps, not FAIL-Detect's 200 epochs (the library's and
+            // `sidefx fail-detect`'s default), to keep the demo in its time.
             fail_detect: FailDetectConfig {
                 steps: 1000,
+                epochs: None,
                 hidden: 256,
                 seed,
                 ..FailDetectConfig::default()
@@ -149,7 +152,6 @@ impl DemoConfig {
         c.policy_train.eval_every = 2;
         c.policy_train.stride = 25;
         c.fail_detect.steps = 4;
-        c.fail_detect.epochs = None;
         c.fail_detect.batch_size = 16;
         c.fail_detect.hidden = 16;
         c.fail_detect.depth = 2;
