@@ -24,11 +24,12 @@
 //! Every draw comes from a generator seeded by the episode's seed and the
 //! branch frame, so candidates do not depend on the thread count.
 
-use crate::episode::Recorder;
 use crate::kinematics::IkConfig;
 use crate::labeler::{LabelerConfig, StepTrace, label};
 use crate::motion::MotionConfig;
 use crate::primitive::{Carry, Primitive};
+pub use crate::recorder::Branch;
+use crate::recorder::Recorder;
 use crate::scene::Tool;
 use crate::tasks::{LOW_TIP, Subtask, layout};
 use crate::world::World;
@@ -93,12 +94,6 @@ pub struct CandidateRun {
     /// Where each action puts the tool tip.
     pub tool_tip: Vec<[f32; 3]>,
     pub labels: Vec<StepLabel>,
-}
-
-/// A forked world at a branch point.
-pub struct Branch {
-    pub frame: usize,
-    pub world: World,
 }
 
 /// The seed of the draws at branch frame `frame` of an episode seeded `seed`.

@@ -2,10 +2,11 @@
 //! oracle act, record observations and actions at the control rate, then
 //! label every step from what the simulator saw.
 
-use crate::candidates::{Branch, CandidateConfig, CandidateRun, run_candidates};
+use crate::candidates::{CandidateConfig, CandidateRun, run_candidates};
 use crate::inject::InjectionConfig;
-use crate::labeler::{LabelerConfig, Labels, StepTrace, label};
+use crate::labeler::{LabelerConfig, Labels, label};
 use crate::motion::MotionConfig;
+pub use crate::recorder::{Frame, Recorder};
 use crate::render::{Camera, Renderer};
 use crate::scene::Scene;
 pub use crate::seed::episode_seed;
@@ -15,7 +16,6 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use sidefx_core::SideEffectKind;
-use sidefx_dataset::image::RgbImage;
 
 /// Everything that shapes an episode but its seed.
 #[derive(Debug, Clone, PartialEq)]
@@ -58,20 +58,6 @@ impl Default for EpisodeConfig {
 /// Camera names, as LeRobot feature keys.
 pub const CAMERAS: [&str; 2] = ["observation.images.top", "observation.images.front"];
 
-/// One recorded step: what the robot saw and did.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Frame {
-    pub state: [f32; 7],
-    pub action: [f32; 7],
-    pub subtask: usize,
-    /// One per camera in [`CAMERAS`] order (empty without cameras).
-    pub images: Vec<RgbImage>,
-    /// The scene's true state before the action, and where the action puts
-    /// the tool tip (both empty unless recorded, see [`crate::environment`]).
-    pub environment: Vec<f32>,
-    pub tool_tip: Vec<f32>,
-}
-
 /// A primitive as executed.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct PrimitiveRecord {
@@ -111,78 +97,6 @@ impl Episode {
         self.primitives
             .iter()
             .any(|p| p.planned.injected.is_some() && p.error.is_none())
-    }
-}
-
-/// Steps a world and keeps what each step saw and did.
-pub struct Recorder {
-    pub cameras: Vec<Renderer>,
-    /// The subtasks, when the environment state is recorded.
-    pub environment: Option<Vec<Subtask>>,
-    /// Frames between forks of the world kept for candidates (none: no forks).
-    pub branch_every: Option<usize>,
-    pub branches: Vec<Branch>,
-    pub frames: Vec<Frame>,
-    pub traces: Vec<StepTrace>,
-}
-
-impl Recorder {
-    pub fn new(cameras: Vec<Renderer>) -> Recorder {
-        Recorder {
-            cameras,
-            environment: None,
-            branch_every: None,
-            branches: Vec::new(),
-            frames: Vec::new(),
-            traces: Vec::new(),
-        }
-    }
-
-    /// Object poses, as the labeler takes them.
-    pub fn poses(world: &World) -> Vec<(rapier3d::glamx::Vec3, rapier3d::glamx::Quat)> {
-        (0..world.object_count())
-            .map(|i| {
-                let p = world.object_pose(i);
-                (p.translation, p.rotation)
-            })
-            .collect()
-    }
-
-    /// Renders, records the state, applies `action` for one control step.
-    pub fn step(&mut self, world: &mut World, action: &[f64; 7], subtask: usize) {
-        let frame = self.frames.len();
-        if self.branch_every.is_some_and(|n| frame.is_multiple_of(n)) {
-            self.branches.push(Branch {
-                frame,
-                world: world.fork(),
-            });
-        }
-        let images = self.cameras.iter_mut().map(|c| c.render(world)).collect();
-        let state = world.state();
-        let (environment, tool_tip) = match &self.environment {
-            Some(subtasks) => (
-                crate::environment::environment_state(world, subtasks),
-                crate::environment::tool_tip(world, action).to_vec(),
-            ),
-            None => (Vec::new(), Vec::new()),
-        };
-        let contacts = world.step(action);
-        let n = world.object_count();
-        self.frames.push(Frame {
-            state,
-            action: action.map(|v| v as f32),
-            subtask,
-            images,
-            environment,
-            tool_tip,
-        });
-        self.traces.push(StepTrace {
-            contacts,
-            held: world.held(),
-            poses: Self::poses(world),
-            speeds: (0..n).map(|i| world.object_speed(i)).collect(),
-            subtask,
-        });
     }
 }
 

@@ -21,6 +21,7 @@ pub mod labeler;
 pub mod motion;
 pub mod primitive;
 pub mod record;
+pub mod recorder;
 pub mod render;
 pub mod scene;
 pub mod seed;
