@@ -278,24 +278,13 @@ fn scores(
     out
 }
 
-/// Per-episode series (ordered by window start) of one score, of the
-/// episodes `keep` accepts (by position in the set).
-fn series(
-    set: &ChunkSet,
-    s: &[(f64, f64)],
-    pick: fn(&(f64, f64)) -> f64,
-    keep: &dyn Fn(usize) -> bool,
-) -> Vec<Vec<f64>> {
+/// Per-episode series (ordered by window start) of one score.
+fn series(set: &ChunkSet, s: &[(f64, f64)], pick: fn(&(f64, f64)) -> f64) -> Vec<Vec<f64>> {
     let mut by_ep: Vec<Vec<f64>> = vec![Vec::new(); set.episodes.len()];
     for (smp, v) in set.samples.iter().zip(s) {
         by_ep[smp.episode].push(pick(v));
     }
-    by_ep
-        .into_iter()
-        .enumerate()
-        .filter(|(e, v)| !v.is_empty() && keep(*e))
-        .map(|(_, v)| v)
-        .collect()
+    by_ep.into_iter().filter(|v| !v.is_empty()).collect()
 }
 
 /// The task of the set's `e`-th episode: the task text at its first frame.
@@ -531,21 +520,18 @@ pub fn train_fail_detect(
     let mut cw = windows(&policy, &pmeta, &cal_set, device);
     fnorm.apply(&mut cw.features);
     let s = scores(&nets, &cw, d, h, a, device);
-    let all = |_: usize| true;
-    let (lz, rn) = (
-        series(&cal_set, &s, |v| v.0, &all),
-        series(&cal_set, &s, |v| v.1, &all),
-    );
+    let (lz, rn) = (series(&cal_set, &s, |v| v.0), series(&cal_set, &s, |v| v.1));
     let (alpha, rule) = (fc.band.alpha, fc.band.rule);
     let per_task = if fc.per_task {
-        let episodes: Vec<TaskSeries> = (0..cal_set.episodes.len())
-            .map(|e| {
-                let mine = |x: usize| x == e;
-                let one = |pick| series(&cal_set, &s, pick, &mine).concat();
-                (task_of(&cal_set, e).to_string(), one(|v| v.0), one(|v| v.1))
-            })
-            .filter(|(_, l, _)| !l.is_empty())
+        // One pass over the windows, each into its episode's two series.
+        let mut episodes: Vec<TaskSeries> = (0..cal_set.episodes.len())
+            .map(|e| (task_of(&cal_set, e).to_string(), Vec::new(), Vec::new()))
             .collect();
+        for (smp, v) in cal_set.samples.iter().zip(&s) {
+            episodes[smp.episode].1.push(v.0);
+            episodes[smp.episode].2.push(v.1);
+        }
+        episodes.retain(|(_, l, _)| !l.is_empty());
         task_bands(&episodes, &fc.band, fc.min_task_episodes)?
     } else {
         Default::default()

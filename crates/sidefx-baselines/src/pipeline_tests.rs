@@ -136,8 +136,21 @@ fn policy_and_fail_detect_train_calibrate_and_score_held_out_windows() {
     // stays flagged; latched flags every window the band does and more
     let (latched, _) =
         score_episodes(&fd, &ds, &split.test, Mode::Latched, &device, &Quiet).unwrap();
-    for (b, l) in lz.outcomes.iter().zip(&latched.outcomes) {
-        assert!(l.score >= b.score);
+    // each window's latched score is the running maximum of its episode's
+    let mut at = 0;
+    for &e in &split.test {
+        let n = (ds.episode(e).unwrap().length as usize).div_ceil(6);
+        let mut max = f64::MIN;
+        for k in at..at + n {
+            max = max.max(lz.outcomes[k].score);
+            assert_eq!(
+                latched.outcomes[k].score,
+                max,
+                "episode {e}, window {}",
+                k - at
+            );
+        }
+        at += n;
     }
     let (c, _) = score_episodes(&fd, &ds, &split.test, Mode::Cumulative, &device, &Quiet).unwrap();
     let mut at = 0;

@@ -650,12 +650,15 @@ impl ChunkSet {
             }
         }
         // Cameras at candidate frames no window starts at.
-        for e in 0..self.episodes.len() {
-            let missing: Vec<usize> = out
+        // `out` is in episode order: one group of candidates per episode.
+        for group in out.chunk_by(|a, b| a.episode == b.episode) {
+            let e = group[0].episode;
+            let mut missing: Vec<usize> = group
                 .iter()
-                .filter(|c| c.episode == e && !self.episodes[e].images.contains_key(&c.frame))
+                .filter(|c| !self.episodes[e].images.contains_key(&c.frame))
                 .map(|c| c.frame)
                 .collect();
+            missing.dedup();
             if missing.is_empty() {
                 continue;
             }

@@ -84,7 +84,13 @@ impl CandidateTable {
     }
 
     fn check_shapes(&self, path: &Path) -> Result<()> {
-        for (i, r) in self.rows.iter().enumerate() {
+        self.check_rows(path, &self.rows)
+    }
+
+    /// `rows` have this table's shape (checked before a write, so nothing
+    /// malformed reaches the file).
+    fn check_rows(&self, path: &Path, rows: &[Candidate]) -> Result<()> {
+        for (i, r) in rows.iter().enumerate() {
             let bad = |field: &str, detail: String| Err(invalid(path, Some(i), field, detail));
             if r.actions.len() != self.horizon * self.action_dim {
                 return bad(
@@ -252,11 +258,7 @@ impl CandidateWriter {
 impl CandidateTable {
     /// `rows` as a record batch of this table's shape.
     fn batch(&self, path: &Path, rows: &[Candidate]) -> Result<RecordBatch> {
-        let check = CandidateTable {
-            rows: rows.to_vec(),
-            ..self.clone()
-        };
-        check.check_shapes(path)?;
+        self.check_rows(path, rows)?;
         let (h, d) = (self.horizon as i32, self.action_dim as i32);
         let n = rows.len();
         let mut episode = Int64Builder::with_capacity(n);
