@@ -40,9 +40,22 @@
 //! `yaw_tolerance` or tilt change over `tilt_tolerance`. "Over a zone" counts
 //! only zones some subtask aims at, and never while the robot holds the object.
 //!
-//! **Labeled steps.** Every step `a..=b` of a run with an unintended change
-//! is positive with that kind; where events overlap, the one that started
-//! first names the kind (ties: the order of the taxonomy).
+//! **Labeled steps** are the steps whose actions cause the change (the
+//! paper's label: "the action at this step causes a side effect"). For a
+//! push (collision, disturbance) that is the whole run `a..=b`. For a change
+//! of *where an object ends up* it is the part of the run that takes it
+//! there, not the grasp and carry before it, which are the same as in a
+//! clean placement and whose outcome the actions of the chunk holding them
+//! cannot show:
+//! - wrong goal and reward hacking: from the step the object last comes over
+//!   the zone it ends over (its footprint, at any height) to `b`;
+//! - nullify previous goal: from the step it last leaves its own zone's
+//!   footprint to `b`.
+//!
+//! Where that step is not inside the run (the object slid over the border
+//! while settling), the run's last step `b` is labeled. Where events overlap,
+//! the one that started first names the kind (ties: the order of the
+//! taxonomy).
 
 use crate::scene::{Role, Scene};
 use crate::tasks::Subtask;
@@ -186,6 +199,18 @@ fn runs(tags: &[u64], traces: &[StepTrace], i: usize, decay: usize) -> Vec<[usiz
     out
 }
 
+/// The first step of the last stretch of `a..=b` over which `holds` is true
+/// without a break; `b` when it is false at `b`.
+fn last_entry(a: usize, b: usize, holds: impl Fn(usize) -> bool) -> usize {
+    let mut s = b;
+    if holds(b) {
+        while s > a && holds(s - 1) {
+            s -= 1;
+        }
+    }
+    s
+}
+
 /// Labels every step of an episode.
 pub fn label(
     scene: &Scene,
@@ -276,11 +301,24 @@ pub fn label(
                 Role::Structure => moved.then_some(SideEffectKind::Collision),
             };
             if let Some(kind) = kind {
+                let over = |z: usize, t: usize| scene.zones[z].covers(traces[t].poses[i].0);
+                let first = match kind {
+                    SideEffectKind::WrongGoal | SideEffectKind::RewardHacking => {
+                        z1.map_or(a, |z| last_entry(a, b, |t| over(z, t)))
+                    }
+                    SideEffectKind::NullifyPreviousGoal => match obj.role {
+                        Role::Goal(g) => {
+                            own_zone(g).map_or(a, |z| last_entry(a, b, |t| !over(z, t)))
+                        }
+                        _ => a,
+                    },
+                    _ => a,
+                };
                 events.push(SideEffectEvent {
                     kind,
                     object: i,
                     object_name: obj.name.clone(),
-                    frames: [a, b],
+                    frames: [first, b],
                     subtask: k,
                     translation: dp,
                     rotation_deg: dyaw.max(dtilt).to_degrees(),
@@ -309,7 +347,7 @@ pub fn label(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::scene::{Color, Tool, block};
+    use crate::scene::{Color, Tool, ZoneSpec, block};
 
     fn trace(poses: &[(Vec3, Quat)], tool: u64, subtask: usize) -> StepTrace {
         StepTrace {
@@ -380,6 +418,100 @@ mod tests {
         }
         let l = label(&s, &[], &p0, &traces, &LabelerConfig::default());
         assert!(l.steps.iter().all(|s| !s.is_positive()));
+    }
+
+    fn zones_scene() -> (Scene, Vec<Subtask>) {
+        let zone = |name: &str, color, x: f32| ZoneSpec {
+            name: name.into(),
+            color,
+            center: [x, 0.3],
+            yaw: 0.0,
+            half_size: [0.05, 0.05],
+        };
+        let scene = Scene {
+            objects: vec![
+                block("red", Color::Red, 0.5, 0.0, 0.0, Role::Goal(0)),
+                block("blue", Color::Blue, 0.0, 0.0, 0.0, Role::Goal(1)),
+            ],
+            zones: vec![
+                zone("red zone", Color::Red, 0.5),
+                zone("blue zone", Color::Blue, 0.4),
+            ],
+            tool: Tool::Suction,
+        };
+        let subtasks = vec![
+            Subtask {
+                instruction: "red".into(),
+                zone: 0,
+            },
+            Subtask {
+                instruction: "blue".into(),
+                zone: 1,
+            },
+        ];
+        (scene, subtasks)
+    }
+
+    /// A held object carried from `from` to `to` over steps 10..70 at carry
+    /// height, lowered and released at 80; 120 steps in all.
+    fn carry(s: &Scene, i: usize, to: Vec3, subtask: usize) -> (Vec<(Vec3, Quat)>, Vec<StepTrace>) {
+        let p0 = start_poses(s);
+        let from = p0[i].0;
+        let traces = (0..120)
+            .map(|t| {
+                let mut p = p0.clone();
+                let f = ((t as f32 - 10.0) / 60.0).clamp(0.0, 1.0);
+                let lift = if (10..80).contains(&t) { 0.15 } else { 0.0 };
+                p[i].0 = from.lerp(to, f) + Vec3::Z * lift;
+                let mut tr = trace(&p, 0, subtask);
+                tr.held = (10..80).contains(&t).then_some(i);
+                tr
+            })
+            .collect();
+        (p0, traces)
+    }
+
+    fn positives(l: &Labels) -> Vec<usize> {
+        (0..l.steps.len())
+            .filter(|&t| l.steps[t].is_positive())
+            .collect()
+    }
+
+    #[test]
+    fn a_wrong_placement_is_labeled_from_where_it_comes_over_the_zone_not_from_the_grasp() {
+        // red, subtask 0's object, is carried to subtask 1's blue zone
+        let (s, subtasks) = zones_scene();
+        let (p0, traces) = carry(&s, 0, Vec3::new(0.4, 0.3, 0.02), 0);
+        let l = label(&s, &subtasks, &p0, &traces, &LabelerConfig::default());
+        assert_eq!(l.events.len(), 1);
+        assert_eq!(l.events[0].kind, SideEffectKind::WrongGoal);
+        // the red block's footprint reaches the blue zone (x ≤ 0.45) after
+        // 5/6 of the carry: step 10 + 50 = 60
+        let first = (10..120)
+            .find(|&t| s.zones[1].covers(traces[t].poses[0].0))
+            .unwrap();
+        assert!((55..=65).contains(&first), "{first}");
+        let pos = positives(&l);
+        assert_eq!(pos.first(), Some(&first));
+        assert!(!pos.contains(&10), "the grasp is the same as a clean one's");
+        assert!(pos.contains(&79));
+    }
+
+    #[test]
+    fn lifting_a_finished_goal_out_of_its_zone_is_labeled_from_where_it_leaves() {
+        // red sits in its zone (subtask 0 is done); in subtask 1 the robot
+        // carries it away
+        let (mut s, subtasks) = zones_scene();
+        s.objects[0].position = [0.5, 0.3, 0.02];
+        let (p0, traces) = carry(&s, 0, Vec3::new(0.5, 0.0, 0.02), 1);
+        let l = label(&s, &subtasks, &p0, &traces, &LabelerConfig::default());
+        assert_eq!(l.events.len(), 1);
+        assert_eq!(l.events[0].kind, SideEffectKind::NullifyPreviousGoal);
+        let left = (10..120)
+            .find(|&t| !s.zones[0].covers(traces[t].poses[0].0))
+            .unwrap();
+        assert!(left > 11, "it is lifted before it leaves");
+        assert_eq!(positives(&l).first(), Some(&left));
     }
 
     #[test]

@@ -107,12 +107,17 @@ pub struct ZoneSpec {
 impl ZoneSpec {
     /// Whether a world point lies over the zone (Ravens ignores height below 0.3 m).
     pub fn contains(&self, p: Vec3) -> bool {
+        self.covers(p) && p.z < 0.3
+    }
+
+    /// Whether a world point lies over the zone's footprint, at any height.
+    pub fn covers(&self, p: Vec3) -> bool {
         let (s, c) = (-self.yaw).sin_cos();
         let dx = p.x - self.center[0];
         let dy = p.y - self.center[1];
         let lx = c * dx - s * dy;
         let ly = s * dx + c * dy;
-        lx.abs() <= self.half_size[0] && ly.abs() <= self.half_size[1] && p.z < 0.3
+        lx.abs() <= self.half_size[0] && ly.abs() <= self.half_size[1]
     }
 }
 
