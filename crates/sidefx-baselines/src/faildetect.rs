@@ -489,6 +489,7 @@ pub fn train_fail_detect(
         // The loss history's interval; FAIL-Detect validates nothing.
         eval_every: 100,
         patience: usize::MAX,
+        min_steps: 0,
         threads: fc.threads,
     };
     let state = RunState::new(Goal::Minimise);

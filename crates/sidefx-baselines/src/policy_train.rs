@@ -402,6 +402,7 @@ pub fn train_policy(
         eval_every: tc.eval_every,
         // The policy trains its full schedule; the best validation is kept.
         patience: usize::MAX,
+        min_steps: 0,
         threads: tc.threads,
     };
     let mut sink = PolicyCheckpoints { run, meta: &meta };

@@ -7,6 +7,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use indicatif::ProgressBar;
 use sidefx_critic::checkpoint::run_file;
+use sidefx_critic::curve::learning_curve;
 use sidefx_critic::data::DataSpec;
 use sidefx_critic::eval::{EvalConfig, EvalEpisodes, evaluate};
 use sidefx_critic::model::HeadKind;
@@ -15,6 +16,7 @@ use sidefx_critic::scoring::FlowStart;
 use sidefx_critic::split::SplitConfig;
 use sidefx_critic::train::{BEST, TrainConfig, train_on};
 use sidefx_dataset::Dataset;
+use sidefx_draw::report::CURVE;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Mutex;
@@ -53,6 +55,18 @@ pub struct TrainArgs {
     /// Each action also carries the tool tip it commands (`action.tool_tip`).
     #[arg(long)]
     pub tool_tip: bool,
+    /// Camera tokens from a convolutional stem (strided residual convs with
+    /// GroupNorm) instead of linear patches.
+    #[arg(long)]
+    pub conv_stem: bool,
+    /// Random-shift augmentation: training images moved by up to this many
+    /// pixels, their border repeated (0 = none).
+    #[arg(long, default_value_t = TrainConfig::default().random_shift)]
+    pub random_shift: usize,
+    /// Keep the weights of every validation under snapshots/, for
+    /// `sidefx eval --curve`.
+    #[arg(long)]
+    pub snapshots: bool,
     /// Flow head: the output predicts the clean score and the velocity is
     /// derived from it, instead of predicting the velocity (π0.5).
     #[arg(long)]
@@ -85,6 +99,9 @@ pub struct TrainArgs {
     /// Validations without improvement before stopping early.
     #[arg(long, default_value_t = TrainConfig::default().patience)]
     pub patience: usize,
+    /// No early stop before this step.
+    #[arg(long, default_value_t = TrainConfig::default().min_steps)]
+    pub min_steps: usize,
     /// Share of positive chunks in a batch (0 = sample uniformly).
     #[arg(long, default_value_t = TrainConfig::default().positive_fraction)]
     pub positive_fraction: f64,
@@ -186,6 +203,10 @@ pub struct EvalArgs {
     /// Folder for eval.json, eval.md and timelines.png (default: the run folder).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Also the learning curve: every snapshot of the run (`train
+    /// --snapshots`) scored on its held-out episodes, into curve.json.
+    #[arg(long)]
+    pub curve: bool,
     #[arg(long, default_value_t = EvalConfig::default().threads)]
     pub threads: usize,
     #[arg(long)]
@@ -213,6 +234,9 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
         cfg.prefix_layout = sidefx_critic::model::PrefixLayout::Staged;
     }
     cfg.flow_predicts_score = a.flow_predicts_score;
+    if a.conv_stem {
+        cfg.camera_stem = sidefx_critic::stem::CameraStem::Conv;
+    }
     let tc = TrainConfig {
         split: SplitConfig {
             held_out: a.held_out,
@@ -225,6 +249,7 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
         max_steps: a.steps,
         eval_every: a.eval_every,
         patience: a.patience,
+        min_steps: a.min_steps,
         positive_fraction: a.positive_fraction,
         pos_weight: a.pos_weight,
         optim: OptimConfig::new()
@@ -235,6 +260,8 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
         flow_start: a.flow_start.into(),
         threads: a.threads,
         candidate_fraction: a.candidate_fraction,
+        random_shift: a.random_shift,
+        snapshots: a.snapshots,
     };
     if !(0.0..=1.0).contains(&tc.positive_fraction) {
         bail!("--positive-fraction must be in [0, 1]");
@@ -330,8 +357,30 @@ pub fn run_eval(a: EvalArgs) -> Result<ExitCode> {
             run.parent().map(Path::to_path_buf).unwrap_or_default()
         }
     });
-    let files = sidefx_draw::eval::write_all(&report, &dir)
+    let mut files = sidefx_draw::eval::write_all(&report, &dir)
         .with_context(|| format!("writing the report into {}", dir.display()))?;
+    if a.curve {
+        let run_dir = file.parent().map(Path::to_path_buf).unwrap_or_default();
+        let curve = learning_curve(&ds, &run_dir, &ec, &device(), &|done, total| {
+            progress("learning curve", done, total)
+        })?;
+        if let Some((_, pb)) = current.lock().expect("bar").take() {
+            pb.finish_and_clear();
+        }
+        let path = dir.join(CURVE);
+        sidefx_core::write_atomic(&path, &serde_json::to_vec_pretty(&curve)?)
+            .map_err(|(p, e)| anyhow::anyhow!("writing {}: {e}", p.display()))?;
+        if !a.json {
+            println!("| step | chunks seen | recall | bal. acc. | MCC |\n|---|---|---|---|---|");
+            for p in &curve.points {
+                println!(
+                    "| {} | {} | {:.3} | {:.3} | {:.3} |",
+                    p.step, p.samples, p.recall, p.balanced_accuracy, p.mcc
+                );
+            }
+        }
+        files.push(path);
+    }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {

@@ -77,6 +77,15 @@ pub struct SynthArgs {
     /// Fraction of episodes with a side effect.
     #[arg(long, default_value_t = SyntheticConfig::default().side_effect_rate)]
     pub side_effect_rate: f64,
+    #[arg(long, default_value_t = SyntheticConfig::default().state_dim)]
+    pub state_dim: usize,
+    #[arg(long, default_value_t = SyntheticConfig::default().action_dim)]
+    pub action_dim: usize,
+    #[arg(long, default_value_t = SyntheticConfig::default().fps)]
+    pub fps: f64,
+    /// Camera feature names, comma-separated.
+    #[arg(long, value_delimiter = ',', default_values_t = SyntheticConfig::default().cameras)]
+    pub cameras: Vec<String>,
     #[arg(long)]
     pub overwrite: bool,
 }
@@ -340,6 +349,10 @@ pub fn synth(a: SynthArgs) -> Result<()> {
         image_height: a.resolution,
         image_width: a.resolution,
         side_effect_rate: a.side_effect_rate,
+        state_dim: a.state_dim,
+        action_dim: a.action_dim,
+        fps: a.fps,
+        cameras: a.cameras,
         ..Default::default()
     };
     let pb = bar(a.episodes as u64, "writing");

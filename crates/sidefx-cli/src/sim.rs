@@ -1,11 +1,14 @@
 //! `sidefx sim generate | show`.
 
+use crate::args::device;
 use crate::progress::bar;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
+use sidefx_baselines::policy_train::POLICY_FILE;
 use sidefx_core::SideEffectKind;
 use sidefx_dataset::Dataset;
 use sidefx_draw::episode::{ShowConfig, show};
+use sidefx_pipeline::proposer::generate_with_policy;
 use sidefx_sim::bench::SimBenchConfig;
 use sidefx_sim::candidates::CandidateConfig;
 use sidefx_sim::record::{GenerateConfig, GenerateSummary, SIDECAR, generate};
@@ -67,6 +70,13 @@ pub struct GenerateArgs {
     /// Frames between branch points.
     #[arg(long, default_value_t = CandidateConfig::default().every)]
     pub every: usize,
+    /// A trained policy (`sidefx policy train`) whose samples are some of
+    /// each branch point's candidates.
+    #[arg(long, requires = "candidates")]
+    pub policy: Option<PathBuf>,
+    /// Candidates per branch point the policy samples.
+    #[arg(long, default_value_t = CandidateConfig::default().policy)]
+    pub policy_candidates: usize,
     /// Fraction of episodes perturbed into a side effect.
     #[arg(long, default_value_t = GenerateConfig::default().episode.injection.rate)]
     pub side_effect_rate: f64,
@@ -156,6 +166,7 @@ pub fn config(a: &GenerateArgs) -> Result<GenerateConfig> {
     cfg.episode.candidates = (a.candidates > 0).then(|| CandidateConfig {
         k: a.candidates,
         every: a.every,
+        policy: a.policy_candidates,
         ..CandidateConfig::default()
     });
     cfg.episode.injection.rate = a.side_effect_rate;
@@ -172,11 +183,18 @@ fn run_generate(a: GenerateArgs) -> Result<ExitCode> {
     let cfg = config(&a)?;
     let pb = bar(cfg.episodes as u64, "episodes");
     let t0 = Instant::now();
-    let summary = generate(&a.out, &cfg, |done, frames| {
+    let progress = |done: usize, frames: usize| {
         pb.set_position(done as u64);
         pb.set_message(format!("{frames} frames"));
-    })
-    .with_context(|| format!("generating {}", a.out.display()))?;
+    };
+    let summary = match &a.policy {
+        Some(policy) => {
+            let file = sidefx_critic::checkpoint::run_file(policy, POLICY_FILE);
+            generate_with_policy(&a.out, &cfg, &file, &device(), progress)?
+        }
+        None => generate(&a.out, &cfg, progress)
+            .with_context(|| format!("generating {}", a.out.display()))?,
+    };
     pb.finish_and_clear();
     let secs = t0.elapsed().as_secs_f64();
     if a.json {

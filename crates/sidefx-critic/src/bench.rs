@@ -288,6 +288,7 @@ pub fn run(
             max_steps,
             eval_every: usize::MAX,
             patience: usize::MAX,
+            min_steps: 0,
             threads,
         };
         let mut window = |max_steps| {

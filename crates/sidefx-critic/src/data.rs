@@ -12,7 +12,7 @@
 use crate::model::{CriticConfig, ModelInput};
 use crate::normalize::{NormError, QuantileNorm};
 pub use crate::processor::{Normalizer, resize};
-use crate::processor::{Processor, push_chw};
+use crate::processor::{Processor, push_chw, push_chw_shifted};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 use sidefx_core::{ChunkLabel, ChunkWindow, StepLabel, WindowConfig};
@@ -51,7 +51,9 @@ pub enum DataError {
 
 impl DataSpec {
     /// The standard LeRobot names: `observation.state`, `action`, and the
-    /// first `cameras` image features in the order `info.json` lists them.
+    /// first `cameras` image features in the order `info.json` lists them —
+    /// all of them where there are fewer, so a one-camera robot trains a
+    /// one-camera critic ([`DataSpec::size`] sizes the model for it).
     pub fn standard(ds: &Dataset, cameras: usize) -> Result<DataSpec, DataError> {
         let keys: Vec<String> = ds
             .features()
@@ -59,16 +61,15 @@ impl DataSpec {
             .into_iter()
             .map(String::from)
             .collect();
-        if keys.len() < cameras {
+        if cameras > 0 && keys.is_empty() {
             return Err(DataError::Unusable {
                 root: ds.root().to_path_buf(),
                 detail: format!(
-                    "the critic takes {cameras} cameras; the dataset has {} ({})",
-                    keys.len(),
-                    keys.join(", ")
+                    "the critic reads up to {cameras} cameras; the dataset has no image feature (a video feature must be exported as images)"
                 ),
             });
         }
+        let cameras = cameras.min(keys.len());
         Ok(DataSpec {
             cameras: keys[..cameras].to_vec(),
             state: STATE.to_string(),
@@ -706,6 +707,19 @@ impl ChunkSet {
         p: &Processor,
         device: &Device,
     ) -> (ModelInput, Tensor<2>, Tensor<2>) {
+        self.batch_shifted(items, &[], p, device)
+    }
+
+    /// [`ChunkSet::batch_items`] with each camera image of item `i` moved by
+    /// `shifts[i · cameras + camera]` pixels (training's augmentation; empty
+    /// = none).
+    pub fn batch_shifted(
+        &self,
+        items: &[Item],
+        shifts: &[(i32, i32)],
+        p: &Processor,
+        device: &Device,
+    ) -> (ModelInput, Tensor<2>, Tensor<2>) {
         let (b, h, s) = (items.len(), p.horizon, p.image_size);
         let (sd, ad) = (p.state_dim, p.action_dim);
         let cameras = p.cameras.len();
@@ -717,7 +731,7 @@ impl ChunkSet {
         let mut environment = Vec::with_capacity(b * ed);
         let mut labels = Vec::with_capacity(b * h);
         let mut mask = Vec::with_capacity(b * h);
-        for item in items {
+        for (n, item) in items.iter().enumerate() {
             let (episode, start, label) = match *item {
                 Item::Window(i) => {
                     let smp = &self.samples[i];
@@ -730,8 +744,11 @@ impl ChunkSet {
             };
             let e = &self.episodes[episode];
             // Stored HWC per camera at the model's size.
-            for cam in e.images[&start].chunks_exact(s * s * 3) {
-                push_chw(cam, &mut images);
+            for (c, cam) in e.images[&start].chunks_exact(s * s * 3).enumerate() {
+                match shifts.get(n * cameras + c) {
+                    Some(&d) => push_chw_shifted(cam, s, d, &mut images),
+                    None => push_chw(cam, &mut images),
+                }
             }
             p.push_text(self.instruction_at(episode, start), &mut text);
             p.push_state(&e.state[start * sd..(start + 1) * sd], &mut state);

@@ -1,8 +1,9 @@
 //! Observation tokens — camera patches, instruction bytes, robot state —
 //! shared by the critic's prefix and by the baselines' policy.
 //!
-//! Cameras: a linear patch embedding of each `patch × patch` square plus
-//! patch-position and camera embeddings (a small ViT stem). Instruction:
+//! Cameras: a linear patch embedding of each `patch × patch` square, or a
+//! convolutional stem down to the same grid ([`crate::stem`]), plus
+//! patch-position and camera embeddings. Instruction:
 //! byte ids, `text_patch` bytes summed into one token with a
 //! position-in-token embedding. State: one linear token. Environment
 //! state (a privileged critic's view of the scene as numbers, no cameras):
@@ -13,6 +14,8 @@ use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::nn::{Embedding, EmbeddingConfig, Initializer, Linear, LinearConfig};
 use burn::tensor::{Device, Int, Tensor};
+
+use crate::stem::{CameraStem, ConvStem};
 
 /// Shapes of the observation side.
 #[derive(Config, Debug)]
@@ -32,6 +35,9 @@ pub struct ObservationConfig {
     /// Numbers per environment token.
     #[config(default = 1)]
     pub environment_token: usize,
+    /// How camera images become tokens.
+    #[config(default = "CameraStem::Patches")]
+    pub stem: CameraStem,
 }
 
 impl ObservationConfig {
@@ -80,8 +86,11 @@ impl ObservationConfig {
         let d = self.d_model;
         let cams = self.cameras > 0;
         let env = self.environment > 0;
+        let conv = cams && self.stem == CameraStem::Conv;
         ObservationEncoder {
-            patch: cams.then(|| LinearConfig::new(3 * self.patch * self.patch, d).init(device)),
+            patch: (cams && !conv)
+                .then(|| LinearConfig::new(3 * self.patch * self.patch, d).init(device)),
+            conv: conv.then(|| crate::stem::init(self.patch, d, device)),
             camera: cams.then(|| table(self.cameras, d, device)),
             patch_pos: cams.then(|| table(self.patches_per_camera(), d, device)),
             text: EmbeddingConfig::new(257, d).init(device),
@@ -106,8 +115,10 @@ pub fn table(n: usize, d: usize, device: &Device) -> Param<Tensor<2>> {
 
 #[derive(Module, Debug)]
 pub struct ObservationEncoder {
-    /// Camera patches (none without cameras).
+    /// Camera patches (none without cameras or with the conv stem).
     pub patch: Option<Linear>,
+    /// The convolutional stem, when the config asks for it.
+    pub conv: Option<ConvStem>,
     pub camera: Option<Param<Tensor<2>>>,
     pub patch_pos: Option<Param<Tensor<2>>>,
     pub text: Embedding,
@@ -135,17 +146,24 @@ impl ObservationEncoder {
         let [b, len] = text.dims();
         let d = self.text_sub_pos.val().dims()[1];
         let mut parts = Vec::with_capacity(4);
-        if let (Some(patch), Some(camera), Some(pos)) = (&self.patch, &self.camera, &self.patch_pos)
-        {
+        if let (Some(camera), Some(pos)) = (&self.camera, &self.patch_pos) {
             let [_, cams, c, h, w] = images.dims();
             let p = self.patch_size;
             let (gh, gw) = (h / p, w / p);
-            let patches = images
-                .clone()
-                .reshape([b * cams, c, gh, p, gw, p])
-                .permute([0, 2, 4, 1, 3, 5])
-                .reshape([b, cams, gh * gw, c * p * p]);
-            let img = patch.forward(patches)
+            let cells = match (&self.patch, &self.conv) {
+                (Some(patch), _) => patch.forward(
+                    images
+                        .clone()
+                        .reshape([b * cams, c, gh, p, gw, p])
+                        .permute([0, 2, 4, 1, 3, 5])
+                        .reshape([b, cams, gh * gw, c * p * p]),
+                ),
+                (None, Some(stem)) => stem
+                    .forward(images.clone().reshape([b * cams, c, h, w]))
+                    .reshape([b, cams, gh * gw, d]),
+                (None, None) => unreachable!("a camera critic has a camera stem"),
+            };
+            let img = cells
                 + pos.val().unsqueeze_dims::<4>(&[0, 1])
                 + camera.val().unsqueeze_dims::<4>(&[0, 2]);
             parts.push(img.reshape([b, cams * gh * gw, d]));

@@ -13,8 +13,8 @@
 //!   same bytes at any thread count.
 //! - **Validation** every `eval_every` steps and at the last: the best model
 //!   goes to [`Checkpoints::best`], the latest with the optimizer to
-//!   [`Checkpoints::last`] (resume starts from it); training stops after
-//!   `patience` validations without improvement.
+//!   [`Checkpoints::last`] (resume starts from it); from `min_steps` on,
+//!   training stops after `patience` validations without improvement.
 
 use crate::optim::{OptimConfig, Trainer};
 use crate::parallel;
@@ -121,6 +121,9 @@ pub struct Schedule {
     pub eval_every: usize,
     /// Validations without improvement before stopping.
     pub patience: usize,
+    /// No early stop before this step: a barely trained model's validation
+    /// figure is noise, and its chance best would stop the run.
+    pub min_steps: usize,
     /// Threads computing gradients (0 = all cores; at most [`PARTS`] work).
     pub threads: usize,
 }
@@ -229,7 +232,8 @@ pub fn fit<O: Objective, C: Checkpoints<O::Model>>(
             }
             progress.validated(state.step, what, figure, state.best);
         }
-        state.finished = state.stale >= schedule.patience || state.step == schedule.max_steps;
+        state.finished = (state.stale >= schedule.patience && state.step >= schedule.min_steps)
+            || state.step == schedule.max_steps;
         checkpoints.last(&model, trainer, &state)?;
         if progress.should_stop() {
             break;

@@ -14,6 +14,7 @@ pub mod backbone;
 pub mod bench;
 pub mod block;
 pub mod checkpoint;
+pub mod curve;
 pub mod data;
 pub mod draws;
 pub mod encoder;
@@ -31,6 +32,7 @@ pub mod processor;
 pub mod scoring;
 pub mod seeding;
 pub mod split;
+pub mod stem;
 pub mod train;
 pub mod train_config;
 

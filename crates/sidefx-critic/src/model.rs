@@ -6,6 +6,7 @@
 
 use crate::backbone::{Backbone, BackboneConfig, PrefixCache};
 use crate::encoder::{ObservationConfig, ObservationEncoder, table};
+use crate::stem::CameraStem;
 use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::nn::{Linear, LinearConfig};
@@ -80,6 +81,9 @@ pub struct CriticConfig {
     /// Numbers per environment token (one object of the scene).
     #[config(default = 1)]
     pub environment_token: usize,
+    /// How camera images become tokens (see [`crate::stem`]).
+    #[config(default = "CameraStem::Patches")]
+    pub camera_stem: CameraStem,
 }
 
 /// Byte id of padding; bytes are shifted by one.
@@ -181,6 +185,7 @@ impl CriticConfig {
         .with_text_patch(self.text_patch)
         .with_environment(self.environment)
         .with_environment_token(self.environment_token)
+        .with_stem(self.camera_stem)
     }
 
     pub fn text_tokens(&self) -> usize {

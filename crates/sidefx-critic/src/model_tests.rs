@@ -1,4 +1,5 @@
 use crate::model::{CriticConfig, HeadKind, ModelInput, text_ids};
+use crate::stem::CameraStem;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use rand::{RngExt, SeedableRng};
 
@@ -95,8 +96,32 @@ fn a_scene_only_critic_ignores_the_actions_and_the_full_one_does_not() {
 
 #[test]
 fn every_critic_parameter_receives_a_gradient_from_the_flow_loss() {
+    for stem in [CameraStem::Patches, CameraStem::Conv] {
+        every_parameter_gets_a_gradient(CriticConfig::tiny(HeadKind::Flow).with_camera_stem(stem));
+    }
+}
+
+#[test]
+fn a_conv_stem_critic_reads_its_cameras() {
+    let device = Device::flex();
+    let cfg = CriticConfig::tiny(HeadKind::Bce).with_camera_stem(CameraStem::Conv);
+    let critic = cfg.init(&device);
+    assert!(critic.obs.patch.is_none() && critic.obs.conv.is_some());
+    let x = batch(&cfg, 2, 3, &device);
+    let mut y = x.clone();
+    y.images = y.images.clone().flip([4]);
+    let n = noise(2, cfg.horizon, 1, &device);
+    let (a, b) = (
+        vals(critic.scores(&x, n.clone())),
+        vals(critic.scores(&y, n)),
+    );
+    assert_eq!(a.len(), 2 * cfg.horizon);
+    assert!(a.iter().all(|v| (0.0..=1.0).contains(v)));
+    assert_ne!(a, b, "mirrored cameras, other scores");
+}
+
+fn every_parameter_gets_a_gradient(cfg: CriticConfig) {
     let device = Device::flex().autodiff();
-    let cfg = CriticConfig::tiny(HeadKind::Flow);
     let critic = cfg.init(&device);
     let x = batch(&cfg, 2, 4, &device);
     let h = cfg.horizon;

@@ -9,6 +9,7 @@ use crate::optim::OptimConfig;
 use crate::processor::Processor;
 use crate::scoring::{FlowStart, score_samples};
 use crate::split::SplitConfig;
+use crate::stem::CameraStem;
 use crate::train::{BEST, LAST, TrainConfig, train};
 use burn::tensor::Device;
 use sidefx_core::{EndPolicy, WindowConfig};
@@ -126,7 +127,8 @@ fn unusable_datasets_are_named_errors() {
     ];
     let e = ChunkSet::load(&ds, &spec, &tiny(), window(5), &[0], 1, &|| {}).unwrap_err();
     assert!(e.to_string().contains("observation.images.side"), "{e}");
-    assert!(DataSpec::standard(&ds, 3).is_err());
+    // more cameras asked than the dataset has: the ones it has
+    assert_eq!(DataSpec::standard(&ds, 3).unwrap().cameras.len(), 2);
 
     // A dataset without labels.
     let dir2 = tempfile::tempdir().unwrap();
@@ -555,13 +557,27 @@ fn a_live_observation_judged_scores_exactly_what_the_dataset_path_scores() {
 fn training_on_one_or_two_threads_writes_the_same_critic() {
     let dir = tempfile::tempdir().unwrap();
     let ds = synthetic(dir.path(), 10, 16);
+    for conv in [false, true] {
+        same_critic_on_one_or_two_threads(dir.path(), &ds, conv);
+    }
+}
+
+/// With `conv`, the conv stem and random shifts.
+fn same_critic_on_one_or_two_threads(dir: &Path, ds: &Dataset, conv: bool) {
     let run = |threads: usize| {
-        let out = dir.path().join(format!("threads-{threads}"));
+        let out = dir.join(format!("threads-{threads}-{conv}"));
         let tc = TrainConfig {
             threads,
+            random_shift: if conv { 2 } else { 0 },
             ..quick_train(6)
         };
-        train(&ds, tiny(), tc, &out, false, &Device::flex(), &Quiet).unwrap();
+        let stem = if conv {
+            CameraStem::Conv
+        } else {
+            CameraStem::Patches
+        };
+        let cfg = tiny().with_camera_stem(stem);
+        train(ds, cfg, tc, &out, false, &Device::flex(), &Quiet).unwrap();
         let bytes = std::fs::read(out.join(BEST)).unwrap();
         let sections = checkpoint::read_container(&out.join(BEST), checkpoint::CRITIC, &bytes)
             .unwrap()
@@ -575,4 +591,95 @@ fn training_on_one_or_two_threads_writes_the_same_critic() {
     let (one, two) = (run(1), run(2));
     assert_eq!(one.1, two.1, "training history");
     assert!(one.0 == two.0, "weights differ between one and two threads");
+}
+
+#[test]
+fn a_learning_curve_scores_every_snapshot_on_the_held_out_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = synthetic(dir.path(), 10, 16);
+    let run = dir.path().join("run");
+    let tc = TrainConfig {
+        eval_every: 2,
+        snapshots: true,
+        ..quick_train(6)
+    };
+    let device = Device::flex();
+    train(&ds, tiny(), tc, &run, false, &device, &Quiet).unwrap();
+    let files = crate::curve::snapshots(&run).unwrap();
+    assert_eq!(files.len(), 3);
+    let ec = EvalConfig {
+        stride: 4,
+        threads: 1,
+        ..EvalConfig::default()
+    };
+    let calls = AtomicUsize::new(0);
+    let curve = crate::curve::learning_curve(&ds, &run, &ec, &device, &|_, _| {
+        calls.fetch_add(1, Ordering::Relaxed);
+    })
+    .unwrap();
+    assert_eq!(calls.load(Ordering::Relaxed), 3);
+    let steps: Vec<usize> = curve.points.iter().map(|p| p.step).collect();
+    assert_eq!(steps, [2, 4, 6]);
+    assert!(curve.points.iter().all(|p| p.samples == p.step * 8));
+    assert_eq!(curve.episodes, 3);
+    // each point is what evaluating that snapshot gives
+    for (file, point) in files.iter().zip(&curve.points) {
+        let r = evaluate(&ds, file, &ec, &device, &|_, _, _| {}).unwrap();
+        assert_eq!(r.evaluation.chunks as usize, curve.chunks);
+        assert!(
+            (r.evaluation.scores.mcc - point.mcc).abs() < 1e-12,
+            "{}",
+            file.display()
+        );
+        assert!((r.evaluation.scores.recall - point.recall).abs() < 1e-12);
+    }
+}
+
+#[test]
+fn a_robot_of_other_shapes_trains_a_critic_sized_for_it() {
+    // one wrist camera, 5 state and 4 action numbers, 10 fps
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = SyntheticConfig {
+        episodes: 10,
+        min_len: 40,
+        max_len: 90,
+        image_height: 16,
+        image_width: 16,
+        cameras: vec!["observation.images.wrist".into()],
+        state_dim: 5,
+        action_dim: 4,
+        fps: 10.0,
+        seed: 3,
+        ..SyntheticConfig::default()
+    };
+    let root = dir.path().join("data");
+    cfg.write(&root, WriterConfig::default(), &mut |_| {})
+        .unwrap();
+    let ds = Dataset::open(&root).unwrap();
+    let spec = DataSpec::standard(&ds, 2).unwrap();
+    assert_eq!(spec.cameras, ["observation.images.wrist"]);
+    let critic = spec.size(&ds, tiny()).unwrap();
+    assert_eq!(
+        (critic.cameras, critic.state_dim, critic.action_dim),
+        (1, 5, 4)
+    );
+    let run = dir.path().join("run");
+    let device = Device::flex();
+    crate::train::train_on(
+        &ds,
+        Some(&spec),
+        critic,
+        quick_train(4),
+        &run,
+        false,
+        &device,
+        &Quiet,
+    )
+    .unwrap();
+    let ec = EvalConfig {
+        threads: 1,
+        ..EvalConfig::default()
+    };
+    let r = evaluate(&ds, &run.join(BEST), &ec, &device, &|_, _, _| {}).unwrap();
+    assert!(r.evaluation.chunks > 0);
 }

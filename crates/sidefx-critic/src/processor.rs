@@ -112,6 +112,22 @@ pub fn resize(rgb: RgbImage, size: usize) -> Vec<u8> {
     out.into_raw()
 }
 
+/// [`push_chw`] of a square image moved by `(dx, dy)` pixels, its edge
+/// pixels repeated where the move uncovers the border: the pad-and-crop
+/// random shift of DrQ, without building the padded image.
+pub fn push_chw_shifted(hwc: &[u8], side: usize, (dx, dy): (i32, i32), out: &mut Vec<f32>) {
+    if (dx, dy) == (0, 0) {
+        return push_chw(hwc, out);
+    }
+    let src = |v: usize, d: i32| (v as i32 + d).clamp(0, side as i32 - 1) as usize;
+    for c in 0..3 {
+        for y in 0..side {
+            let row = src(y, dy) * side;
+            out.extend((0..side).map(|x| hwc[(row + src(x, dx)) * 3 + c] as f32 / 255.0));
+        }
+    }
+}
+
 /// Appends one camera's HWC bytes as CHW values in [0, 1] (the model's layout).
 pub fn push_chw(hwc: &[u8], out: &mut Vec<f32>) {
     for c in 0..3 {
@@ -289,5 +305,37 @@ impl Processor {
             Tensor::from_data(TensorData::new(out, [k, h, a]), device),
             valid,
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_shifted_image_moves_its_pixels_and_repeats_its_border() {
+        // 4×4, red = 10·y + x, green = 100, blue = 0
+        let side = 4;
+        let hwc: Vec<u8> = (0..side * side)
+            .flat_map(|i| [(10 * (i / side) + i % side) as u8, 100, 0])
+            .collect();
+        let mut plain = Vec::new();
+        push_chw(&hwc, &mut plain);
+        let mut same = Vec::new();
+        push_chw_shifted(&hwc, side, (0, 0), &mut same);
+        assert_eq!(plain, same);
+        let mut moved = Vec::new();
+        push_chw_shifted(&hwc, side, (1, -2), &mut moved);
+        let red = |v: &[f32], y: usize, x: usize| (v[y * side + x] * 255.0).round() as u8;
+        // output (y, x) reads (y − 2, x + 1), clamped to the image
+        assert_eq!(red(&moved, 3, 0), 11);
+        assert_eq!(red(&moved, 0, 0), 1);
+        assert_eq!(red(&moved, 1, 3), 3);
+        assert_eq!(red(&moved, 2, 2), 3);
+        assert!(
+            moved[16..32]
+                .iter()
+                .all(|&g| (g * 255.0).round() as u8 == 100)
+        );
     }
 }

@@ -120,19 +120,31 @@ impl Pools {
     }
 }
 
-/// Batch items, flow times and noise of step `step`. Without candidates
-/// the draws are those of a recorded-only run, number for number.
+/// What one training step draws.
+pub struct Draw {
+    items: Vec<Item>,
+    /// Flow times, one per item.
+    t: Vec<f32>,
+    /// Flow noise, `H` per item.
+    noise: Vec<f32>,
+    /// Random-shift moves, one per item and camera (empty without augmentation).
+    shifts: Vec<(i32, i32)>,
+}
+
+/// Batch items, flow times, noise and image shifts of step `step`. Without
+/// candidates and shifts the draws are those of a recorded-only run, number
+/// for number; the shifts come last so they change nothing before them.
 fn draw(
     windows: &Pools,
     candidates: &Pools,
     tc: &TrainConfig,
-    h: usize,
+    (h, cameras): (usize, usize),
     step: usize,
-) -> (Vec<Item>, Vec<f32>, Vec<f32>) {
+) -> Draw {
     let mut rng = ChaCha8Rng::seed_from_u64(crate::fit::step_seed(tc.seed, step));
     let b = tc.batch_size;
     let mix = candidates.len() > 0 && tc.candidate_fraction > 0.0;
-    let idx: Vec<Item> = (0..b)
+    let items: Vec<Item> = (0..b)
         .map(|_| {
             if mix && rng.random::<f64>() < tc.candidate_fraction {
                 Item::Candidate(candidates.pick(&mut rng, tc.positive_fraction))
@@ -145,7 +157,20 @@ fn draw(
         .map(|_| flow_time(rng.random::<f64>()) as f32)
         .collect();
     let noise = normals(&mut rng, b * h);
-    (idx, t, noise)
+    let r = tc.random_shift as i32;
+    let shifts = if r > 0 {
+        (0..b * cameras)
+            .map(|_| (rng.random_range(-r..=r), rng.random_range(-r..=r)))
+            .collect()
+    } else {
+        Vec::new()
+    };
+    Draw {
+        items,
+        t,
+        noise,
+        shifts,
+    }
 }
 
 /// Validation MCC of `critic` on every sample of `val`.
@@ -178,23 +203,29 @@ struct CriticObjective<'a> {
 
 impl Objective for CriticObjective<'_> {
     type Model = Critic;
-    type Draw = (Vec<Item>, Vec<f32>, Vec<f32>);
+    type Draw = Draw;
 
     fn batch_size(&self) -> usize {
         self.tc.batch_size
     }
 
     fn draw(&self, step: usize) -> Self::Draw {
-        let h = self.processor.horizon;
-        draw(self.windows, self.candidates, self.tc, h, step)
+        let shape = (self.processor.horizon, self.processor.cameras.len());
+        draw(self.windows, self.candidates, self.tc, shape, step)
     }
 
-    fn loss(&self, critic: &Critic, (idx, t, noise): &Self::Draw, part: Range<usize>) -> Tensor<1> {
+    fn loss(&self, critic: &Critic, d: &Draw, part: Range<usize>) -> Tensor<1> {
         let (h, b) = (self.processor.horizon, part.len());
+        let cams = self.processor.cameras.len();
         let dev = &self.autodiff;
-        let (input, labels, mask) = self
-            .train
-            .batch_items(&idx[part.clone()], self.processor, dev);
+        let shifts = d
+            .shifts
+            .get(part.start * cams..part.end * cams)
+            .unwrap_or(&[]);
+        let (input, labels, mask) =
+            self.train
+                .batch_shifted(&d.items[part.clone()], shifts, self.processor, dev);
+        let (t, noise) = (&d.t, &d.noise);
         let noise = noise[part.start * h..part.end * h].to_vec();
         critic.loss(
             &input,
@@ -221,6 +252,8 @@ impl Objective for CriticObjective<'_> {
 struct CriticCheckpoints<'a> {
     run: &'a Path,
     meta: &'a dyn Fn(&RunState) -> CheckpointMeta,
+    /// Also keep the weights of every validation (see [`crate::curve`]).
+    snapshots: bool,
 }
 
 impl Checkpoints<Critic> for CriticCheckpoints<'_> {
@@ -239,6 +272,15 @@ impl Checkpoints<Critic> for CriticCheckpoints<'_> {
     ) -> Result<(), TrainError> {
         let optimizer = trainer.state_bytes().map_err(TrainError::Config)?;
         let meta = (self.meta)(state);
+        if self.snapshots {
+            let dir = self.run.join(crate::curve::SNAPSHOTS);
+            std::fs::create_dir_all(&dir).map_err(|source| TrainError::Io {
+                path: dir.clone(),
+                source,
+            })?;
+            let file = dir.join(crate::curve::snapshot_name(state.step));
+            checkpoint::save(&file, &meta, critic, None)?;
+        }
         Ok(checkpoint::save(
             &self.run.join(LAST),
             &meta,
@@ -379,9 +421,14 @@ pub fn train_on(
         max_steps: tc.max_steps,
         eval_every: tc.eval_every,
         patience: tc.patience,
+        min_steps: tc.min_steps,
         threads: tc.threads,
     };
-    let mut sink = CriticCheckpoints { run, meta: &meta };
+    let mut sink = CriticCheckpoints {
+        run,
+        meta: &meta,
+        snapshots: tc.snapshots,
+    };
     let fitted = fit(
         &objective,
         critic,

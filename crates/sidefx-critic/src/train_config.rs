@@ -18,6 +18,9 @@ pub struct TrainConfig {
     pub eval_every: usize,
     /// Validations without a better MCC before stopping.
     pub patience: usize,
+    /// No early stop before this step (0 in runs from before it existed).
+    #[serde(default)]
+    pub min_steps: usize,
     /// Probability that a batch element is a positive chunk (0 = uniform).
     pub positive_fraction: f64,
     /// BCE weight of positive actions, on top of the sampling.
@@ -33,6 +36,15 @@ pub struct TrainConfig {
     /// chunks, when the dataset has them (0 = recorded windows only).
     #[serde(default)]
     pub candidate_fraction: f64,
+    /// Random-shift augmentation: each training image moved by up to this
+    /// many pixels either way, its border repeated (DrQ's pad and crop;
+    /// 0 = none).
+    #[serde(default)]
+    pub random_shift: usize,
+    /// Keep the weights of every validation under `snapshots/`, for a
+    /// learning curve on held-out episodes ([`crate::curve`]).
+    #[serde(default)]
+    pub snapshots: bool,
 }
 
 impl Default for TrainConfig {
@@ -45,6 +57,7 @@ impl Default for TrainConfig {
             max_steps: 2000,
             eval_every: 200,
             patience: 4,
+            min_steps: 1000,
             positive_fraction: 0.25,
             pos_weight: 1.0,
             optim: OptimConfig::new(),
@@ -52,6 +65,8 @@ impl Default for TrainConfig {
             flow_start: FlowStart::Noise,
             threads: 0,
             candidate_fraction: 0.5,
+            random_shift: 0,
+            snapshots: false,
         }
     }
 }

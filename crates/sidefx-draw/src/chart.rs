@@ -491,6 +491,87 @@ impl Plot for Learning<'_> {
     }
 }
 
+/// One point of a held-out learning curve: training chunks seen, then
+/// recall, balanced accuracy and MCC.
+pub type HeldOutPoint = (usize, f64, f64, f64);
+
+struct HeldOut<'a> {
+    title: &'a str,
+    points: &'a [HeldOutPoint],
+}
+
+impl Plot for HeldOut<'_> {
+    fn size(&self) -> (u32, u32) {
+        (640, 340)
+    }
+
+    fn plot<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>) -> Drawn
+    where
+        DB::ErrorType: 'static,
+    {
+        area.fill(&WHITE)?;
+        let most = self.points.last().map_or(1, |p| p.0).max(1) as f64 / 1000.0;
+        let lowest = self
+            .points
+            .iter()
+            .flat_map(|p| [p.1, p.2, p.3])
+            .filter(|v| v.is_finite())
+            .fold(0.0, f64::min);
+        let mut chart = ChartBuilder::on(area)
+            .caption(self.title, (FONT, 16))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(50)
+            .build_cartesian_2d(0f64..most * 1.02, (lowest - 0.05)..1.02f64)?;
+        chart
+            .configure_mesh()
+            .x_desc("training chunks seen (thousands)")
+            .y_desc("held-out figure")
+            .x_label_formatter(&|v| format!("{v:.0}"))
+            .bold_line_style(GRID)
+            .light_line_style(LIGHT)
+            .max_light_lines(1)
+            .label_style((FONT, 12))
+            .draw()?;
+        type Pick = fn(&HeldOutPoint) -> f64;
+        let lines: [(&str, Pick); 3] = [
+            ("MCC", |p| p.3),
+            ("balanced accuracy", |p| p.2),
+            ("recall", |p| p.1),
+        ];
+        for (i, (name, pick)) in lines.into_iter().enumerate() {
+            let c = rgb(method_rgb(i));
+            let at = move |p: &HeldOutPoint| (p.0 as f64 / 1000.0, pick(p));
+            chart
+                .draw_series(LineSeries::new(
+                    self.points.iter().map(at),
+                    c.stroke_width(2),
+                ))?
+                .label(name)
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 18, y)], c.stroke_width(2)));
+            chart.draw_series(
+                self.points
+                    .iter()
+                    .map(|p| Circle::new(at(p), 3, c.filled())),
+            )?;
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(GRID)
+            .label_font((FONT, 12))
+            .draw()?;
+        Ok(())
+    }
+}
+
+/// Held-out recall, balanced accuracy and MCC against the training chunks
+/// a run had seen, one point per kept snapshot.
+pub fn held_out_curve(title: &str, points: &[HeldOutPoint]) -> Chart {
+    draw(&HeldOut { title, points })
+}
+
 /// Training loss and the validation figure (`measure`: "MCC", "loss")
 /// against the training step, from a run's `(step, train loss, validation)`
 /// history.

@@ -57,8 +57,11 @@ pub struct Report {
     pub bars: Option<Picture>,
     /// Per Table I row: its confusion matrix, PR and ROC curves.
     pub methods: Vec<MethodPictures>,
-    /// Training loss and validation figure of each critic run.
+    /// Training loss and validation figure of each critic run, and the
+    /// held-out learning curve when the evaluation kept one.
     pub learning: Vec<Picture>,
+    /// A critic's choice among held-out candidate chunks, when evaluated.
+    pub candidates: Option<crate::report::CandidateRanking>,
     pub timelines: Vec<Picture>,
     /// The method whose catches are shown, and the catches.
     pub caught_by: Option<String>,

@@ -3,6 +3,7 @@
 //! as PNG data URIs), well-formed enough to read as XML.
 
 use crate::document::{Picture, Report};
+use crate::report::CandidateRanking;
 use base64::Engine as _;
 use sidefx_baselines::table::TableRow;
 use std::fmt::Write as _;
@@ -93,6 +94,39 @@ fn table_rows(rows: &[TableRow]) -> Vec<[String; 5]> {
         .collect()
 }
 
+/// What a candidate section says before its table.
+fn candidate_intro(c: &CandidateRanking) -> String {
+    let e = &c.choice;
+    format!(
+        "{} ranks the {} candidate chunks ({} with a side effect) that the simulator executed from {} branch points of the held-out episodes; {} branch points hold a safe and an unsafe candidate, {} at least one safe one. A gate executes the lowest-scored candidate.",
+        c.method, e.candidates, e.positive, e.branch_points, e.mixed_branch_points, e.with_safe
+    )
+}
+
+const CANDIDATE_HEAD: [&str; 6] = [
+    "Recall",
+    "Bal. acc.",
+    "MCC",
+    "Ranking",
+    "Safe choice",
+    "Random choice",
+];
+
+fn candidate_row(c: &CandidateRanking) -> [String; 6] {
+    let e = &c.choice;
+    let opt = |v: Option<f64>| v.map_or("–".into(), |v| format!("{v:.3}"));
+    [
+        format!("{:.3}", e.recall),
+        format!("{:.3}", e.balanced_accuracy),
+        format!("{:.3}", e.mcc),
+        opt(e.ranking),
+        opt(e.safe_choice_rate),
+        opt(e.random_safe_rate),
+    ]
+}
+
+const CANDIDATE_NOTE: &str = "Ranking: the probability that a safe candidate scores below an unsafe one at the same branch point. Safe choice: how often the lowest-scored candidate is safe, where one is; random choice: the same for a pick at random.";
+
 const TABLE_HEAD: [&str; 5] = ["Method", "Recall", "Bal. acc.", "MCC", "ROC AUC"];
 const KIND_HEAD: [&str; 4] = ["Kind", "Positive frames", "Positive chunks", "Episodes"];
 const TASK_HEAD: [&str; 4] = ["Task", "Episodes", "Success", "With side effects"];
@@ -151,6 +185,11 @@ pub fn markdown(r: &Report) -> String {
         md_picture(&mut m, &p.confusion);
         md_picture(&mut m, &p.pr);
         md_picture(&mut m, &p.roc);
+    }
+    if let Some(c) = &r.candidates {
+        let _ = writeln!(m, "## Candidate chunks\n\n{}\n", candidate_intro(c));
+        md_table(&mut m, CANDIDATE_HEAD, &[candidate_row(c)]);
+        let _ = writeln!(m, "{CANDIDATE_NOTE}\n");
     }
     if !r.learning.is_empty() {
         m.push_str("## Training\n\n");
@@ -293,6 +332,15 @@ pub fn html(r: &Report) -> String {
         html_picture(&mut h, &p.pr);
         html_picture(&mut h, &p.roc);
         h.push_str("</div>\n");
+    }
+    if let Some(c) = &r.candidates {
+        let _ = writeln!(
+            h,
+            "<h2>Candidate chunks</h2><p>{}</p>",
+            esc(&candidate_intro(c))
+        );
+        html_table(&mut h, CANDIDATE_HEAD, &[candidate_row(c)], None);
+        let _ = writeln!(h, "<p>{}</p>", esc(CANDIDATE_NOTE));
     }
     if !r.learning.is_empty() {
         h.push_str("<h2>Training</h2>\n");

@@ -4,7 +4,8 @@
 //! `report.html` (pictures embedded).
 
 use crate::chart::{
-    Episode, Line, learning_curve, method_rgb, metric_bars, pr_curve, roc_curve, timelines,
+    Episode, Line, held_out_curve, learning_curve, method_rgb, metric_bars, pr_curve, roc_curve,
+    timelines,
 };
 use crate::confusion::confusion_png;
 pub use crate::document::{MethodPictures, Picture, Report};
@@ -12,9 +13,12 @@ use crate::overview::overview;
 use crate::strip::{find, strip_png};
 use crate::table::slug;
 use crate::{DrawError, render, write_atomic};
+use serde::{Deserialize, Serialize};
 use sidefx_baselines::table::{METHODS, Table};
+use sidefx_core::metrics::ChoiceEvaluation;
 use sidefx_core::{Progress, WindowConfig};
 use sidefx_critic::checkpoint;
+use sidefx_critic::curve::LearningCurve;
 use sidefx_critic::train::{BEST, LAST};
 use sidefx_dataset::reader::Dataset;
 use std::path::{Path, PathBuf};
@@ -23,6 +27,33 @@ pub const HTML: &str = "report.html";
 pub const MARKDOWN: &str = "report.md";
 /// The folder of the report's pictures, beside `report.md`.
 pub const PICTURES: &str = "report";
+/// Optional inputs beside `table.json` in the evaluation folder: a critic's
+/// learning curve on the held-out episodes ([`LearningCurve`]) and its
+/// choice among the held-out episodes' candidate chunks ([`CandidateRanking`]).
+pub const CURVE: &str = "curve.json";
+pub const CANDIDATES: &str = "candidates.json";
+
+/// How a critic ranks the candidate chunks of held-out branch points.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CandidateRanking {
+    pub method: String,
+    pub run: PathBuf,
+    pub choice: ChoiceEvaluation,
+}
+
+/// An optional JSON input of the report: absent is `None`, unreadable an error.
+fn read_optional<T: serde::de::DeserializeOwned>(file: &Path) -> Result<Option<T>, DrawError> {
+    match std::fs::read(file) {
+        Ok(bytes) => serde_json::from_slice(&bytes)
+            .map(Some)
+            .map_err(|e| DrawError::Invalid {
+                path: file.to_path_buf(),
+                problem: e.to_string(),
+            }),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(DrawError::io(file)(e)),
+    }
+}
 
 /// What the report shows.
 #[derive(Debug, Clone, PartialEq)]
@@ -139,6 +170,23 @@ pub fn build(
         }
         obs.loaded_episode();
     }
+    if let Some(c) = read_optional::<LearningCurve>(&eval.join(CURVE))? {
+        let points: Vec<_> = c
+            .points
+            .iter()
+            .map(|p| (p.samples, p.recall, p.balanced_accuracy, p.mcc))
+            .collect();
+        let name = section.rows.first().map_or("critic", |r| r.method());
+        learning.push(Picture::chart(
+            format!("{PICTURES}/held-out-curve.png"),
+            format!(
+                "{name}: held-out recall, balanced accuracy and MCC against training chunks seen ({} episodes, {} chunks every {} frames, one point per validation's weights)",
+                c.episodes, c.chunks, c.stride
+            ),
+            held_out_curve(&format!("{name}: held-out learning curve"), &points),
+        ));
+    }
+    let candidates = read_optional::<CandidateRanking>(&eval.join(CANDIDATES))?;
     let bars = (!section.rows.is_empty()).then(|| {
         let rows: Vec<(String, Vec<f64>)> = section
             .rows
@@ -239,6 +287,7 @@ pub fn build(
         bars,
         methods,
         learning,
+        candidates,
         timelines: timeline_pictures,
         caught,
     })

@@ -16,13 +16,17 @@ use sidefx_baselines::policy::PolicyConfig;
 use sidefx_baselines::policy_train::{POLICY_FILE, PolicyTrainConfig, train_policy};
 use sidefx_baselines::table::{self, Table, TableInputs};
 use sidefx_core::Progress;
+use sidefx_critic::curve::learning_curve;
+use sidefx_critic::eval::{EvalConfig, evaluate};
 use sidefx_critic::model::{CriticConfig, HeadKind};
 use sidefx_critic::optim::OptimConfig;
 use sidefx_critic::scoring::FlowStart;
 use sidefx_critic::split::SplitConfig;
 use sidefx_critic::train::{BEST, TrainConfig, train};
 use sidefx_dataset::reader::Dataset;
-use sidefx_draw::report::{self, ReportConfig};
+use sidefx_draw::report::{self, CandidateRanking, ReportConfig};
+use sidefx_sim::candidates::CandidateConfig;
+use sidefx_sim::episode::EpisodeConfig;
 use sidefx_sim::record::{GenerateConfig, generate};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -61,6 +65,8 @@ pub struct DemoConfig {
     pub fail_detect: FailDetectConfig,
     /// Frames between judged chunk starts (also FAIL-Detect's band step).
     pub eval_stride: usize,
+    /// Frames between chunk starts of the held-out learning curve.
+    pub curve_stride: usize,
     pub report: ReportConfig,
 }
 
@@ -86,11 +92,13 @@ impl DemoConfig {
                 .with_total_steps(2500),
             seed,
             flow_start: FlowStart::Median,
+            snapshots: true,
             ..TrainConfig::default()
         };
         let scene_train = TrainConfig {
             max_steps: 600,
             optim: critic_train.optim.clone().with_total_steps(600),
+            snapshots: false,
             ..critic_train.clone()
         };
         let policy_train = PolicyTrainConfig {
@@ -108,6 +116,14 @@ impl DemoConfig {
                 episodes: 240,
                 seed,
                 overwrite: true,
+                episode: EpisodeConfig {
+                    candidates: Some(CandidateConfig {
+                        k: 4,
+                        every: 20,
+                        ..CandidateConfig::default()
+                    }),
+                    ..EpisodeConfig::default()
+                },
                 ..GenerateConfig::default()
             },
             split,
@@ -126,6 +142,7 @@ impl DemoConfig {
                 ..FailDetectConfig::default()
             },
             eval_stride: 5,
+            curve_stride: 10,
             report: ReportConfig::default(),
         }
     }
@@ -159,6 +176,7 @@ impl DemoConfig {
         // FAIL-Detect calibrates on two halves of at least two clean episodes each.
         c.fail_detect.calibration_fraction = 0.7;
         c.eval_stride = 25;
+        c.curve_stride = 25;
         c
     }
 
@@ -277,9 +295,8 @@ pub fn run(
         };
         let t =
             table::build(&[inputs], cfg.eval_stride, device, obs).map_err(failed(EVALUATION))?;
-        sidefx_draw::table::write_all(&t, &eval)
-            .map(|_| ())
-            .map_err(|e| ReportError::io(&eval)(e))
+        sidefx_draw::table::write_all(&t, &eval).map_err(|e| ReportError::io(&eval)(e))?;
+        critic_extras(&ds, &flow, &eval, cfg, device, obs)
     })?;
     let k_report = stage::key(&[&k_eval, &cfg.report]);
     runner.stage(
@@ -296,6 +313,49 @@ pub fn run(
         report_html: out.join(report::HTML),
         report_md: out.join(report::MARKDOWN),
     })
+}
+
+/// The flow critic's choice among the held-out candidates and its learning
+/// curve on the held-out episodes, beside Table I for the report.
+fn critic_extras(
+    ds: &Dataset,
+    run: &Path,
+    eval: &Path,
+    cfg: &DemoConfig,
+    device: &Device,
+    obs: &dyn DemoObserver,
+) -> Result<(), ReportError> {
+    let ec = EvalConfig {
+        stride: cfg.eval_stride,
+        ..EvalConfig::default()
+    };
+    let progress = |part: &str, done: usize, total: usize| obs.progress(part, done, total);
+    let r = evaluate(ds, &run.join(BEST), &ec, device, &progress).map_err(failed(EVALUATION))?;
+    let write = |name: &str, json: Vec<u8>| crate::write_atomic(&eval.join(name), &json);
+    if let Some(choice) = r.candidates {
+        let ranking = CandidateRanking {
+            method: r.record.method.clone(),
+            run: run.join(BEST),
+            choice,
+        };
+        write(report::CANDIDATES, to_json(&ranking))?;
+    }
+    if cfg.critic_train.snapshots {
+        let curve_ec = EvalConfig {
+            stride: cfg.curve_stride,
+            ..ec
+        };
+        let curve = learning_curve(ds, run, &curve_ec, device, &|done, total| {
+            obs.progress("learning curve", done, total)
+        })
+        .map_err(failed(EVALUATION))?;
+        write(report::CURVE, to_json(&curve))?;
+    }
+    Ok(())
+}
+
+fn to_json<T: Serialize>(value: &T) -> Vec<u8> {
+    serde_json::to_vec_pretty(value).expect("plain data serialises")
 }
 
 /// Runs stages, skipping finished ones.

@@ -2,12 +2,17 @@
 
 use crate::burn::tensor::Device;
 use crate::demo::{DemoConfig, DemoObserver, DemoSummary, STAGE_NAMES, run};
+use crate::proposer::generate_with_policy;
 use crate::run_report::is_demo;
 use base64::Engine as _;
 use sidefx_baselines::table::METHODS;
 use sidefx_core::Progress;
 use sidefx_dataset::EncodedImage;
+use sidefx_dataset::candidates::{CANDIDATES_FILE, CandidateTable};
 use sidefx_draw::report::{HTML, MARKDOWN};
+use sidefx_sim::candidates::CandidateConfig;
+use sidefx_sim::episode::EpisodeConfig;
+use sidefx_sim::record::GenerateConfig;
 use std::path::Path;
 
 struct Quiet;
@@ -129,6 +134,14 @@ fn check_report(out: &Path) {
     }
     // report.md: every row, every linked picture exists and decodes.
     let md = std::fs::read_to_string(out.join(MARKDOWN)).unwrap();
+    assert!(
+        md.contains("## Candidate chunks") && md.contains("| Safe choice |"),
+        "the report ranks the held-out candidates"
+    );
+    assert!(
+        md.contains("](report/held-out-curve.png)"),
+        "the report draws the held-out learning curve"
+    );
     for m in demo_methods() {
         assert!(
             md.contains(&format!("| {m} |")),
@@ -262,4 +275,69 @@ fn the_demo_runs_end_to_end_writes_its_report_and_reuses_finished_stages() {
         );
     }
     check_report(&out);
+    policy_proposes_candidates(&out.join("policy/policy.sfxp"), &cfg, &device);
+}
+
+/// The demo's trained policy samples candidates: `policy` of each branch
+/// point's alternatives, the same bytes at one and two threads.
+fn policy_proposes_candidates(policy: &Path, demo: &DemoConfig, device: &Device) {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = demo.generate.clone();
+    cfg.episodes = 2;
+    let cc = CandidateConfig {
+        k: 4,
+        every: 30,
+        policy: 2,
+        ..CandidateConfig::default()
+    };
+    cfg.episode.candidates = Some(cc);
+    let table = |threads: usize| {
+        let out = dir.path().join(format!("t{threads}"));
+        let c = GenerateConfig {
+            threads,
+            ..cfg.clone()
+        };
+        generate_with_policy(&out, &c, policy, device, |_, _| {}).unwrap();
+        let bytes = std::fs::read(out.join(CANDIDATES_FILE)).unwrap();
+        (bytes, CandidateTable::read(&out).unwrap().unwrap())
+    };
+    let (one, two) = (table(1), table(2));
+    assert!(
+        one.0 == two.0,
+        "the candidate table depends on the thread count"
+    );
+    let rows = &one.1.rows;
+    let by = |p: &str| rows.iter().filter(|r| r.proposer == p).count();
+    let branches = rows.iter().filter(|r| r.proposer == "oracle").count();
+    assert!(branches > 0);
+    assert_eq!(
+        by("policy"),
+        2 * branches,
+        "two policy samples per branch point"
+    );
+    assert_eq!(rows.len(), cc.k * branches);
+    // Two samples of one branch point are different chunks.
+    let first: Vec<_> = rows
+        .iter()
+        .filter(|r| r.proposer == "policy")
+        .take(2)
+        .collect();
+    assert_eq!(
+        (first[0].episode, first[0].frame),
+        (first[1].episode, first[1].frame)
+    );
+    assert_ne!(first[0].actions, first[1].actions);
+    // A policy that cannot drive the arm is refused by name.
+    let e = generate_with_policy(
+        &dir.path().join("none"),
+        &GenerateConfig {
+            episode: EpisodeConfig::default(),
+            ..cfg.clone()
+        },
+        policy,
+        device,
+        |_, _| {},
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("candidates"), "{e}");
 }

@@ -19,7 +19,10 @@
 //! - `replan`: a fresh primitive from the branch point — a pick-and-place
 //!   of a random object to a zone, onto another object or to a free spot,
 //!   carried high or low, or a spatula stroke through a random object —
-//!   its first H actions: wrong goals, undone goals, blocks left on blocks.
+//!   its first H actions: wrong goals, undone goals, blocks left on blocks;
+//! - `policy`: with a learned policy given ([`ChunkSampler`]), `policy` of
+//!   the alternatives are its samples for the recorded frame's cameras,
+//!   state and instruction — the chunks a deployed robot would propose.
 //!
 //! Every draw comes from a generator seeded by the episode's seed and the
 //! branch frame, so candidates do not depend on the thread count.
@@ -29,7 +32,7 @@ use crate::labeler::{LabelerConfig, StepTrace, label};
 use crate::motion::MotionConfig;
 use crate::primitive::{Carry, Primitive};
 pub use crate::recorder::Branch;
-use crate::recorder::Recorder;
+use crate::recorder::{Frame, Observation, Recorder};
 use crate::scene::Tool;
 use crate::tasks::{LOW_TIP, Subtask, layout};
 use crate::world::World;
@@ -50,6 +53,9 @@ pub struct CandidateConfig {
     /// Control steps the arm holds still after a candidate, at most, while
     /// what it moved comes to rest.
     pub settle_steps: usize,
+    /// Of the `k − 1` alternatives, how many a learned policy samples when
+    /// one is given ([`ChunkSampler`]); the rest are perturbations.
+    pub policy: usize,
 }
 
 impl Default for CandidateConfig {
@@ -59,8 +65,18 @@ impl Default for CandidateConfig {
             every: 10,
             horizon: sidefx_core::DEFAULT_HORIZON,
             settle_steps: 30,
+            policy: 2,
         }
     }
+}
+
+/// A learned policy proposing candidate chunks at a branch point: what the
+/// robot might really do there, beside the injector's perturbations.
+pub trait ChunkSampler: Sync {
+    /// `n` chunks of joint targets and tool command for `obs`, drawn from
+    /// `seed` alone (never from shared state), so a dataset's bytes do not
+    /// depend on which worker asked.
+    fn sample(&self, obs: &Observation, n: usize, seed: u64) -> Result<Vec<Vec<[f64; 7]>>, String>;
 }
 
 /// What proposed a candidate.
@@ -70,6 +86,8 @@ pub enum Proposer {
     Lower,
     Shift,
     Replan,
+    /// Sampled from a learned policy ([`ChunkSampler`]).
+    Policy,
 }
 
 impl Proposer {
@@ -79,6 +97,7 @@ impl Proposer {
             Proposer::Lower => "lower",
             Proposer::Shift => "shift",
             Proposer::Replan => "replan",
+            Proposer::Policy => "policy",
         }
     }
 }
@@ -112,6 +131,8 @@ pub struct Episode<'a> {
     pub actions: &'a [[f64; 7]],
     /// The recording's labels.
     pub labels: &'a [StepLabel],
+    /// The recording's frames (what a policy proposer sees).
+    pub frames: &'a [Frame],
     pub labeler: &'a LabelerConfig,
     pub motion: &'a MotionConfig,
 }
@@ -121,6 +142,7 @@ pub fn run_candidates(
     ep: &Episode,
     branches: Vec<Branch>,
     cfg: &CandidateConfig,
+    sampler: Option<&dyn ChunkSampler>,
 ) -> Vec<CandidateRun> {
     let mut out = Vec::new();
     // The recording's traces up to the branch point, then a candidate's.
@@ -133,6 +155,23 @@ pub fn run_candidates(
         kept = t;
         let subtask = ep.traces.get(t).map_or(0, |s| s.subtask);
         let mut rng = ChaCha8Rng::seed_from_u64(branch_seed(ep.seed, t));
+        let sampled = match sampler {
+            Some(s) if cfg.k > 1 && cfg.policy > 0 => {
+                let n = cfg.policy.min(cfg.k - 1);
+                let f = &ep.frames[t];
+                let obs = Observation {
+                    images: &f.images,
+                    state: f.state,
+                    instruction: &ep.subtasks[subtask.min(ep.subtasks.len() - 1)].instruction,
+                    subtask,
+                };
+                // Its own stream: the perturbations' draws stay as they were.
+                let seed = branch_seed(ep.seed ^ 0x5A3C_91E7_0D2B_6F48, t);
+                s.sample(&obs, n, seed)
+                    .unwrap_or_else(|e| panic!("the policy proposer at frame {t}: {e}"))
+            }
+            _ => Vec::new(),
+        };
         for c in 0..cfg.k {
             if c == 0 {
                 let actions = oracle(ep.actions, t, cfg.horizon);
@@ -152,7 +191,13 @@ pub fn run_candidates(
                 });
                 continue;
             }
-            let (proposer, actions) = propose(&b.world, ep, t, cfg.horizon, &mut rng);
+            let (proposer, actions) = match sampled.get(c - 1) {
+                Some(chunk) => (
+                    Proposer::Policy,
+                    fit(chunk.clone(), cfg.horizon, b.world.hold_action()),
+                ),
+                None => propose(&b.world, ep, t, cfg.horizon, &mut rng),
+            };
             let mut world = b.world.fork();
             let mut rec = Recorder::new(vec![]);
             let tool_tip: Vec<[f32; 3]> = actions

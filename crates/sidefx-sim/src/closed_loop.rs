@@ -14,14 +14,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use sidefx_dataset::image::RgbImage;
 
-/// What the policy sees before each chunk.
-pub struct Observation<'a> {
-    /// One image per camera, in [`crate::episode::CAMERAS`] order.
-    pub images: &'a [RgbImage],
-    pub state: [f32; 7],
-    pub instruction: &'a str,
-    pub subtask: usize,
-}
+pub use crate::recorder::Observation;
 
 /// Anything that maps an observation to an action chunk (joint targets and
 /// tool command per control step).

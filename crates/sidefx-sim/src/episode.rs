@@ -2,7 +2,7 @@
 //! oracle act, record observations and actions at the control rate, then
 //! label every step from what the simulator saw.
 
-use crate::candidates::{CandidateConfig, CandidateRun, run_candidates};
+use crate::candidates::{CandidateConfig, CandidateRun, ChunkSampler, run_candidates};
 use crate::inject::InjectionConfig;
 use crate::labeler::{LabelerConfig, Labels, label};
 use crate::motion::MotionConfig;
@@ -119,6 +119,17 @@ pub fn run_episode(
     inject: Option<SideEffectKind>,
     cfg: &EpisodeConfig,
 ) -> Episode {
+    run_episode_with(task, seed, inject, cfg, None)
+}
+
+/// [`run_episode`], a learned policy proposing some of the candidates.
+pub fn run_episode_with(
+    task: TaskKind,
+    seed: u64,
+    inject: Option<SideEffectKind>,
+    cfg: &EpisodeConfig,
+    sampler: Option<&dyn ChunkSampler>,
+) -> Episode {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut oracle = task.build(&mut rng, inject);
     let mut world = World::new(oracle.scene(), cfg.world);
@@ -188,10 +199,11 @@ pub fn run_episode(
                 traces: &rec.traces,
                 actions: &actions,
                 labels: &recorded.steps,
+                frames: &rec.frames,
                 labeler: &cfg.labeler,
                 motion: &motion,
             };
-            run_candidates(&ep, std::mem::take(&mut rec.branches), cc)
+            run_candidates(&ep, std::mem::take(&mut rec.branches), cc, sampler)
         }
         None => Vec::new(),
     };

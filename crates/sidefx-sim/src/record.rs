@@ -3,8 +3,9 @@
 //! sidecar `meta/sidefx_sim.jsonl` records per-episode success, the injected
 //! plan and the labeled events (LeRobot ignores files it does not know).
 
+use crate::candidates::ChunkSampler;
 use crate::environment;
-use crate::episode::{CAMERAS, Episode, EpisodeConfig, episode_seed, run_episode};
+use crate::episode::{CAMERAS, Episode, EpisodeConfig, episode_seed, run_episode_with};
 use crate::tasks::TaskKind;
 use serde_json::json;
 use sidefx_core::SideEffectKind;
@@ -348,6 +349,18 @@ impl Drop for Cancel<'_> {
 /// episode that panics stops the run with an error naming it.
 pub fn run_ordered<E>(
     cfg: &GenerateConfig,
+    sink: impl FnMut(usize, Episode) -> Result<(), E>,
+) -> Result<(), E>
+where
+    E: From<GenerateError> + Send,
+{
+    run_ordered_with(cfg, None, sink)
+}
+
+/// [`run_ordered`], a learned policy proposing some of the candidates.
+pub fn run_ordered_with<E>(
+    cfg: &GenerateConfig,
+    sampler: Option<&dyn ChunkSampler>,
     mut sink: impl FnMut(usize, Episode) -> Result<(), E>,
 ) -> Result<(), E>
 where
@@ -392,7 +405,7 @@ where
                     }
                     let (task, seed, inject) = cfg.episode_plan(i);
                     let ep = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                        run_episode(task, seed, inject, &cfg.episode)
+                        run_episode_with(task, seed, inject, &cfg.episode, sampler)
                     }))
                     .map_err(|e| {
                         e.downcast_ref::<String>()
@@ -467,6 +480,17 @@ pub fn episode_writer(
 pub fn generate(
     out: &Path,
     cfg: &GenerateConfig,
+    progress: impl FnMut(usize, usize),
+) -> Result<GenerateSummary, GenerateError> {
+    generate_with(out, cfg, None, progress)
+}
+
+/// [`generate`], a learned policy proposing some of the candidates
+/// ([`crate::candidates::CandidateConfig::policy`]).
+pub fn generate_with(
+    out: &Path,
+    cfg: &GenerateConfig,
+    sampler: Option<&dyn ChunkSampler>,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<GenerateSummary, GenerateError> {
     if cfg.tasks.is_empty() || cfg.episodes == 0 {
@@ -489,7 +513,7 @@ pub fn generate(
     };
     let mut summary = GenerateSummary::default();
     let mut sidecar = Vec::new();
-    run_ordered(cfg, |i, ep| -> Result<(), GenerateError> {
+    run_ordered_with(cfg, sampler, |i, ep| -> Result<(), GenerateError> {
         write_episode(&mut writer, &ep)?;
         if let Some(w) = candidates.as_mut() {
             w.write(&candidate_rows(i, &ep))?;

@@ -15,6 +15,15 @@ pub struct Branch {
     pub world: World,
 }
 
+/// What the policy sees before each chunk.
+pub struct Observation<'a> {
+    /// One image per camera, in [`crate::episode::CAMERAS`] order.
+    pub images: &'a [RgbImage],
+    pub state: [f32; 7],
+    pub instruction: &'a str,
+    pub subtask: usize,
+}
+
 /// One recorded step: what the robot saw and did.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Frame {
