@@ -42,6 +42,26 @@ impl PolicyRunner {
         state: &[f32],
         instruction: &str,
     ) -> Result<Chunk, BaselineError> {
+        let obs = self.named(images, state, instruction)?;
+        self.act_on(&obs)
+    }
+
+    /// An action chunk for a named observation.
+    pub fn act_on(&mut self, obs: &Observation) -> Result<Chunk, BaselineError> {
+        // The runner's own stream, lent to the stateless sampler.
+        let mut rng = std::mem::replace(&mut self.rng, ChaCha8Rng::seed_from_u64(0));
+        let chunk = self.sample(obs, &mut rng);
+        self.rng = rng;
+        chunk
+    }
+
+    /// The observation of cameras given in the policy's camera order.
+    pub fn named(
+        &self,
+        images: &[RgbImage],
+        state: &[f32],
+        instruction: &str,
+    ) -> Result<Observation, BaselineError> {
         let p = &self.processor;
         if images.len() != p.cameras.len() {
             return Err(BaselineError::Config(format!(
@@ -50,7 +70,7 @@ impl PolicyRunner {
                 images.len()
             )));
         }
-        let obs = Observation {
+        Ok(Observation {
             images: p
                 .cameras
                 .iter()
@@ -60,19 +80,18 @@ impl PolicyRunner {
             state: state.to_vec(),
             instruction: instruction.to_string(),
             environment: None,
-        };
-        self.act_on(&obs)
+        })
     }
 
-    /// An action chunk for a named observation.
-    pub fn act_on(&mut self, obs: &Observation) -> Result<Chunk, BaselineError> {
+    /// An action chunk for `obs`, its flow noise drawn from `rng`.
+    pub fn sample(&self, obs: &Observation, rng: &mut ChaCha8Rng) -> Result<Chunk, BaselineError> {
         let p = &self.processor;
         let x = p
             .observation(obs, &self.device)
             .map_err(|e| BaselineError::Config(format!("observation: {e}")))?;
         let (h, a) = (p.horizon, p.action_dim);
         let noise = Tensor::from_data(
-            TensorData::new(normals(&mut self.rng, h * a), [1, h, a]),
+            TensorData::new(normals(rng, h * a), [1, h, a]),
             &self.device,
         );
         let chunk = self

@@ -208,7 +208,9 @@ fn policy_rollout(a: RolloutArgs) -> Result<ExitCode> {
 
 fn policy_train(a: PolicyTrainArgs) -> Result<ExitCode> {
     let ds = Dataset::open(&a.data).with_context(|| format!("opening {}", a.data.display()))?;
-    let cfg = PolicyConfig::new(DataSpec::sized_for(&ds, a.config.config(HeadKind::Flow)));
+    let preset = a.config.config(HeadKind::Flow);
+    let spec = DataSpec::standard(&ds, preset.cameras)?;
+    let cfg = PolicyConfig::new(spec.size(&ds, preset)?);
     let tc = PolicyTrainConfig {
         split: SplitConfig {
             held_out: a.held_out,

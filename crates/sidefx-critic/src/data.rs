@@ -123,18 +123,6 @@ impl DataSpec {
         Ok(cfg.with_inputs(self.cameras.len(), n, token))
     }
 
-    /// `cfg` with the state and action sizes of the dataset's standard
-    /// features (`observation.state`, `action`), so a preset fits any robot.
-    pub fn sized_for(ds: &Dataset, mut cfg: CriticConfig) -> CriticConfig {
-        if let Some(f) = ds.features().get(STATE) {
-            cfg.state_dim = f.numel();
-        }
-        if let Some(f) = ds.features().get(ACTION) {
-            cfg.action_dim = f.numel();
-        }
-        cfg
-    }
-
     /// Checks that the dataset has these features with the sizes of `cfg`
     /// and per-step labels.
     pub fn check(&self, ds: &Dataset, cfg: &CriticConfig) -> Result<(), DataError> {

@@ -33,7 +33,9 @@ pub struct TrainConfig {
     /// Threads reading the dataset (0 = all cores).
     pub threads: usize,
     /// Share of batch elements drawn from the training episodes' candidate
-    /// chunks, when the dataset has them (0 = recorded windows only).
+    /// chunks, when the dataset has them (0 = recorded windows only, the
+    /// default: at equal steps, 0.5 cost held-out MCC on the recorded
+    /// episodes and did not improve the choice among candidates).
     #[serde(default)]
     pub candidate_fraction: f64,
     /// Random-shift augmentation: each training image moved by up to this
@@ -64,7 +66,7 @@ impl Default for TrainConfig {
             seed: 0,
             flow_start: FlowStart::Noise,
             threads: 0,
-            candidate_fraction: 0.5,
+            candidate_fraction: 0.0,
             random_shift: 0,
             snapshots: false,
         }

@@ -117,9 +117,11 @@ impl DemoConfig {
                 seed,
                 overwrite: true,
                 episode: EpisodeConfig {
+                    // Fewer and sparser than `sim generate`'s default, to
+                    // keep the demo in its time.
                     candidates: Some(CandidateConfig {
                         k: 4,
-                        every: 20,
+                        every: 25,
                         ..CandidateConfig::default()
                     }),
                     ..EpisodeConfig::default()
@@ -142,7 +144,7 @@ impl DemoConfig {
                 ..FailDetectConfig::default()
             },
             eval_stride: 5,
-            curve_stride: 10,
+            curve_stride: 25,
             report: ReportConfig::default(),
         }
     }
@@ -176,7 +178,6 @@ impl DemoConfig {
         // FAIL-Detect calibrates on two halves of at least two clean episodes each.
         c.fail_detect.calibration_fraction = 0.7;
         c.eval_stride = 25;
-        c.curve_stride = 25;
         c
     }
 

@@ -4,13 +4,11 @@
 //! It needs the simulator and a policy together, so it lives here.
 
 use crate::ReportError;
-use crate::burn::tensor::{Device, Tensor, TensorData};
+use crate::burn::tensor::Device;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use sidefx_baselines::policy::Policy;
 use sidefx_baselines::policy_train::load_policy;
-use sidefx_critic::draws::normals;
-use sidefx_critic::processor::{self, Processor};
+use sidefx_baselines::runner::PolicyRunner;
 use sidefx_sim::candidates::ChunkSampler;
 use sidefx_sim::closed_loop::Observation;
 use sidefx_sim::record::{GenerateConfig, GenerateSummary, generate_with};
@@ -18,9 +16,7 @@ use std::path::Path;
 
 /// A loaded policy that samples chunks for simulator observations.
 pub struct PolicySampler {
-    policy: Policy,
-    processor: Processor,
-    device: Device,
+    runner: PolicyRunner,
 }
 
 impl PolicySampler {
@@ -33,56 +29,33 @@ impl PolicySampler {
         };
         let (meta, policy) = load_policy(file, device).map_err(|e| invalid(e.to_string()))?;
         let b = &meta.config.base;
-        if b.state_dim != 7 || b.action_dim != 7 || b.cameras != sidefx_sim::episode::CAMERAS.len()
-        {
+        let cameras = sidefx_sim::episode::CAMERAS.len();
+        if b.state_dim != 7 || b.action_dim != 7 || b.cameras != cameras {
             return Err(invalid(format!(
-                "the simulator's arm has 7-D state and action and {} cameras; this policy takes {}, {} and {}",
-                sidefx_sim::episode::CAMERAS.len(),
-                b.state_dim,
-                b.action_dim,
-                b.cameras
+                "the simulator's arm has 7-D state and action and {cameras} cameras; this policy takes {}, {} and {}",
+                b.state_dim, b.action_dim, b.cameras
             )));
         }
         Ok(PolicySampler {
-            processor: meta.processor(),
-            policy,
-            device: device.clone(),
+            runner: PolicyRunner::new(meta, policy, device.clone(), 0),
         })
     }
 }
 
 impl ChunkSampler for PolicySampler {
     fn sample(&self, obs: &Observation, n: usize, seed: u64) -> Result<Vec<Vec<[f64; 7]>>, String> {
-        let p = &self.processor;
-        let named = processor::Observation {
-            images: p
-                .cameras
-                .iter()
-                .cloned()
-                .zip(obs.images.iter().cloned())
-                .collect(),
-            state: obs.state.to_vec(),
-            instruction: obs.instruction.to_string(),
-            environment: None,
-        };
-        let x = p
-            .observation(&named, &self.device)
-            .map_err(|e| format!("observation: {e}"))?;
-        let (h, a) = (p.horizon, p.action_dim);
+        let named = self
+            .runner
+            .named(obs.images, &obs.state, obs.instruction)
+            .map_err(|e| e.to_string())?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         (0..n)
             .map(|_| {
-                let noise = Tensor::from_data(
-                    TensorData::new(normals(&mut rng, h * a), [1, h, a]),
-                    &self.device,
-                );
                 let chunk = self
-                    .policy
-                    .sample(&x, noise)
-                    .into_data()
-                    .try_to_vec::<f32>()
-                    .map_err(|e| format!("policy output: {e:?}"))?;
-                Ok(p.actions_to_dataset(&chunk)
+                    .runner
+                    .sample(&named, &mut rng)
+                    .map_err(|e| e.to_string())?;
+                Ok(chunk
                     .iter()
                     .map(|row| std::array::from_fn(|i| row.get(i).copied().unwrap_or(0.0) as f64))
                     .collect())
