@@ -22,6 +22,7 @@ use sidefx_critic::model::{CriticConfig, HeadKind};
 use sidefx_critic::optim::OptimConfig;
 use sidefx_critic::scoring::FlowStart;
 use sidefx_critic::split::SplitConfig;
+use sidefx_critic::stem::CameraStem;
 use sidefx_critic::train::{BEST, TrainConfig, train};
 use sidefx_dataset::reader::Dataset;
 use sidefx_draw::report::{self, CandidateRanking, ReportConfig};
@@ -79,7 +80,9 @@ impl DemoConfig {
             val_fraction: 0.1,
             seed,
         };
-        let critic = CriticConfig::tiny(HeadKind::Flow);
+        // The conv stem with random shifts led the ablation on this data
+        // (held-out MCC 0.48 against 0.38 for linear patches at 1,500 steps).
+        let critic = CriticConfig::tiny(HeadKind::Flow).with_camera_stem(CameraStem::Conv);
         let critic_train = TrainConfig {
             split: split.clone(),
             batch_size: 64,
@@ -92,6 +95,7 @@ impl DemoConfig {
                 .with_total_steps(2500),
             seed,
             flow_start: FlowStart::Median,
+            random_shift: 1,
             snapshots: true,
             ..TrainConfig::default()
         };
@@ -129,7 +133,9 @@ impl DemoConfig {
                 ..GenerateConfig::default()
             },
             split,
-            policy: PolicyConfig::new(critic.clone()),
+            // The policy keeps linear patches: FAIL-Detect reads its
+            // features, and they stay as they were measured.
+            policy: PolicyConfig::new(critic.clone().with_camera_stem(CameraStem::Patches)),
             critic,
             critic_train,
             scene_train,
