@@ -5,7 +5,9 @@
 use crate::chart::Chart;
 use crate::overview::Overview;
 use crate::strip::Caught;
+use serde::{Deserialize, Serialize};
 use sidefx_baselines::table::Table;
+use sidefx_core::metrics::ChoiceEvaluation;
 use std::path::PathBuf;
 
 /// A picture of the report: its file under `report/` (PNG, for Markdown),
@@ -38,6 +40,15 @@ impl Picture {
     }
 }
 
+/// How a critic ranks the candidate chunks of held-out branch points (the
+/// evaluation folder's `candidates.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CandidateRanking {
+    pub method: String,
+    pub run: PathBuf,
+    pub choice: ChoiceEvaluation,
+}
+
 /// One Table I row's pictures.
 #[derive(Debug, Clone)]
 pub struct MethodPictures {
@@ -61,7 +72,7 @@ pub struct Report {
     /// held-out learning curve when the evaluation kept one.
     pub learning: Vec<Picture>,
     /// A critic's choice among held-out candidate chunks, when evaluated.
-    pub candidates: Option<crate::report::CandidateRanking>,
+    pub candidates: Option<CandidateRanking>,
     pub timelines: Vec<Picture>,
     /// The method whose catches are shown, and the catches.
     pub caught_by: Option<String>,

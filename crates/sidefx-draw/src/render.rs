@@ -2,8 +2,7 @@
 //! self-contained HTML page (charts inlined as SVG, camera frames embedded
 //! as PNG data URIs), well-formed enough to read as XML.
 
-use crate::document::{Picture, Report};
-use crate::report::CandidateRanking;
+use crate::document::{CandidateRanking, Picture, Report};
 use base64::Engine as _;
 use sidefx_baselines::table::TableRow;
 use std::fmt::Write as _;

@@ -8,14 +8,12 @@ use crate::chart::{
     timelines,
 };
 use crate::confusion::confusion_png;
-pub use crate::document::{MethodPictures, Picture, Report};
+pub use crate::document::{CandidateRanking, MethodPictures, Picture, Report};
 use crate::overview::overview;
 use crate::strip::{find, strip_png};
 use crate::table::slug;
 use crate::{DrawError, render, write_atomic};
-use serde::{Deserialize, Serialize};
 use sidefx_baselines::table::{METHODS, Table};
-use sidefx_core::metrics::ChoiceEvaluation;
 use sidefx_core::{Progress, WindowConfig};
 use sidefx_critic::checkpoint;
 use sidefx_critic::curve::LearningCurve;
@@ -32,14 +30,6 @@ pub const PICTURES: &str = "report";
 /// choice among the held-out episodes' candidate chunks ([`CandidateRanking`]).
 pub const CURVE: &str = "curve.json";
 pub const CANDIDATES: &str = "candidates.json";
-
-/// How a critic ranks the candidate chunks of held-out branch points.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct CandidateRanking {
-    pub method: String,
-    pub run: PathBuf,
-    pub choice: ChoiceEvaluation,
-}
 
 /// An optional JSON input of the report: absent is `None`, unreadable an error.
 fn read_optional<T: serde::de::DeserializeOwned>(file: &Path) -> Result<Option<T>, DrawError> {
