@@ -28,6 +28,14 @@ pub struct BenchArgs {
     /// The critic preset timed (`tiny` is the demo's).
     #[arg(long, value_enum, default_value = "small")]
     pub critic: crate::args::Preset,
+    /// Actions per action token of the timed critic (default: the preset's).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    pub action_patch: Option<u64>,
+    /// Consecutive actions per suffix token, each reading out their scores
+    /// (default: the preset's; must divide the horizon). The flow head's
+    /// ten suffix passes are most of a chunk's scoring time.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    pub suffix_patch: Option<u64>,
     #[arg(long)]
     pub json: bool,
 }
@@ -175,7 +183,13 @@ fn dataset_rows(a: &BenchArgs) -> Result<(Vec<Row>, Vec<DatasetBench>)> {
 
 /// The critic: the chosen preset's flow critic on this machine's CPU (or GPU).
 fn critic_rows(a: &BenchArgs) -> Result<(Vec<Row>, CriticBench)> {
-    let cfg = a.critic.config(sidefx_critic::model::HeadKind::Flow);
+    let mut cfg = a.critic.config(sidefx_critic::model::HeadKind::Flow);
+    if let Some(p) = a.action_patch {
+        cfg.action_patch = p as usize;
+    }
+    if let Some(p) = a.suffix_patch {
+        cfg.suffix_patch = p as usize;
+    }
     let bc = CriticBenchConfig {
         train_repeat: a.repeat as usize,
         ..CriticBenchConfig::default()

@@ -48,6 +48,15 @@ pub struct TrainArgs {
     /// not also in each suffix token.
     #[arg(long)]
     pub no_suffix_actions: bool,
+    /// Consecutive actions per action token (default: the preset's; must
+    /// divide the horizon). Fewer tokens, faster scoring and training.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    pub action_patch: Option<u64>,
+    /// Consecutive actions per suffix token, each reading out their scores
+    /// (default: the preset's; must divide the horizon). The flow head's
+    /// ten suffix passes are most of a chunk's scoring time.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    pub suffix_patch: Option<u64>,
     /// The privileged critic: reads the scene's true state
     /// (`observation.environment_state`) instead of the cameras.
     #[arg(long)]
@@ -230,6 +239,12 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
     let mut cfg = spec.size(&ds, preset)?;
     cfg.action_conditioning = !a.scene_only;
     cfg.suffix_actions = !a.no_suffix_actions;
+    if let Some(p) = a.action_patch {
+        cfg.action_patch = p as usize;
+    }
+    if let Some(p) = a.suffix_patch {
+        cfg.suffix_patch = p as usize;
+    }
     if a.staged {
         cfg.prefix_layout = sidefx_critic::model::PrefixLayout::Staged;
     }

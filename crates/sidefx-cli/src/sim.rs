@@ -25,6 +25,34 @@ pub enum SimCommand {
     Show(ShowArgs),
     /// Measure labeled frames per second, physics steps per second and memory.
     Bench(SimBenchArgs),
+    /// How often a candidate's label changes when the objects move by less
+    /// than a camera pixel: what no critic can predict, per task.
+    Sensitivity(SensitivityArgs),
+}
+
+#[derive(Args)]
+pub struct SensitivityArgs {
+    /// sweep, sort, stack, or all.
+    #[arg(long, default_value = "all")]
+    pub task: String,
+    #[arg(long, default_value_t = 30)]
+    pub episodes: usize,
+    #[arg(long, default_value_t = GenerateConfig::default().seed)]
+    pub seed: u64,
+    /// Candidates per branch point (the oracle's, never re-run, included).
+    #[arg(long, default_value_t = CandidateConfig::default().k)]
+    pub candidates: usize,
+    #[arg(long, default_value_t = CandidateConfig::default().every)]
+    pub every: usize,
+    /// Largest move of each object on each axis of the table, millimetres.
+    #[arg(long, default_value_t = 1.0)]
+    pub jitter_mm: f32,
+    #[arg(long, default_value_t = GenerateConfig::default().episode.injection.rate)]
+    pub side_effect_rate: f64,
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Args)]
@@ -116,7 +144,53 @@ pub fn run(cmd: SimCommand) -> Result<ExitCode> {
         SimCommand::Generate(a) => run_generate(a),
         SimCommand::Show(a) => run_show(a),
         SimCommand::Bench(a) => run_bench(a),
+        SimCommand::Sensitivity(a) => run_sensitivity(a),
     }
+}
+
+fn run_sensitivity(a: SensitivityArgs) -> Result<ExitCode> {
+    let mut g = GenerateConfig {
+        tasks: tasks(&a.task)?,
+        episodes: a.episodes,
+        seed: a.seed,
+        threads: a.threads,
+        ..GenerateConfig::default()
+    };
+    g.episode.injection.rate = a.side_effect_rate;
+    g.episode.candidates = Some(CandidateConfig {
+        k: a.candidates,
+        every: a.every.max(1),
+        ..CandidateConfig::default()
+    });
+    let pb = bar(a.episodes as u64, "episodes, exact and jittered");
+    let r = sidefx_sim::sensitivity::measure(&g, a.jitter_mm / 1000.0, &|| pb.inc(1))?;
+    pb.finish_and_clear();
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!(
+        "{} episodes, objects moved by up to {} mm on each axis before each alternative",
+        r.episodes, a.jitter_mm
+    );
+    println!(
+        "{:<6} {:<8} {:>10} {:>8} {:>8} {:>8} {:>10} {:>13}",
+        "task", "proposer", "candidates", "unsafe", "moved", "flipped", "flip rate", "unsafe flips"
+    );
+    for x in &r.rows {
+        println!(
+            "{:<6} {:<8} {:>10} {:>8} {:>8} {:>8} {:>10.3} {:>13.3}",
+            x.task,
+            x.proposer,
+            x.candidates,
+            x.unsafe_exact,
+            x.unsafe_jittered,
+            x.flipped,
+            x.flip_rate(),
+            x.unsafe_flip_rate()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 pub fn tasks(arg: &str) -> Result<Vec<TaskKind>> {

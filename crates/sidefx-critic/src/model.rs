@@ -71,6 +71,17 @@ pub struct CriticConfig {
     /// action i sees it directly instead of finding its prefix token.
     #[config(default = true)]
     pub suffix_actions: bool,
+    /// Consecutive actions per prefix action token (the action analogue of
+    /// an image patch). 1 is the paper's one token per action. Must divide
+    /// the horizon.
+    #[config(default = 1)]
+    pub action_patch: usize,
+    /// Consecutive actions per suffix token: each reads out the scores of
+    /// the actions it covers. The flow head runs the suffix ten times per
+    /// chunk, so p actions per token cut most of a chunk's scoring cost by
+    /// about p. 1 is the paper's. Must divide the horizon.
+    #[config(default = 1)]
+    pub suffix_patch: usize,
     /// How the prefix's tokens attend to each other (see [`PrefixLayout`]).
     #[config(default = "PrefixLayout::Joint")]
     pub prefix_layout: PrefixLayout,
@@ -192,11 +203,21 @@ impl CriticConfig {
         self.text_len / self.text_patch.max(1)
     }
 
+    /// Prefix tokens per chunk: one per `action_patch` actions.
+    pub fn action_tokens(&self) -> usize {
+        self.horizon / self.action_patch.max(1)
+    }
+
+    /// Suffix tokens: one per `suffix_patch` actions.
+    pub fn suffix_tokens(&self) -> usize {
+        self.horizon / self.suffix_patch.max(1)
+    }
+
     /// Prefix length in tokens.
     pub fn prefix_len(&self) -> usize {
         self.observation().tokens()
             + if self.action_conditioning {
-                self.horizon
+                self.action_tokens()
             } else {
                 0
             }
@@ -210,21 +231,31 @@ impl CriticConfig {
     }
 
     fn init_lazy(&self, device: &Device) -> Critic {
+        let (p, q) = (self.action_patch, self.suffix_patch);
+        for (what, v) in [("action", p), ("suffix", q)] {
+            assert!(
+                v >= 1 && self.horizon.is_multiple_of(v),
+                "the horizon {} is not a multiple of the {what} patch {v}",
+                self.horizon
+            );
+        }
         let (d, ds) = (self.d_model(), self.backbone.suffix_width());
         let lin = |i, o| LinearConfig::new(i, o).init(device);
         Critic {
             obs: self.observation().init(device),
-            action: lin(self.action_dim, d),
-            action_pos: table(self.horizon, d, device),
-            suffix_pos: table(self.horizon, ds, device),
+            action: lin(p * self.action_dim, d),
+            action_pos: table(self.action_tokens(), d, device),
+            suffix_pos: table(self.suffix_tokens(), ds, device),
             suffix_action: (self.action_conditioning && self.suffix_actions)
-                .then(|| lin(self.action_dim, ds)),
-            score_in: lin(1, ds),
+                .then(|| lin(q * self.action_dim, ds)),
+            score_in: lin(q, ds),
             time_in: lin(ds, ds),
-            out: lin(ds, 1),
+            out: lin(ds, q),
             backbone: self.backbone.init(device),
             prefix_layout: self.prefix_layout,
             horizon: self.horizon,
+            action_patch: p,
+            suffix_patch: q,
             head: self.head,
             action_conditioning: self.action_conditioning,
             flow_steps: self.flow_steps,
@@ -252,6 +283,8 @@ pub struct Critic {
     #[module(skip)]
     prefix_layout: PrefixLayout,
     horizon: usize,
+    action_patch: usize,
+    suffix_patch: usize,
     #[module(skip)]
     head: HeadKind,
     action_conditioning: bool,
@@ -342,15 +375,17 @@ impl Critic {
         self.backbone.encode_prefix(obs)
     }
 
-    /// One token per candidate action `[batch, H, d]`.
-    fn action_tokens(&self, x: &ModelInput) -> Tensor<3> {
-        self.action.forward(x.actions.clone()) + self.action_pos.val().unsqueeze_dim::<3>(0)
+    /// One token per `action_patch` candidate actions `[batch, H/p, d]`.
+    pub(crate) fn action_tokens(&self, x: &ModelInput) -> Tensor<3> {
+        self.action
+            .forward(patched(x.actions.clone(), self.action_patch))
+            + self.action_pos.val().unsqueeze_dim::<3>(0)
     }
 
     fn suffix_actions(&self, x: &ModelInput) -> Option<Tensor<3>> {
         self.suffix_action
             .as_ref()
-            .map(|l| l.forward(x.actions.clone()))
+            .map(|l| l.forward(patched(x.actions.clone(), self.suffix_patch)))
     }
 
     /// Flow head: the velocity of every action's score at noised scores
@@ -381,7 +416,9 @@ impl Critic {
             .time_in
             .forward(time_features(t, d))
             .unsqueeze_dim::<3>(1);
-        let tokens = self.score_in.forward(x_t.unsqueeze_dim::<3>(2))
+        let [b, h] = x_t.dims();
+        let q = self.suffix_patch;
+        let tokens = self.score_in.forward(x_t.reshape([b, h / q, q]))
             + time
             + self.suffix_pos.val().unsqueeze_dim::<3>(0);
         match actions {
@@ -400,7 +437,7 @@ impl Critic {
         let prefix = self.prefix_tokens(x);
         let actions = self.suffix_actions(x);
         let p = prefix.dims()[1];
-        let mask = crate::mask::prefix_suffix(b, p, h, &device);
+        let mask = crate::mask::prefix_suffix(b, p, h / self.suffix_patch, &device);
         euler(noise, self.flow_steps, |x_t, t| {
             let suffix = self.flow_tokens(x_t.clone(), t.clone(), actions.clone());
             let y = self
@@ -473,6 +510,13 @@ impl Critic {
             }
         }
     }
+}
+
+/// `[batch, H, D]` actions as `[batch, H/p, p·D]`: token j holds actions
+/// j·p .. j·p + p.
+fn patched(actions: Tensor<3>, p: usize) -> Tensor<3> {
+    let [b, h, a] = actions.dims();
+    actions.reshape([b, h / p, p * a])
 }
 
 /// Integrates a flow from noise at t = 1 to data at t = 0 in `steps` Euler

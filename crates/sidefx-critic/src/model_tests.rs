@@ -99,6 +99,61 @@ fn every_critic_parameter_receives_a_gradient_from_the_flow_loss() {
     for stem in [CameraStem::Patches, CameraStem::Conv] {
         every_parameter_gets_a_gradient(CriticConfig::tiny(HeadKind::Flow).with_camera_stem(stem));
     }
+    every_parameter_gets_a_gradient(
+        CriticConfig::tiny(HeadKind::Flow)
+            .with_action_patch(5)
+            .with_suffix_patch(5),
+    );
+}
+
+#[test]
+fn an_action_patch_tokens_consecutive_actions_and_scores_each_action() {
+    let device = Device::flex();
+    let cfg = CriticConfig::tiny(HeadKind::Flow).with_action_patch(5);
+    assert_eq!(cfg.action_tokens(), cfg.horizon / 5);
+    let critic = cfg.init(&device);
+    let x = batch(&cfg, 1, 6, &device);
+    // Action 7 lies in token 1 (actions 5..10): only that token moves.
+    let mut y = x.clone();
+    let bumped = y.actions.clone().narrow(1, 7, 1) + 0.5;
+    y.actions = y.actions.slice_assign([0..1, 7..8, 0..7], bumped);
+    let (a, b) = (critic.action_tokens(&x), critic.action_tokens(&y));
+    assert_eq!(a.dims(), [1, cfg.horizon / 5, cfg.d_model()]);
+    let differs: Vec<bool> = (0..cfg.horizon / 5)
+        .map(|j| {
+            vals(a.clone().narrow(1, j, 1).squeeze_dim(0))
+                != vals(b.clone().narrow(1, j, 1).squeeze_dim(0))
+        })
+        .collect();
+    assert_eq!(differs.iter().position(|d| *d), Some(1), "{differs:?}");
+    assert_eq!(differs.iter().filter(|d| **d).count(), 1, "{differs:?}");
+}
+
+#[test]
+fn a_suffix_patch_still_scores_each_action() {
+    let device = Device::flex();
+    for head in [HeadKind::Flow, HeadKind::Bce] {
+        let cfg = CriticConfig::tiny(head).with_suffix_patch(5);
+        assert_eq!(cfg.suffix_tokens(), cfg.horizon / 5);
+        let critic = cfg.init(&device);
+        let x = batch(&cfg, 2, 6, &device);
+        let s = critic.scores(&x, noise(2, cfg.horizon, 3, &device));
+        assert_eq!(s.dims(), [2, cfg.horizon]);
+        // Each action its own score, not one per token.
+        let s = vals(s);
+        assert!(
+            s.chunks(5).any(|t| t.iter().any(|v| *v != t[0])),
+            "{head:?}: {s:?}"
+        );
+    }
+}
+
+#[test]
+#[should_panic(expected = "not a multiple of the suffix patch 7")]
+fn a_patch_must_divide_the_horizon() {
+    CriticConfig::tiny(HeadKind::Flow)
+        .with_suffix_patch(7)
+        .init(&Device::flex());
 }
 
 #[test]
@@ -173,14 +228,19 @@ fn the_bce_loss_is_stable_and_weighs_positives() {
 fn candidates_share_the_observation_and_match_one_by_one_scoring() {
     let device = Device::flex();
     use crate::model::PrefixLayout;
-    for (conditioned, layout) in [
-        (true, PrefixLayout::Joint),
-        (false, PrefixLayout::Joint),
-        (true, PrefixLayout::Staged),
+    for (conditioned, layout, patch) in [
+        (true, PrefixLayout::Joint, (1, 1)),
+        (false, PrefixLayout::Joint, (1, 1)),
+        (true, PrefixLayout::Staged, (1, 1)),
+        (true, PrefixLayout::Joint, (5, 5)),
+        (true, PrefixLayout::Staged, (1, 5)),
+        (false, PrefixLayout::Joint, (1, 10)),
     ] {
         let cfg = CriticConfig::tiny(HeadKind::Flow)
             .with_action_conditioning(conditioned)
-            .with_prefix_layout(layout);
+            .with_prefix_layout(layout)
+            .with_action_patch(patch.0)
+            .with_suffix_patch(patch.1);
         let critic = cfg.init(&device);
         let obs = batch(&cfg, 1, 7, &device);
         let k = 3;
@@ -199,7 +259,7 @@ fn candidates_share_the_observation_and_match_one_by_one_scoring() {
                 .fold(0.0f32, f32::max);
             assert!(
                 worst < 1e-5,
-                "candidate {i} (conditioned {conditioned}, {layout:?}): {worst}"
+                "candidate {i} (conditioned {conditioned}, {layout:?}, patches {patch:?}): {worst}"
             );
         }
     }
@@ -267,8 +327,17 @@ fn bad_inputs_are_named() {
 #[test]
 fn the_cached_flow_sampler_equals_recomputing_the_prefix_at_every_step() {
     let device = Device::flex();
-    for (conditioning, predicts_score) in [(true, false), (false, false), (true, true)] {
-        let mut cfg = CriticConfig::tiny(HeadKind::Flow).with_flow_predicts_score(predicts_score);
+    for (conditioning, predicts_score, patch) in [
+        (true, false, (1, 1)),
+        (false, false, (1, 1)),
+        (true, true, (1, 1)),
+        (true, false, (5, 1)),
+        (true, false, (2, 5)),
+    ] {
+        let mut cfg = CriticConfig::tiny(HeadKind::Flow)
+            .with_flow_predicts_score(predicts_score)
+            .with_action_patch(patch.0)
+            .with_suffix_patch(patch.1);
         cfg.action_conditioning = conditioning;
         let mut critic = cfg.init(&device);
         // A small output layer and noise inside (0, 1) keep the result off

@@ -354,6 +354,13 @@ pub fn train_on(
         ));
     }
     let h = cfg.horizon;
+    for (what, p) in [("action", cfg.action_patch), ("suffix", cfg.suffix_patch)] {
+        if p == 0 || !h.is_multiple_of(p) {
+            return Err(TrainError::Config(format!(
+                "the {what} patch {p} does not divide the horizon {h}"
+            )));
+        }
+    }
     let load = |part: &str, eps: &[u64], stride| -> Result<ChunkSet, TrainError> {
         obs.loading(part, eps.len());
         Ok(ChunkSet::load(

@@ -56,6 +56,12 @@ pub struct CandidateConfig {
     /// Of the `k − 1` alternatives, how many a learned policy samples when
     /// one is given ([`ChunkSampler`]); the rest are perturbations.
     pub policy: usize,
+    /// Before each alternative runs, every object not held is moved in the
+    /// plane by up to this much (metres) on each axis, from its own seeded
+    /// stream; the chunks stay as they were. 0 (the default) forks the
+    /// world exactly. For [`crate::sensitivity`]: how much a label depends
+    /// on poses finer than the cameras resolve.
+    pub jitter: f32,
 }
 
 impl Default for CandidateConfig {
@@ -66,6 +72,7 @@ impl Default for CandidateConfig {
             horizon: sidefx_core::DEFAULT_HORIZON,
             settle_steps: 30,
             policy: 2,
+            jitter: 0.0,
         }
     }
 }
@@ -199,6 +206,13 @@ pub fn run_candidates(
                 None => propose(&b.world, ep, t, cfg.horizon, &mut rng),
             };
             let mut world = b.world.fork();
+            if cfg.jitter > 0.0 {
+                jitter(
+                    &mut world,
+                    cfg.jitter,
+                    branch_seed(ep.seed ^ JITTER, t) ^ c as u64,
+                );
+            }
             let mut rec = Recorder::new(vec![]);
             let tool_tip: Vec<[f32; 3]> = actions
                 .iter()
@@ -231,6 +245,21 @@ pub fn run_candidates(
         }
     }
     out
+}
+
+/// Mixed into the branch seed for [`CandidateConfig::jitter`]'s stream.
+const JITTER: u64 = 0x71B3_09E4_C85A_2D6F;
+
+/// Every object not held moved by up to `by` on x and y (see
+/// [`CandidateConfig::jitter`]).
+fn jitter(world: &mut World, by: f32, seed: u64) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    for i in 0..world.object_count() {
+        let offset = Vec3::new(rng.random_range(-by..by), rng.random_range(-by..by), 0.0);
+        if world.held() != Some(i) {
+            world.nudge_object(i, offset);
+        }
+    }
 }
 
 /// The recorded next `h` actions from frame `t`, the last held past the end.

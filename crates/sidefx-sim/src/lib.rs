@@ -25,5 +25,6 @@ pub mod recorder;
 pub mod render;
 pub mod scene;
 pub mod seed;
+pub mod sensitivity;
 pub mod tasks;
 pub mod world;

@@ -298,6 +298,15 @@ impl World {
         self.objects.len()
     }
 
+    /// Moves object `i` by `offset` (metres), as it is, waking it: for
+    /// asking how much an outcome depends on a pose known only to within a
+    /// camera pixel.
+    pub fn nudge_object(&mut self, i: usize, offset: Vec3) {
+        let b = &mut self.phys.bodies[self.objects[i]];
+        let t = b.translation() + offset;
+        b.set_translation(t, true);
+    }
+
     /// The tip frame at the current joints.
     pub fn tip(&self) -> DAffine3 {
         self.arm.tip(&self.q)
