@@ -189,6 +189,7 @@ fn policy_and_fail_detect_train_calibrate_and_score_held_out_windows() {
             split: crate::pipeline_tests::split(),
             stride: 6,
             val_stride: 6,
+            min_val_chunks: 0,
             batch_size: 8,
             max_steps: 4,
             eval_every: 2,

@@ -99,6 +99,10 @@ pub struct TrainArgs {
     /// Frames between validation chunk starts.
     #[arg(long, default_value_t = TrainConfig::default().val_stride)]
     pub val_stride: usize,
+    /// Validation windows made denser (the stride halved, down to 1) until
+    /// there are at least this many (0 = --val-stride as given).
+    #[arg(long, default_value_t = TrainConfig::default().min_val_chunks)]
+    pub min_val_chunks: usize,
     #[arg(long, default_value_t = TrainConfig::default().batch_size)]
     pub batch: usize,
     #[arg(long, default_value_t = TrainConfig::default().max_steps)]
@@ -260,6 +264,7 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
         },
         stride: a.stride,
         val_stride: a.val_stride,
+        min_val_chunks: a.min_val_chunks,
         batch_size: a.batch,
         max_steps: a.steps,
         eval_every: a.eval_every,
@@ -313,12 +318,13 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
             summary.best_step
         );
         println!(
-            "  episodes: {} training ({} chunks, {} positive), {} validation ({} chunks), {} held out",
+            "  episodes: {} training ({} chunks, {} positive), {} validation ({} chunks, every {} frames), {} held out",
             summary.train_episodes,
             summary.train_chunks,
             summary.train_positive_chunks,
             summary.val_episodes,
             summary.val_chunks,
+            summary.val_stride,
             summary.held_out_episodes
         );
         println!("  best critic: {}", a.out.join(BEST).display());

@@ -180,6 +180,7 @@ fn quick_train(steps: usize) -> TrainConfig {
         },
         stride: 4,
         val_stride: 8,
+        min_val_chunks: 0,
         batch_size: 8,
         max_steps: steps,
         eval_every: 5,
@@ -591,6 +592,44 @@ fn same_critic_on_one_or_two_threads(dir: &Path, ds: &Dataset, conv: bool) {
     let (one, two) = (run(1), run(2));
     assert_eq!(one.1, two.1, "training history");
     assert!(one.0 == two.0, "weights differ between one and two threads");
+}
+
+#[test]
+fn a_small_validation_set_is_made_denser_until_it_has_enough_chunks() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = synthetic(dir.path(), 10, 16);
+    let device = Device::flex();
+    let run = |min_val_chunks: usize, name: &str| {
+        let tc = TrainConfig {
+            min_val_chunks,
+            ..quick_train(1)
+        };
+        train(
+            &ds,
+            tiny(),
+            tc,
+            &dir.path().join(name),
+            false,
+            &device,
+            &Quiet,
+        )
+        .unwrap()
+    };
+    let given = run(0, "given");
+    assert_eq!(given.val_stride, 8);
+    // One more than stride 8 gives: halved once is enough.
+    let once = run(given.val_chunks + 1, "once");
+    assert_eq!(once.val_stride, 4);
+    assert!(
+        once.val_chunks > given.val_chunks,
+        "{} {}",
+        once.val_chunks,
+        given.val_chunks
+    );
+    // More than every frame gives: down to stride 1, and no further.
+    let all = run(1_000_000, "all");
+    assert_eq!(all.val_stride, 1);
+    assert!(all.val_chunks > once.val_chunks);
 }
 
 #[test]

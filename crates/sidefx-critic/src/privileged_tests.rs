@@ -78,6 +78,7 @@ pub(crate) fn quick_train(held_out: usize, candidate_fraction: f64) -> TrainConf
         },
         stride: 5,
         val_stride: 10,
+        min_val_chunks: 0,
         batch_size: 8,
         max_steps: 6,
         eval_every: 3,

@@ -73,6 +73,8 @@ pub struct TrainSummary {
     pub train_candidates: usize,
     pub train_positive_candidates: usize,
     pub val_chunks: usize,
+    /// Frames between validation windows, after `min_val_chunks`.
+    pub val_stride: usize,
     pub train_episodes: usize,
     pub val_episodes: usize,
     pub held_out_episodes: usize,
@@ -374,7 +376,12 @@ pub fn train_on(
         )?)
     };
     let train_set = load("training", &split.train, tc.stride)?;
-    let val_set = load("validation", &split.val, tc.val_stride)?;
+    let mut val_stride = tc.val_stride;
+    let mut val_set = load("validation", &split.val, val_stride)?;
+    while val_set.samples.len() < tc.min_val_chunks && val_stride > 1 {
+        val_stride = (val_stride / 2).max(1);
+        val_set = load("validation", &split.val, val_stride)?;
+    }
     let norm = match &resumed {
         Some(l) => l.meta.norm.clone(),
         None => train_set.fit_normalizer(&spec)?,
@@ -459,6 +466,7 @@ pub fn train_on(
         train_candidates: train_set.candidates.len(),
         train_positive_candidates: candidates.pos.len(),
         val_chunks: val_set.samples.len(),
+        val_stride,
         train_episodes: split.train.len(),
         val_episodes: split.val.len(),
         held_out_episodes: split.test.len(),

@@ -13,6 +13,13 @@ pub struct TrainConfig {
     pub stride: usize,
     /// Frames between validation window starts.
     pub val_stride: usize,
+    /// Fewer validation windows than this at `val_stride` and the stride is
+    /// halved (down to 1) until there are this many: on a small dataset a
+    /// validation of a few hundred chunks and a handful of positives picks
+    /// checkpoints by chance (0 = `val_stride` as given; runs from before
+    /// it existed).
+    #[serde(default)]
+    pub min_val_chunks: usize,
     pub batch_size: usize,
     pub max_steps: usize,
     pub eval_every: usize,
@@ -55,6 +62,7 @@ impl Default for TrainConfig {
             split: SplitConfig::default(),
             stride: 5,
             val_stride: 10,
+            min_val_chunks: 2000,
             batch_size: 32,
             max_steps: 2000,
             eval_every: 200,

@@ -38,6 +38,7 @@ fn an_evaluation_and_table_i_are_written_as_markdown_json_and_pictures() {
         },
         stride: 4,
         val_stride: 8,
+        min_val_chunks: 0,
         batch_size: 8,
         max_steps: 4,
         eval_every: 2,

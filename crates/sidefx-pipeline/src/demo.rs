@@ -97,6 +97,9 @@ impl DemoConfig {
             flow_start: FlowStart::Median,
             random_shift: 1,
             snapshots: true,
+            // Measured and timed at stride 10 (1,200 validation chunks);
+            // denser validation would cost the demo's time.
+            min_val_chunks: 0,
             ..TrainConfig::default()
         };
         let scene_train = TrainConfig {
