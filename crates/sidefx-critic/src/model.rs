@@ -203,6 +203,19 @@ impl CriticConfig {
         self.text_len / self.text_patch.max(1)
     }
 
+    /// That both patches divide the horizon, or which one does not.
+    pub fn check_patches(&self) -> Result<(), String> {
+        for (what, p) in [("action", self.action_patch), ("suffix", self.suffix_patch)] {
+            if p == 0 || !self.horizon.is_multiple_of(p) {
+                return Err(format!(
+                    "the horizon {} is not a multiple of the {what} patch {p}",
+                    self.horizon
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// Prefix tokens per chunk: one per `action_patch` actions.
     pub fn action_tokens(&self) -> usize {
         self.horizon / self.action_patch.max(1)
@@ -231,14 +244,10 @@ impl CriticConfig {
     }
 
     fn init_lazy(&self, device: &Device) -> Critic {
-        let (p, q) = (self.action_patch, self.suffix_patch);
-        for (what, v) in [("action", p), ("suffix", q)] {
-            assert!(
-                v >= 1 && self.horizon.is_multiple_of(v),
-                "the horizon {} is not a multiple of the {what} patch {v}",
-                self.horizon
-            );
+        if let Err(e) = self.check_patches() {
+            panic!("{e}");
         }
+        let (p, q) = (self.action_patch, self.suffix_patch);
         let (d, ds) = (self.d_model(), self.backbone.suffix_width());
         let lin = |i, o| LinearConfig::new(i, o).init(device);
         Critic {

@@ -88,6 +88,34 @@ fn windows(horizon: usize, stride: usize) -> Result<WindowConfig, TrainError> {
         .map_err(|e| TrainError::Config(e.to_string()))
 }
 
+/// `tc.val_stride`, halved (down to 1) until the validation episodes hold
+/// `tc.min_val_chunks` windows; counted from the episodes' lengths, so the
+/// frames are read once, at the stride chosen.
+fn val_stride(
+    ds: &Dataset,
+    episodes: &[u64],
+    horizon: usize,
+    tc: &TrainConfig,
+) -> Result<usize, TrainError> {
+    let count = |stride| -> Result<usize, TrainError> {
+        let w = windows(horizon, stride)?;
+        let mut n = 0;
+        for &e in episodes {
+            let len = ds.episode(e).map_err(DataError::from)?.length as usize;
+            n += w
+                .windows(len)
+                .map_err(|e| TrainError::Config(e.to_string()))?
+                .len();
+        }
+        Ok(n)
+    };
+    let mut stride = tc.val_stride;
+    while stride > 1 && count(stride)? < tc.min_val_chunks {
+        stride = (stride / 2).max(1);
+    }
+    Ok(stride)
+}
+
 /// Positive and negative items of one kind (recorded windows or candidates).
 struct Pools {
     pos: Vec<usize>,
@@ -356,13 +384,7 @@ pub fn train_on(
         ));
     }
     let h = cfg.horizon;
-    for (what, p) in [("action", cfg.action_patch), ("suffix", cfg.suffix_patch)] {
-        if p == 0 || !h.is_multiple_of(p) {
-            return Err(TrainError::Config(format!(
-                "the {what} patch {p} does not divide the horizon {h}"
-            )));
-        }
-    }
+    cfg.check_patches().map_err(TrainError::Config)?;
     let load = |part: &str, eps: &[u64], stride| -> Result<ChunkSet, TrainError> {
         obs.loading(part, eps.len());
         Ok(ChunkSet::load(
@@ -376,12 +398,8 @@ pub fn train_on(
         )?)
     };
     let train_set = load("training", &split.train, tc.stride)?;
-    let mut val_stride = tc.val_stride;
-    let mut val_set = load("validation", &split.val, val_stride)?;
-    while val_set.samples.len() < tc.min_val_chunks && val_stride > 1 {
-        val_stride = (val_stride / 2).max(1);
-        val_set = load("validation", &split.val, val_stride)?;
-    }
+    let val_stride = val_stride(ds, &split.val, h, &tc)?;
+    let val_set = load("validation", &split.val, val_stride)?;
     let norm = match &resumed {
         Some(l) => l.meta.norm.clone(),
         None => train_set.fit_normalizer(&spec)?,
