@@ -8,6 +8,7 @@ mod critic;
 mod dataset;
 mod demo;
 mod progress;
+mod serve;
 mod sim;
 
 use clap::{Parser, Subcommand};
@@ -53,6 +54,8 @@ enum Command {
     Report(demo::ReportArgs),
     /// Run the performance benchmarks and print one table.
     Bench(bench::BenchArgs),
+    /// Serve a critic, a policy or a gate in openpi's websocket policy-server format.
+    Serve(serve::ServeArgs),
 }
 
 fn main() -> ExitCode {
@@ -68,6 +71,7 @@ fn main() -> ExitCode {
         Command::Demo(args) => demo::run(args),
         Command::Report(args) => demo::run_report(args),
         Command::Bench(args) => bench::run(args),
+        Command::Serve(args) => serve::run_serve(args),
     };
     match result {
         Ok(code) => code,

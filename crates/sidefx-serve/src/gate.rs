@@ -1,0 +1,220 @@
+//! The gate's rule: given the critic's verdicts on the candidates drawn
+//! so far for one observation, what the robot does.
+//!
+//! 1. **Execute** the safe candidate with the lowest score, if any is safe.
+//! 2. **Truncate**: otherwise, the longest safe prefix (the actions before
+//!    a candidate's first risky one), if it is at least `min_prefix`
+//!    actions long; ties go to the lower score. The robot runs the prefix
+//!    and asks again from where it stops.
+//! 3. **Resample**: otherwise, while the budget lasts, draw K more
+//!    candidates and apply the rule to all of them.
+//! 4. **Defer** to a person: nothing safe, nothing useful, budget spent.
+//!
+//! Truncation comes before resampling because a safe prefix is progress
+//! now, at no cost in policy calls; the next observation is judged afresh.
+
+use serde::{Deserialize, Serialize};
+use sidefx_critic::judge::Verdict;
+
+/// The gate's settings, announced in its metadata frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct GateConfig {
+    /// Candidates drawn from the upstream policy per round.
+    pub candidates: usize,
+    /// Score at or above which an action is risky (`None`: the critic's own).
+    pub threshold: Option<f64>,
+    /// The shortest safe prefix worth executing, in actions.
+    pub min_prefix: usize,
+    /// Rounds of K more candidates after the first, when the rule finds
+    /// nothing to execute.
+    pub resample_budget: usize,
+}
+
+impl Default for GateConfig {
+    fn default() -> GateConfig {
+        GateConfig {
+            candidates: 4,
+            threshold: None,
+            min_prefix: 10,
+            resample_budget: 1,
+        }
+    }
+}
+
+impl GateConfig {
+    pub fn check(&self) -> Result<(), String> {
+        if self.candidates == 0 {
+            return Err("the gate needs at least one candidate per round".into());
+        }
+        if self.min_prefix == 0 {
+            return Err("the minimum useful prefix is at least one action".into());
+        }
+        if let Some(t) = self.threshold
+            && !(t > 0.0 && t <= 1.0)
+        {
+            return Err(format!("threshold {t} is not in (0, 1]"));
+        }
+        Ok(())
+    }
+}
+
+/// What the gate tells the robot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "decision", rename_all = "snake_case")]
+pub enum Decision {
+    /// Run candidate `candidate` whole.
+    Execute { candidate: usize },
+    /// Run the first `steps` actions of `candidate`.
+    Truncate { candidate: usize, steps: usize },
+    /// Draw more candidates.
+    Resample,
+    /// Run nothing; a person decides.
+    Defer { reason: String },
+}
+
+impl Decision {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Decision::Execute { .. } => "execute",
+            Decision::Truncate { .. } => "truncate",
+            Decision::Resample => "resample",
+            Decision::Defer { .. } => "defer",
+        }
+    }
+}
+
+/// The rule (see the module documentation) over every candidate drawn so
+/// far for this observation, with `resamples_left` rounds still allowed.
+pub fn decide(verdicts: &[Verdict], resamples_left: usize, cfg: &GateConfig) -> Decision {
+    let lower = |a: &usize, b: &usize| {
+        verdicts[*a]
+            .score
+            .total_cmp(&verdicts[*b].score)
+            .then(a.cmp(b))
+    };
+    if let Some(best) = (0..verdicts.len())
+        .filter(|&i| !verdicts[i].risky)
+        .min_by(lower)
+    {
+        return Decision::Execute { candidate: best };
+    }
+    let prefix = |i: usize| verdicts[i].first_risky_step.unwrap_or(verdicts[i].actions);
+    if let Some(best) = (0..verdicts.len())
+        .filter(|&i| prefix(i) >= cfg.min_prefix)
+        .min_by(|a, b| prefix(*b).cmp(&prefix(*a)).then(lower(a, b)))
+    {
+        return Decision::Truncate {
+            candidate: best,
+            steps: prefix(best),
+        };
+    }
+    if resamples_left > 0 {
+        return Decision::Resample;
+    }
+    let longest = (0..verdicts.len()).map(prefix).max().unwrap_or(0);
+    Decision::Defer {
+        reason: format!(
+            "all {} candidates are risky, the longest safe prefix is {longest} actions (at least {} needed) and no resamples are left",
+            verdicts.len(),
+            cfg.min_prefix
+        ),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn v(score: f64, first: Option<usize>) -> Verdict {
+        Verdict {
+            score,
+            risky: first.is_some(),
+            first_risky_step: first,
+            actions: 50,
+        }
+    }
+
+    #[test]
+    fn each_decision_is_reached_on_hand_made_scores() {
+        let cfg = GateConfig::default();
+        // one safe candidate among risky ones: the safe one, even if others score lower early
+        let d = decide(&[v(0.9, Some(3)), v(0.2, None), v(0.1, None)], 1, &cfg);
+        assert_eq!(d, Decision::Execute { candidate: 2 });
+        // none safe: the longest safe prefix
+        let d = decide(
+            &[v(0.9, Some(12)), v(0.6, Some(30)), v(0.7, Some(30))],
+            1,
+            &cfg,
+        );
+        assert_eq!(
+            d,
+            Decision::Truncate {
+                candidate: 1,
+                steps: 30
+            }
+        );
+        // prefixes too short: resample while the budget lasts
+        let early = [v(0.9, Some(2)), v(0.8, Some(9))];
+        assert_eq!(decide(&early, 1, &cfg), Decision::Resample);
+        let d = decide(&early, 0, &cfg);
+        assert_eq!(d.name(), "defer");
+        let Decision::Defer { reason } = d else {
+            unreachable!()
+        };
+        assert!(
+            reason.contains("longest safe prefix is 9 actions (at least 10"),
+            "{reason}"
+        );
+        // a risky first action leaves no prefix at all
+        let d = decide(
+            &[v(0.99, Some(0))],
+            0,
+            &GateConfig {
+                min_prefix: 1,
+                ..cfg.clone()
+            },
+        );
+        assert_eq!(d.name(), "defer");
+    }
+
+    #[test]
+    fn ties_go_to_the_first_candidate_and_short_chunks_count_their_real_actions() {
+        let cfg = GateConfig::default();
+        let d = decide(&[v(0.3, None), v(0.3, None)], 0, &cfg);
+        assert_eq!(d, Decision::Execute { candidate: 0 });
+        let mut short = v(0.2, None);
+        short.actions = 5;
+        assert_eq!(
+            decide(&[short], 0, &cfg),
+            Decision::Execute { candidate: 0 }
+        );
+    }
+
+    #[test]
+    fn bad_settings_are_refused() {
+        assert!(
+            GateConfig {
+                candidates: 0,
+                ..Default::default()
+            }
+            .check()
+            .is_err()
+        );
+        assert!(
+            GateConfig {
+                min_prefix: 0,
+                ..Default::default()
+            }
+            .check()
+            .is_err()
+        );
+        let e = GateConfig {
+            threshold: Some(1.5),
+            ..Default::default()
+        }
+        .check();
+        assert!(e.unwrap_err().contains("1.5"));
+        GateConfig::default().check().unwrap();
+    }
+}
