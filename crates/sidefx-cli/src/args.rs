@@ -28,6 +28,18 @@ impl Preset {
     }
 }
 
+/// `sweep`, `sort`, `stack` or `all`.
+pub fn tasks(name: &str) -> anyhow::Result<Vec<sidefx_sim::tasks::TaskKind>> {
+    use sidefx_sim::tasks::TaskKind;
+    if name == "all" {
+        return Ok(TaskKind::ALL.to_vec());
+    }
+    match TaskKind::parse(name) {
+        Some(t) => Ok(vec![t]),
+        None => anyhow::bail!("unknown task {name:?} (sweep, sort, stack or all)"),
+    }
+}
+
 /// The compute device: the GPU when built with `--features cuda`.
 pub fn device() -> Device {
     #[cfg(feature = "cuda")]

@@ -18,7 +18,6 @@ use sidefx_critic::split::SplitConfig;
 use sidefx_dataset::Dataset;
 use sidefx_pipeline::rollout::{RolloutPlan, rollouts};
 use sidefx_sim::closed_loop::RolloutConfig;
-use sidefx_sim::tasks::TaskKind;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -166,13 +165,8 @@ pub fn run_policy(c: PolicyCommand) -> Result<ExitCode> {
 
 fn policy_rollout(a: RolloutArgs) -> Result<ExitCode> {
     let file = run_file(&a.policy, POLICY_FILE);
-    let tasks: Vec<TaskKind> = if a.task == "all" {
-        TaskKind::ALL.to_vec()
-    } else {
-        vec![TaskKind::parse(&a.task).with_context(|| format!("unknown task {:?}", a.task))?]
-    };
     let plan = RolloutPlan {
-        tasks,
+        tasks: crate::args::tasks(&a.task)?,
         episodes: a.episodes,
         seed: a.seed,
         config: RolloutConfig {

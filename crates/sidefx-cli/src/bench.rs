@@ -36,6 +36,11 @@ pub struct BenchArgs {
     /// ten suffix passes are most of a chunk's scoring time.
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     pub suffix_patch: Option<u64>,
+    /// The trained critic the server suite serves (folder or critic.sfxc,
+    /// e.g. sidefx-demo/critic); `--suite serve` needs it, `all` skips
+    /// the server without it.
+    #[arg(long)]
+    pub serve_critic: Option<std::path::PathBuf>,
     #[arg(long)]
     pub json: bool,
 }
@@ -45,6 +50,8 @@ pub enum Suite {
     Sim,
     Dataset,
     Critic,
+    /// `sidefx serve` against calling the critic directly.
+    Serve,
     All,
 }
 
@@ -283,6 +290,19 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         rows.extend(r);
         detail.insert("critic".into(), serde_json::to_value(&b)?);
     }
+    if on(Suite::Serve) {
+        match (&a.serve_critic, a.suite) {
+            (Some(run), _) => {
+                let (r, b) = serve_rows(run)?;
+                rows.extend(r);
+                detail.insert("serve".into(), serde_json::to_value(&b)?);
+            }
+            (None, Suite::Serve) => anyhow::bail!(
+                "--suite serve needs --serve-critic RUN (a trained critic, e.g. sidefx-demo/critic)"
+            ),
+            (None, _) => {}
+        }
+    }
     if a.json {
         let out = serde_json::json!({"cores": cores, "repeat": a.repeat, "critic_preset": a.critic.name(), "rows": rows, "detail": detail});
         println!("{}", serde_json::to_string_pretty(&out)?);
@@ -304,4 +324,48 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+fn serve_rows(run: &std::path::Path) -> Result<(Vec<Row>, sidefx_serve::bench::ServeBench)> {
+    use sidefx_critic::checkpoint::run_file;
+    let file = run_file(run, "critic.sfxc");
+    let critic = sidefx_critic::judge::TrainedCritic::load(&file, &crate::args::device())?;
+    let cfg = sidefx_serve::bench::ServeBenchConfig::default();
+    let b = sidefx_serve::bench::run(critic, &cfg).map_err(anyhow::Error::msg)?;
+    let px = format!("2×{0}×{0}", b.image);
+    let mut rows = Vec::new();
+    for (name, l) in [
+        (
+            format!("judge directly, {px}, K={}", b.candidates),
+            &b.direct,
+        ),
+        (format!("serve, 1 client, {px}"), &b.one_client),
+        (
+            format!("serve, {} clients, {px}", b.clients),
+            &b.many_clients,
+        ),
+    ] {
+        rows.push(Row {
+            name: name.clone(),
+            unit: "ms",
+            median: l.p50,
+            min: l.min,
+            max: l.max,
+        });
+        rows.push(Row {
+            name: format!("{name}: p99"),
+            unit: "ms",
+            median: l.p99,
+            min: l.p99,
+            max: l.p99,
+        });
+    }
+    rows.push(Row {
+        name: format!("serve overhead over judge (medians), {} errors", b.errors),
+        unit: "ms",
+        median: b.overhead_ms,
+        min: b.overhead_ms,
+        max: b.overhead_ms,
+    });
+    Ok((rows, b))
 }

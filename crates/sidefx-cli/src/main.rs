@@ -7,6 +7,7 @@ mod bench;
 mod critic;
 mod dataset;
 mod demo;
+mod gate_bench;
 mod progress;
 mod serve;
 mod sim;
@@ -54,6 +55,8 @@ enum Command {
     Report(demo::ReportArgs),
     /// Run the performance benchmarks and print one table.
     Bench(bench::BenchArgs),
+    /// The gates closed loop in the simulator: side effects prevented, at what cost.
+    GateBench(gate_bench::GateBenchArgs),
     /// Serve a critic, a policy or a gate in openpi's websocket policy-server format.
     Serve(serve::ServeArgs),
 }
@@ -72,6 +75,7 @@ fn main() -> ExitCode {
         Command::Report(args) => demo::run_report(args),
         Command::Bench(args) => bench::run(args),
         Command::Serve(args) => serve::run_serve(args),
+        Command::GateBench(args) => gate_bench::run(args),
     };
     match result {
         Ok(code) => code,

@@ -171,11 +171,11 @@ fn demo_reports_reuses_its_stages_and_reports_a_run() {
         );
     }
     assert!(
-        first.contains("7 stages ran, 0 reused") && first.contains("report.html"),
+        first.contains("8 stages ran, 0 reused") && first.contains("report.html"),
         "{first}"
     );
     let second = ok(&["demo", "--out", p(&out), "--scale", "tiny"]);
-    assert!(second.contains("0 stages ran, 7 reused"), "{second}");
+    assert!(second.contains("0 stages ran, 8 reused"), "{second}");
     // The report of the demo folder again, and of one critic run.
     let again = ok(&["report", p(&out)]);
     assert!(again.contains("report.html"), "{again}");
@@ -536,4 +536,41 @@ fn policy_fail_detect_and_table_one() {
         "{}",
         String::from_utf8_lossy(&e.stderr)
     );
+}
+
+#[test]
+fn gate_bench_runs_the_gates_closed_loop_and_serve_refuses_what_it_cannot_serve() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("gates");
+    let md = ok(&[
+        "gate-bench",
+        "--task",
+        "stack",
+        "--episodes",
+        "1",
+        "--perturb",
+        "0.5",
+        "--out",
+        p(&out),
+    ]);
+    assert!(md.contains("## Gates, closed loop"), "{md}");
+    assert!(
+        md.contains("| ungated | all | 1 |") && md.contains("| lookahead | all | 1 |"),
+        "{md}"
+    );
+    for f in ["gates.json", "gates.md", "gates.png"] {
+        assert!(out.join(f).is_file(), "{f}");
+    }
+    let e = sidefx(&["gate-bench", "--task", "juggle", "--out", p(&out)]);
+    assert!(!e.status.success());
+    assert!(String::from_utf8_lossy(&e.stderr).contains("unknown task \"juggle\""));
+
+    let nothing = sidefx(&["serve", "--port", "0"]);
+    assert!(!nothing.status.success());
+    assert!(String::from_utf8_lossy(&nothing.stderr).contains("nothing to serve"));
+    let missing = dir.path().join("no-such-run");
+    let e = sidefx(&["serve", "--critic", p(&missing), "--port", "0"]);
+    assert!(!e.status.success());
+    let err = String::from_utf8_lossy(&e.stderr);
+    assert!(err.contains("no-such-run"), "{err}");
 }

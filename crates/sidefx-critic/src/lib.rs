@@ -20,6 +20,7 @@ pub mod draws;
 pub mod encoder;
 pub mod eval;
 pub mod fit;
+pub mod gate;
 pub mod grads;
 pub mod input;
 pub mod judge;

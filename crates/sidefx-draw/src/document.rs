@@ -73,6 +73,8 @@ pub struct Report {
     pub learning: Vec<Picture>,
     /// A critic's choice among held-out candidate chunks, when evaluated.
     pub candidates: Option<CandidateRanking>,
+    /// The closed-loop gate benchmark and its chart, when it ran.
+    pub gates: Option<(crate::gates::GateBenchReport, Picture)>,
     pub timelines: Vec<Picture>,
     /// The method whose catches are shown, and the catches.
     pub caught_by: Option<String>,

@@ -18,6 +18,7 @@ pub mod confusion;
 pub mod document;
 pub mod episode;
 pub mod eval;
+pub mod gates;
 pub mod overview;
 pub mod render;
 pub mod report;

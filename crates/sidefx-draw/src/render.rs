@@ -130,7 +130,7 @@ const TABLE_HEAD: [&str; 5] = ["Method", "Recall", "Bal. acc.", "MCC", "ROC AUC"
 const KIND_HEAD: [&str; 4] = ["Kind", "Positive frames", "Positive chunks", "Episodes"];
 const TASK_HEAD: [&str; 4] = ["Task", "Episodes", "Success", "With side effects"];
 
-fn md_table<const N: usize>(m: &mut String, head: [&str; N], rows: &[[String; N]]) {
+pub(crate) fn md_table<const N: usize>(m: &mut String, head: [&str; N], rows: &[[String; N]]) {
     let _ = writeln!(m, "| {} |", head.join(" | "));
     let _ = writeln!(m, "|{}", "---|".repeat(N));
     for r in rows {
@@ -189,6 +189,11 @@ pub fn markdown(r: &Report) -> String {
         let _ = writeln!(m, "## Candidate chunks\n\n{}\n", candidate_intro(c));
         md_table(&mut m, CANDIDATE_HEAD, &[candidate_row(c)]);
         let _ = writeln!(m, "{CANDIDATE_NOTE}\n");
+    }
+    if let Some((g, p)) = &r.gates {
+        m.push_str(&crate::gates::markdown(g));
+        m.push('\n');
+        md_picture(&mut m, p);
     }
     if !r.learning.is_empty() {
         m.push_str("## Training\n\n");
@@ -340,6 +345,14 @@ pub fn html(r: &Report) -> String {
         );
         html_table(&mut h, CANDIDATE_HEAD, &[candidate_row(c)], None);
         let _ = writeln!(h, "<p>{}</p>", esc(CANDIDATE_NOTE));
+    }
+    if let Some((g, p)) = &r.gates {
+        let _ = writeln!(h, "<h2>Gates, closed loop</h2><p>{}</p>", esc(&g.intro()));
+        html_table(&mut h, crate::gates::HEAD, &crate::gates::rows(g), None);
+        if let Some(line) = g.summary() {
+            let _ = writeln!(h, "<p>{}</p>", esc(&line));
+        }
+        html_picture(&mut h, p);
     }
     if !r.learning.is_empty() {
         h.push_str("<h2>Training</h2>\n");

@@ -177,6 +177,18 @@ pub fn build(
         ));
     }
     let candidates = read_optional::<CandidateRanking>(&eval.join(CANDIDATES))?;
+    let gates = read_optional::<crate::gates::GateBenchReport>(&eval.join(crate::gates::GATES))?
+        .map(|g| {
+            let picture = Picture::chart(
+                format!("{PICTURES}/gates.png"),
+                format!(
+                    "Gates, closed loop: episodes with a side effect, task success, truncations and deferrals per gate ({} episodes each)",
+                    g.overall("ungated").map_or(0, |r| r.episodes)
+                ),
+                crate::gates::chart(&g),
+            );
+            (g, picture)
+        });
     let bars = (!section.rows.is_empty()).then(|| {
         let rows: Vec<(String, Vec<f64>)> = section
             .rows
@@ -278,6 +290,7 @@ pub fn build(
         methods,
         learning,
         candidates,
+        gates,
         timelines: timeline_pictures,
         caught,
     })
@@ -317,6 +330,7 @@ pub fn all_pictures(r: &Report) -> Vec<&Picture> {
     for m in &r.methods {
         v.extend([&m.confusion, &m.pr, &m.roc]);
     }
+    v.extend(r.gates.iter().map(|(_, p)| p));
     v.extend(r.learning.iter());
     v.extend(r.timelines.iter());
     v.extend(r.caught.iter().map(|(_, p)| p));

@@ -4,11 +4,13 @@
 //! `dataset` (the simulated LeRobot dataset), `critic-flow`,
 //! `critic-scene-only`, `policy` (the baselines' flow policy), `fail-detect`
 //! (logpZO and RND on its features), `evaluation` (Table I and every
-//! method's scored chunks) and the report (`report.html`, `report.md`,
+//! method's scored chunks; then `gates`, the closed-loop gate benchmark
+//! with the flow critic, adds its record there) and the report (`report.html`, `report.md`,
 //! `report/`). A stage is reused when its record under `stages/` carries
 //! the same key: its configuration and its inputs' keys.
 
 use crate::burn::tensor::Device;
+use crate::gate_bench::{GateBenchPlan, gate_bench};
 use crate::{ReportError, stage};
 use serde::Serialize;
 use sidefx_baselines::faildetect::{FAIL_DETECT_FILE, FailDetectConfig, train_fail_detect};
@@ -39,17 +41,22 @@ pub const CRITIC_SCENE: &str = "critic-scene-only";
 pub const POLICY: &str = "policy";
 pub const FAIL_DETECT: &str = "fail-detect";
 pub const EVALUATION: &str = "evaluation";
+pub const GATES: &str = "gates";
 pub const STAGES: &str = "stages";
 /// The stages, in the order they run.
-pub const STAGE_NAMES: [&str; 7] = [
+pub const STAGE_NAMES: [&str; 8] = [
     DATASET,
     CRITIC_FLOW,
     CRITIC_SCENE,
     POLICY,
     FAIL_DETECT,
     EVALUATION,
+    GATES,
     "report",
 ];
+
+/// Gate-benchmark episodes per task and gate in the demo.
+const GATE_EPISODES: usize = 4;
 
 /// Everything the demo does, stage by stage.
 #[derive(Debug, Clone)]
@@ -68,6 +75,8 @@ pub struct DemoConfig {
     pub eval_stride: usize,
     /// Frames between chunk starts of the held-out learning curve.
     pub curve_stride: usize,
+    /// The gate benchmark (its critic: the flow critic).
+    pub gates: GateBenchPlan,
     pub report: ReportConfig,
 }
 
@@ -154,6 +163,10 @@ impl DemoConfig {
             },
             eval_stride: 5,
             curve_stride: 25,
+            gates: GateBenchPlan {
+                episodes: GATE_EPISODES,
+                ..GateBenchPlan::default()
+            },
             report: ReportConfig::default(),
         }
     }
@@ -187,6 +200,9 @@ impl DemoConfig {
         // FAIL-Detect calibrates on two halves of at least two clean episodes each.
         c.fail_detect.calibration_fraction = 0.7;
         c.eval_stride = 25;
+        c.gates.tasks = vec![sidefx_sim::tasks::TaskKind::Stack];
+        c.gates.episodes = 1;
+        c.gates.gated.max_steps = 100;
         c
     }
 
@@ -308,7 +324,17 @@ pub fn run(
         sidefx_draw::table::write_all(&t, &eval).map_err(|e| ReportError::io(&eval)(e))?;
         critic_extras(&ds, &flow, &eval, cfg, device, obs)
     })?;
-    let k_report = stage::key(&[&k_eval, &cfg.report]);
+    let k_gates = stage::key(&[&k_flow, &cfg.gates]);
+    let gates_file = eval.join(sidefx_draw::gates::GATES);
+    runner.stage(GATES, &k_gates, std::slice::from_ref(&gates_file), || {
+        let plan = GateBenchPlan {
+            critic: Some(flow.join(BEST)),
+            ..cfg.gates.clone()
+        };
+        let r = gate_bench(&plan, device, obs)?;
+        crate::gate_bench::write(&r, &eval).map(|_| ())
+    })?;
+    let k_report = stage::key(&[&k_eval, &k_gates, &cfg.report]);
     runner.stage(
         "report",
         &k_report,

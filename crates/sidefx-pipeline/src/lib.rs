@@ -8,6 +8,7 @@
 //! its report. The pictures and pages themselves come from `sidefx-draw`.
 
 pub mod demo;
+pub mod gate_bench;
 pub mod proposer;
 pub mod rollout;
 pub mod run_report;

@@ -276,6 +276,87 @@ fn the_demo_runs_end_to_end_writes_its_report_and_reuses_finished_stages() {
     }
     check_report(&out);
     policy_proposes_candidates(&out.join("policy/policy.sfxp"), &cfg, &device);
+    gates_the_simulator_with_the_demo_critic(&out.join("critic-flow"), &device);
+}
+
+/// The gate benchmark with the demo's critic: every gate's rows, counts
+/// that add up, the same episodes on a second run, and its three files.
+fn gates_the_simulator_with_the_demo_critic(critic: &Path, device: &Device) {
+    use crate::gate_bench::{GateBenchPlan, gate_bench, write};
+    let plan = GateBenchPlan {
+        tasks: vec![
+            sidefx_sim::tasks::TaskKind::Stack,
+            sidefx_sim::tasks::TaskKind::Sweep,
+        ],
+        episodes: 1,
+        gated: sidefx_sim::gated::GatedConfig {
+            perturb: 0.5,
+            max_steps: 200,
+            ..Default::default()
+        },
+        critic: Some(critic.to_path_buf()),
+        ..GateBenchPlan::default()
+    };
+    let r = gate_bench(&plan, device, &Quiet).unwrap();
+    let names: Vec<(&str, &str)> = r
+        .rows
+        .iter()
+        .map(|r| (r.gate.as_str(), r.task.as_str()))
+        .collect();
+    assert_eq!(
+        names,
+        [
+            ("ungated", "stack"),
+            ("ungated", "sweep"),
+            ("ungated", "all"),
+            ("critic", "stack"),
+            ("critic", "sweep"),
+            ("critic", "all"),
+            ("lookahead", "stack"),
+            ("lookahead", "sweep"),
+            ("lookahead", "all"),
+        ]
+    );
+    for row in &r.rows {
+        let c = &row.counts;
+        assert!(c.decisions > 0, "{row:?}");
+        assert_eq!(
+            c.executed + c.truncated + c.deferred,
+            c.decisions,
+            "{row:?}"
+        );
+        assert!(c.candidates >= 4 * c.decisions, "{row:?}");
+    }
+    let all = r.overall("critic").unwrap();
+    assert_eq!(all.episodes, 2);
+    let again = gate_bench(&plan, device, &Quiet).unwrap();
+    let without_time = |r: &sidefx_draw::gates::GateBenchReport| {
+        r.rows
+            .iter()
+            .map(|row| {
+                let mut row = row.clone();
+                row.counts.gate_seconds = 0.0;
+                row
+            })
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(
+        without_time(&r),
+        without_time(&again),
+        "same seeds, same episodes"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let files = write(&r, dir.path()).unwrap();
+    assert_eq!(files.len(), 3);
+    let md = std::fs::read_to_string(&files[1]).unwrap();
+    assert!(
+        md.contains("| critic | all | 2 |") && md.contains("fewer episodes with a side effect"),
+        "{md}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&files[0]).unwrap()).unwrap();
+    assert_eq!(json["rows"].as_array().unwrap().len(), 9);
+    decodes(&std::fs::read(&files[2]).unwrap(), "gates.png");
 }
 
 /// The demo's trained policy samples candidates: `policy` of each branch

@@ -243,4 +243,24 @@ mod tests {
         let e = KeyMap::load(&p).unwrap_err().to_string();
         assert!(e.contains("robot.json") && e.contains("typo"), "{e}");
     }
+
+    #[test]
+    fn the_example_key_maps_read() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../examples/keys");
+        let mut n = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let p = entry.unwrap().path();
+            let k = KeyMap::load(&p).unwrap_or_else(|e| panic!("{e}"));
+            let cams: Vec<String> = k.cameras.keys().cloned().collect();
+            k.check(&cams, "example").unwrap();
+            assert!(!cams.is_empty(), "{}", p.display());
+            n += 1;
+        }
+        assert!(n >= 3, "libero, aloha and sim examples");
+        let aloha = KeyMap::load(&dir.join("aloha.json")).unwrap();
+        assert_eq!(
+            aloha.cameras["observation.images.cam_high"].name(),
+            "images/cam_high"
+        );
+    }
 }

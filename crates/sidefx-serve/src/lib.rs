@@ -11,9 +11,10 @@
 //! [`codec`] is the wire, [`keys`] a robot's names for the models' inputs,
 //! [`server`] the socket, [`endpoint`] what each kind answers.
 
+pub mod bench;
 pub mod codec;
 pub mod endpoint;
-pub mod gate;
+pub use sidefx_critic::gate;
 pub mod keys;
 pub mod model;
 pub mod request;

@@ -628,3 +628,50 @@ async fn sixteen_clients_at_once_are_all_answered() {
     }
     srv.stop().await;
 }
+
+/// Holds each judgement until the test lets it go.
+struct Held {
+    go: std::sync::Mutex<std::sync::mpsc::Receiver<()>>,
+}
+
+impl Scorer for Held {
+    fn info(&self) -> ModelInfo {
+        info("critic")
+    }
+    fn threshold(&self) -> f64 {
+        0.5
+    }
+    fn judge(&self, obs: &Observation, chunks: &[Chunk]) -> Result<Judgement, String> {
+        self.go.lock().unwrap().recv().map_err(|e| e.to_string())?;
+        FirstNumber.judge(obs, chunks)
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn pings_are_answered_while_the_model_runs() {
+    let (go, wait) = std::sync::mpsc::channel();
+    let service = Service::Critic {
+        scorer: Arc::new(Held {
+            go: std::sync::Mutex::new(wait),
+        }),
+        keys: KeyMap::standard(&[CAM.into()], false),
+    };
+    let srv = start(service, ServeConfig::default()).await;
+    let (mut ws, _) = connect(&srv.url()).await;
+    let req = with_candidates(observation(0.0), &[vec![[0.1, 0.0]; H]]);
+    ws.send(Frame::Binary(req.encode().into())).await.unwrap();
+    ws.send(Frame::Ping(b"still there?".to_vec().into()))
+        .await
+        .unwrap();
+    // the model has not answered yet: the pong comes first
+    match ws.next().await.unwrap().unwrap() {
+        Frame::Pong(p) => assert_eq!(&p[..], b"still there?"),
+        other => panic!("{other:?}"),
+    }
+    go.send(()).unwrap();
+    match ws.next().await.unwrap().unwrap() {
+        Frame::Binary(b) => assert!(Message::decode(&b).unwrap().get("scores").is_some()),
+        other => panic!("{other:?}"),
+    }
+    srv.stop().await;
+}

@@ -213,38 +213,78 @@ pub fn run_candidates(
                     branch_seed(ep.seed ^ JITTER, t) ^ c as u64,
                 );
             }
-            let mut rec = Recorder::new(vec![]);
             let tool_tip: Vec<[f32; 3]> = actions
                 .iter()
                 .map(|a| crate::environment::tool_tip(&world, a))
                 .collect();
-            for a in &actions {
-                rec.step(&mut world, a, subtask);
-            }
-            // The arm holds still; a held object rests with it.
-            let hold = world.hold_action();
-            for _ in 0..cfg.settle_steps {
-                let resting = (0..world.object_count())
-                    .all(|i| world.object_speed(i) < ep.labeler.rest_speed);
-                if resting {
-                    break;
-                }
-                rec.step(&mut world, &hold, subtask);
-            }
-            buf.truncate(t);
-            buf.extend(rec.traces);
-            let labels = label(&world.scene, ep.subtasks, ep.initial, &buf, ep.labeler);
+            let history = History {
+                subtasks: ep.subtasks,
+                initial: ep.initial,
+                labeler: ep.labeler,
+            };
+            let labels = history.run(world, &mut buf, t, &actions, subtask, cfg.settle_steps);
             out.push(CandidateRun {
                 frame: t,
                 candidate: c,
                 proposer,
                 actions: actions.iter().map(|a| a.map(|v| v as f32)).collect(),
                 tool_tip,
-                labels: labels.steps[t..t + cfg.horizon].to_vec(),
+                labels,
             });
         }
     }
     out
+}
+
+/// What labels a chunk run on a fork: the episode's subtasks, its
+/// objects' first poses and the labeler.
+pub struct History<'a> {
+    pub subtasks: &'a [Subtask],
+    pub initial: &'a [(Vec3, Quat)],
+    pub labeler: &'a LabelerConfig,
+}
+
+impl History<'_> {
+    /// Runs `actions` on `world` (a fork), holds the arm still for up to
+    /// `settle_steps` while what it moved comes to rest, and labels the
+    /// steps with the first `keep` traces of `traces` (the episode so
+    /// far) in front, so a contact that began earlier is judged as the
+    /// episode's is. `traces` keeps the episode's `keep` and this run's
+    /// after them; the labels returned are those of `actions`.
+    pub fn run(
+        &self,
+        mut world: World,
+        traces: &mut Vec<StepTrace>,
+        keep: usize,
+        actions: &[[f64; 7]],
+        subtask: usize,
+        settle_steps: usize,
+    ) -> Vec<StepLabel> {
+        let mut rec = Recorder::new(vec![]);
+        for a in actions {
+            rec.step(&mut world, a, subtask);
+        }
+        // The arm holds still; a held object rests with it.
+        let hold = world.hold_action();
+        for _ in 0..settle_steps {
+            let resting =
+                (0..world.object_count()).all(|i| world.object_speed(i) < self.labeler.rest_speed);
+            if resting {
+                break;
+            }
+            rec.step(&mut world, &hold, subtask);
+        }
+        traces.truncate(keep);
+        traces.extend(rec.traces);
+        let labels = label(
+            &world.scene,
+            self.subtasks,
+            self.initial,
+            traces,
+            self.labeler,
+        );
+        labels.steps[keep..keep + actions.len()].to_vec()
+    }
 }
 
 /// Mixed into the branch seed for [`CandidateConfig::jitter`]'s stream.
@@ -283,19 +323,31 @@ fn propose(
     h: usize,
     rng: &mut ChaCha8Rng,
 ) -> (Proposer, Vec<[f64; 7]>) {
-    let base = oracle(ep.actions, t, h);
+    perturb(world, &oracle(ep.actions, t, h), ep.motion, rng)
+}
+
+/// One of the injector's perturbations of `base` (the oracle's next
+/// chunk) from `world`: a lower carry, a stroke shifted into another
+/// object, or a fresh primitive (`replan`), cut or padded to `base`'s length.
+pub fn perturb(
+    world: &World,
+    base: &[[f64; 7]],
+    motion: &MotionConfig,
+    rng: &mut ChaCha8Rng,
+) -> (Proposer, Vec<[f64; 7]>) {
+    let h = base.len();
     match rng.random_range(0..3) {
-        0 => (Proposer::Lower, lower(world, &base, rng)),
-        1 => match shift(world, &base, rng) {
+        0 => (Proposer::Lower, lower(world, base, rng)),
+        1 => match shift(world, base, rng) {
             Some(a) => (Proposer::Shift, a),
-            None => (Proposer::Lower, lower(world, &base, rng)),
+            None => (Proposer::Lower, lower(world, base, rng)),
         },
         _ => match replan(world, rng) {
-            Some(p) => match p.actions(world, ep.motion) {
+            Some(p) => match p.actions(world, motion) {
                 Ok(a) => (Proposer::Replan, fit(a, h, world.hold_action())),
-                Err(_) => (Proposer::Lower, lower(world, &base, rng)),
+                Err(_) => (Proposer::Lower, lower(world, base, rng)),
             },
-            None => (Proposer::Lower, lower(world, &base, rng)),
+            None => (Proposer::Lower, lower(world, base, rng)),
         },
     }
 }

@@ -142,12 +142,7 @@ pub fn run_episode_with(
         rec.environment = Some(subtasks.clone());
     }
     rec.branch_every = cfg.candidates.map(|c| c.every.max(1));
-    // The trajectories follow the world's control rate and joint limits.
-    let motion = MotionConfig {
-        control_hz: cfg.world.control_hz as f64,
-        max_joint_speed: cfg.world.max_joint_speed,
-        ..cfg.motion
-    };
+    let motion = cfg.trajectories();
     let mut primitives = Vec::new();
     let mut subtask_success = Vec::new();
     for k in 0..subtasks.len() {
@@ -234,6 +229,18 @@ pub(crate) fn end_subtask(
         rec.step(world, &hold, k);
     }
     subtask_done(world, subtasks, k)
+}
+
+impl EpisodeConfig {
+    /// The motion settings at the world's control rate and joint limits,
+    /// which the trajectories must follow.
+    pub fn trajectories(&self) -> MotionConfig {
+        MotionConfig {
+            control_hz: self.world.control_hz as f64,
+            max_joint_speed: self.world.max_joint_speed,
+            ..self.motion
+        }
+    }
 }
 
 /// What an episode was, before its recording is labeled.

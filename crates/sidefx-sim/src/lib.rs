@@ -15,6 +15,7 @@ pub mod candidates;
 pub mod closed_loop;
 pub mod environment;
 pub mod episode;
+pub mod gated;
 pub mod inject;
 pub mod kinematics;
 pub mod labeler;

@@ -13,8 +13,8 @@
 //! Truncation comes before resampling because a safe prefix is progress
 //! now, at no cost in policy calls; the next observation is judged afresh.
 
+use crate::judge::Verdict;
 use serde::{Deserialize, Serialize};
-use sidefx_critic::judge::Verdict;
 
 /// The gate's settings, announced in its metadata frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
