@@ -124,6 +124,12 @@ impl GateBenchReport {
     /// The critic's gate against none, when both ran.
     pub fn summary(&self) -> Option<String> {
         let (u, c) = (self.overall("ungated")?, self.overall("critic")?);
+        if u.with_side_effects == 0 {
+            return Some(format!(
+                "Without a gate no episode had a side effect ({} of {} with the critic's gate): nothing to prevent here.",
+                c.with_side_effects, c.episodes
+            ));
+        }
         let fewer = 1.0 - c.side_effect_rate() / u.side_effect_rate().max(1e-9);
         let mut s = format!(
             "The critic's gate has {:.0} % fewer episodes with a side effect than no gate ({} against {} of {}), at {:+.0} points of task success.",
@@ -186,7 +192,6 @@ pub fn markdown(r: &GateBenchReport) -> String {
     let mut s = format!("## Gates, closed loop\n\n{}\n\n", r.intro());
     crate::render::md_table(&mut s, HEAD, &rows(r));
     if let Some(line) = r.summary() {
-        s.push('\n');
         s.push_str(&line);
         s.push('\n');
     }
@@ -280,6 +285,9 @@ mod tests {
         let c = chart(&r);
         assert!(c.svg.contains("episodes with a side effect") && c.svg.contains("lookahead"));
         assert_eq!(&c.png[1..4], b"PNG");
+        let mut clean = r.clone();
+        clean.rows[0].with_side_effects = 0;
+        assert!(clean.summary().unwrap().contains("nothing to prevent"));
         // without a critic row there is no comparison to state
         let mut two = r.clone();
         two.rows.remove(1);

@@ -56,7 +56,7 @@ pub const STAGE_NAMES: [&str; 8] = [
 ];
 
 /// Gate-benchmark episodes per task and gate in the demo.
-const GATE_EPISODES: usize = 4;
+const GATE_EPISODES: usize = 10;
 
 /// Everything the demo does, stage by stage.
 #[derive(Debug, Clone)]

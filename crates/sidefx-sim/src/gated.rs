@@ -185,7 +185,12 @@ pub fn gated_rollout(
         let mut plan: Vec<[f64; 7]> = Vec::new();
         let mut at = 0;
         while steps < cfg.max_steps {
-            if at >= plan.len() {
+            // A policy proposes from what it sees; the subtask ends when
+            // its goal holds, as in a policy rollout.
+            if policy.is_some() && subtask_done(&world, &subtasks, k) {
+                break;
+            }
+            if policy.is_none() && at >= plan.len() {
                 // Between primitives only, as a scripted episode: a block
                 // carried over its zone is not yet placed there.
                 if subtask_done(&world, &subtasks, k) {
@@ -203,7 +208,8 @@ pub fn gated_rollout(
                     _ => break,
                 }
             }
-            let hold = *plan.last().expect("a plan");
+            // the oracle's next chunk (a policy's candidates need none)
+            let hold = plan.last().copied().unwrap_or(world.hold_action());
             let base: Vec<[f64; 7]> = (0..cfg.horizon)
                 .map(|i| plan.get(at + i).copied().unwrap_or(hold))
                 .collect();
@@ -411,5 +417,40 @@ mod tests {
         let b = gated_rollout(TaskKind::Sort, 5, &cfg(0.5), &mut First, None).unwrap();
         assert_eq!(a.episode.labels, b.episode.labels);
         assert_eq!(a.episode.frames, b.episode.frames);
+    }
+
+    /// Proposes holding still, and counts what it was asked.
+    struct Still(std::sync::atomic::AtomicUsize);
+    impl ChunkSampler for Still {
+        fn sample(
+            &self,
+            obs: &Observation,
+            n: usize,
+            _seed: u64,
+        ) -> Result<Vec<Vec<[f64; 7]>>, String> {
+            assert_eq!(obs.images.len(), 2, "a policy sees the cameras");
+            self.0.fetch_add(n, std::sync::atomic::Ordering::SeqCst);
+            let q = obs.state.map(|v| v as f64);
+            Ok(vec![vec![q; 10]; n])
+        }
+    }
+
+    #[test]
+    fn a_policy_proposer_is_asked_at_every_decision_until_the_steps_run_out() {
+        let still = Still(Default::default());
+        let c = GatedConfig {
+            max_steps: 100,
+            ..cfg(0.0)
+        };
+        let g = gated_rollout(TaskKind::Stack, 3, &c, &mut First, Some(&still)).unwrap();
+        assert!(!g.episode.success);
+        assert!(g.episode.labels.steps.iter().all(|l| !l.is_positive()));
+        let subtasks = g.episode.subtask_success.len();
+        // 100 steps of 25 per subtask: 4 decisions each
+        assert_eq!(g.counts.decisions, 4 * subtasks);
+        assert_eq!(
+            still.0.load(std::sync::atomic::Ordering::SeqCst),
+            4 * g.counts.decisions
+        );
     }
 }
