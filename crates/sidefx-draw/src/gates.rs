@@ -190,7 +190,7 @@ pub fn rows(r: &GateBenchReport) -> Vec<[String; 10]> {
 /// The record as Markdown: heading, what ran, the table, the summary.
 pub fn markdown(r: &GateBenchReport) -> String {
     let mut s = format!("## Gates, closed loop\n\n{}\n\n", r.intro());
-    crate::render::md_table(&mut s, HEAD, &rows(r));
+    crate::markup::md_table(&mut s, HEAD, &rows(r));
     if let Some(line) = r.summary() {
         s.push_str(&line);
         s.push('\n');

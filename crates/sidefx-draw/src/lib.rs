@@ -19,6 +19,7 @@ pub mod document;
 pub mod episode;
 pub mod eval;
 pub mod gates;
+mod markup;
 pub mod overview;
 pub mod render;
 pub mod report;

@@ -3,6 +3,7 @@
 //! as PNG data URIs), well-formed enough to read as XML.
 
 use crate::document::{CandidateRanking, Picture, Report};
+use crate::markup::md_table;
 use base64::Engine as _;
 use sidefx_baselines::table::TableRow;
 use std::fmt::Write as _;
@@ -129,15 +130,6 @@ const CANDIDATE_NOTE: &str = "Ranking: the probability that a safe candidate sco
 const TABLE_HEAD: [&str; 5] = ["Method", "Recall", "Bal. acc.", "MCC", "ROC AUC"];
 const KIND_HEAD: [&str; 4] = ["Kind", "Positive frames", "Positive chunks", "Episodes"];
 const TASK_HEAD: [&str; 4] = ["Task", "Episodes", "Success", "With side effects"];
-
-pub(crate) fn md_table<const N: usize>(m: &mut String, head: [&str; N], rows: &[[String; N]]) {
-    let _ = writeln!(m, "| {} |", head.join(" | "));
-    let _ = writeln!(m, "|{}", "---|".repeat(N));
-    for r in rows {
-        let _ = writeln!(m, "| {} |", r.join(" | "));
-    }
-    m.push('\n');
-}
 
 fn md_picture(m: &mut String, p: &Picture) {
     let _ = writeln!(m, "![{}]({})\n", p.caption, p.file);

@@ -623,8 +623,13 @@ async fn sixteen_clients_at_once_are_all_answered() {
             })
         })
         .collect();
-    for c in clients {
-        c.await.unwrap();
+    // bounded in time as in count: a stuck server fails the test, not CI
+    let all = futures_util::future::join_all(clients);
+    for c in tokio::time::timeout(Duration::from_secs(120), all)
+        .await
+        .expect("16 clients answered within two minutes")
+    {
+        c.unwrap();
     }
     srv.stop().await;
 }
