@@ -37,8 +37,9 @@ pub struct GateBenchPlan {
     pub episodes: usize,
     /// Layout seed, apart from the datasets' (0) and the rollouts' (1000).
     pub seed: u64,
+    /// How episodes run; its candidates per round and rounds are the
+    /// gate rule's (`gate.candidates`, `gate.resample_budget + 1`).
     pub gated: GatedConfig,
-    /// The gate rule's settings (its resample budget sets the rounds).
     pub gate: GateConfig,
     /// The critic run (folder or critic.sfxc); without one, no critic row.
     pub critic: Option<PathBuf>,

@@ -44,6 +44,8 @@ pub enum Service {
         seed: u64,
     },
     Gate {
+        /// Its threshold is the gate's (`gate.threshold` is set on the
+        /// critic when it is loaded).
         scorer: Arc<dyn Scorer>,
         keys: KeyMap,
         gate: GateConfig,
@@ -105,20 +107,17 @@ impl Service {
                 gate,
                 upstream,
                 upstream_metadata,
-            } => {
-                let threshold = gate.threshold.unwrap_or(scorer.threshold());
-                (
-                    "gate",
-                    serde_json::json!({
-                        "model": info(scorer.as_ref()),
-                        "threshold": threshold,
-                        "keys": keys,
-                        "gate": gate,
-                        "upstream": upstream.url,
-                    }),
-                    upstream_metadata.clone(),
-                )
-            }
+            } => (
+                "gate",
+                serde_json::json!({
+                    "model": info(scorer.as_ref()),
+                    "threshold": scorer.threshold(),
+                    "keys": keys,
+                    "gate": gate,
+                    "upstream": upstream.url,
+                }),
+                upstream_metadata.clone(),
+            ),
         };
         ours["role"] = role.into();
         ours["version"] = env!("CARGO_PKG_VERSION").into();
@@ -156,7 +155,7 @@ impl Service {
                 let obs = request::observation(&msg, keys)?;
                 let chunks = request::candidates(&msg, keys)?;
                 let t = Instant::now();
-                let (j, _) = judge(scorer, compute, obs, chunks).await?;
+                let j = judge(scorer, compute, obs, chunks).await?;
                 let infer = ms(t);
                 let mut reply = Message::default();
                 add_judgement(&mut reply, &j);
@@ -216,12 +215,12 @@ async fn judge(
     compute: &Arc<Semaphore>,
     obs: sidefx_critic::processor::Observation,
     chunks: Vec<Chunk>,
-) -> Result<(Judgement, Vec<Chunk>), RequestError> {
+) -> Result<Judgement, RequestError> {
     let permit = compute.clone().acquire_owned().await.expect("never closed");
     let scorer = scorer.clone();
     tokio::task::spawn_blocking(move || {
         let _permit = permit;
-        scorer.judge(&obs, &chunks).map(|j| (j, chunks))
+        scorer.judge(&obs, &chunks)
     })
     .await
     .map_err(|e| RequestError::Internal(e.to_string()))?
@@ -297,8 +296,13 @@ async fn gate_answer(
     // every candidate drawn: the upstream's reply and its actions (cut to
     // the critic's horizon: actions it has not judged are never run)
     let mut drawn: Vec<(Message, NdArray)> = Vec::new();
-    let mut verdicts: Vec<Verdict> = Vec::new();
-    let mut scores: Vec<Vec<f32>> = Vec::new();
+    // every candidate's judgement, all rounds
+    let mut all = Judgement {
+        scores: Vec::new(),
+        verdicts: Vec::new(),
+        threshold: scorer.threshold(),
+        flow_start: None,
+    };
     let (mut upstream_ms, mut judge_ms, mut rounds) = (0.0, 0.0, 0);
     let decision = loop {
         rounds += 1;
@@ -339,23 +343,17 @@ async fn gate_answer(
         }
         upstream_ms += ms(t);
         let t = Instant::now();
-        let (j, _) = judge(scorer, compute, obs.clone(), chunks).await?;
+        // the gate's threshold is the critic's own (set at launch)
+        let j = judge(scorer, compute, obs.clone(), chunks).await?;
         judge_ms += ms(t);
-        verdicts.extend(j.verdicts.iter().cloned());
-        scores.extend(j.scores.iter().cloned());
-        let threshold = gate.threshold.unwrap_or(j.threshold);
-        // the gate's threshold may differ from the critic's own
-        let judged: Vec<Verdict> = verdicts
-            .iter()
-            .zip(&scores)
-            .map(|(v, s)| rethreshold(v, s, threshold))
-            .collect();
-        match decide(&judged, gate.resample_budget + 1 - rounds, gate) {
+        all.threshold = j.threshold;
+        all.verdicts.extend(j.verdicts);
+        all.scores.extend(j.scores);
+        match decide(&all.verdicts, gate.resample_budget + 1 - rounds, gate) {
             Decision::Resample => continue,
-            d => break (d, judged, threshold),
+            d => break d,
         }
     };
-    let (decision, judged, threshold) = decision;
     let (mut reply, chosen, steps) = match &decision {
         Decision::Execute { candidate } => {
             let (r, a) = drawn[*candidate].clone();
@@ -390,15 +388,7 @@ async fn gate_answer(
         ours.set("reason", Value::from(reason.as_str()));
     }
     ours.set("rounds", Value::from(rounds as u64));
-    add_judgement(
-        &mut ours,
-        &Judgement {
-            scores,
-            verdicts: judged.clone(),
-            threshold,
-            flow_start: None,
-        },
-    );
+    add_judgement(&mut ours, &all);
     ours.set("upstream_ms", f64v(upstream_ms));
     ours.set("judge_ms", f64v(judge_ms));
     reply.set("sidefx", ours.to_value());
@@ -413,22 +403,10 @@ async fn gate_answer(
             Decision::Defer { reason } => format!(" ({reason})"),
             Decision::Resample => String::new(),
         },
-        judged.len(),
-        summary(&judged)
+        all.verdicts.len(),
+        summary(&all.verdicts)
     );
     Ok(Answer { reply, log })
-}
-
-/// A verdict at another threshold, from its per-action scores.
-fn rethreshold(v: &Verdict, scores: &[f32], threshold: f64) -> Verdict {
-    let real = &scores[..v.actions];
-    let first = real.iter().position(|&s| s as f64 >= threshold);
-    Verdict {
-        score: v.score,
-        risky: v.score >= threshold,
-        first_risky_step: first,
-        actions: v.actions,
-    }
 }
 
 /// JSON (the metadata's description) as msgpack.
