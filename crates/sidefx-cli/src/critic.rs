@@ -64,6 +64,16 @@ pub struct TrainArgs {
     /// Each action also carries the tool tip it commands (`action.tool_tip`).
     #[arg(long)]
     pub tool_tip: bool,
+    /// Also learn to predict the scene's true state
+    /// (`observation.environment_state`) from the camera tokens while
+    /// training, weighted by this much beside the head's loss (0 = off).
+    /// A training-only target: the critic still scores from cameras alone.
+    #[arg(long, default_value_t = 0.0, conflicts_with = "privileged")]
+    pub aux_environment: f64,
+    /// Side the cameras are resized to, in pixels (default: the preset's;
+    /// a multiple of its patch).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    pub image_size: Option<u64>,
     /// Camera tokens from a convolutional stem (strided residual convs with
     /// GroupNorm) instead of linear patches.
     #[arg(long)]
@@ -240,7 +250,24 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
     if a.tool_tip {
         spec = spec.with_tool_tip();
     }
+    if !(a.aux_environment >= 0.0 && a.aux_environment.is_finite()) {
+        bail!("--aux-environment must be a finite weight ≥ 0");
+    }
+    if a.aux_environment > 0.0 {
+        spec = spec.with_environment_target();
+    }
+    let preset = match a.image_size {
+        Some(n) if !(n as usize).is_multiple_of(preset.patch) => {
+            bail!(
+                "--image-size {n} is not a multiple of the patch {}",
+                preset.patch
+            )
+        }
+        Some(n) => preset.with_image(n as usize),
+        None => preset,
+    };
     let mut cfg = spec.size(&ds, preset)?;
+    cfg.aux_weight = a.aux_environment;
     cfg.action_conditioning = !a.scene_only;
     cfg.suffix_actions = !a.no_suffix_actions;
     if let Some(p) = a.action_patch {

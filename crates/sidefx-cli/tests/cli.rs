@@ -365,6 +365,25 @@ fn train_then_eval_a_tiny_critic() {
     let again = sidefx(&train);
     assert!(!again.status.success());
     assert!(String::from_utf8_lossy(&again.stderr).contains("--resume"));
+    // New settings that cannot work are refused by name, before training.
+    let other = dir.path().join("other");
+    for (flag, value, names) in [
+        ("--image-size", "20", "--image-size 20"),
+        ("--aux-environment", "NaN", "--aux-environment"),
+        // The synthetic set has no environment state to learn.
+        ("--aux-environment", "0.5", "observation.environment_state"),
+    ] {
+        let mut args = train.to_vec();
+        args[6] = p(&other);
+        args.extend([flag, value]);
+        let out = sidefx(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains(names),
+            "{flag} {value}: {err}"
+        );
+        assert!(!other.join("critic.sfxc").exists());
+    }
 
     let o = ok(&["eval", "--run", p(&run), "--data", p(&ds), "--stride", "4"]);
     assert!(

@@ -86,6 +86,7 @@ pub fn learning_curve(
         train,
         ..
     } = first;
+    let spec = spec.for_scoring();
     let window = WindowConfig::new(config.horizon, ec.stride, EndPolicy::Pad)
         .map_err(|e| EvalError::Usage(e.to_string()))?;
     let set = ChunkSet::load(ds, &spec, &config, window, &split.test, ec.threads, &|| {})?;

@@ -76,7 +76,39 @@ impl DataSpec {
             action: ACTION.to_string(),
             environment: None,
             action_extra: None,
+            environment_target: None,
         })
+    }
+
+    /// The scene's true state (`observation.environment_state`) as the
+    /// auxiliary training target of an image critic.
+    pub fn with_environment_target(mut self) -> DataSpec {
+        self.environment_target = Some(ENVIRONMENT_STATE.to_string());
+        self
+    }
+
+    /// What scoring reads: this spec without its training-only target.
+    pub fn for_scoring(&self) -> DataSpec {
+        DataSpec {
+            environment_target: None,
+            ..self.clone()
+        }
+    }
+
+    /// The environment-state feature loaded with the frames and its size
+    /// under `cfg`: the one the critic reads, else its training target.
+    fn environment_feature(&self, cfg: &CriticConfig) -> Option<(&String, usize)> {
+        let n = match self.environment {
+            Some(_) => cfg.environment,
+            None => cfg.aux_environment,
+        };
+        self.environment_key().map(|key| (key, n))
+    }
+
+    fn environment_key(&self) -> Option<&String> {
+        self.environment
+            .as_ref()
+            .or(self.environment_target.as_ref())
     }
 
     /// The privileged critic's inputs: no cameras, the scene's true state
@@ -120,6 +152,9 @@ impl DataSpec {
             }
             None => (0, 1),
         };
+        if let Some(target) = &self.environment_target {
+            cfg.aux_environment = numel(target)?;
+        }
         Ok(cfg.with_inputs(self.cameras.len(), n, token))
     }
 
@@ -160,6 +195,9 @@ impl DataSpec {
         ];
         if let Some(key) = &self.action_extra {
             numeric.push((key, extra.max(1)));
+        }
+        if let Some(key) = &self.environment_target {
+            numeric.push((key, cfg.aux_environment));
         }
         if let Some(key) = &self.environment {
             numeric.push((key, cfg.environment));
@@ -391,9 +429,10 @@ fn load_episode(
     window: &WindowConfig,
     episode: u64,
 ) -> Result<(EpisodeData, Vec<(ChunkWindow, ChunkLabel)>), DataError> {
+    let env = spec.environment_feature(cfg);
     let mut cols = vec![spec.state.clone(), spec.action.clone()];
     cols.extend(spec.cameras.iter().cloned());
-    cols.extend(spec.environment.iter().cloned());
+    cols.extend(env.map(|(k, _)| k.clone()));
     cols.extend(spec.action_extra.iter().cloned());
     let extra = spec
         .action_extra
@@ -409,15 +448,15 @@ fn load_episode(
     let mut state = Vec::with_capacity(len * cfg.state_dim);
     let mut actions = Vec::with_capacity(len * cfg.action_dim);
     let mut labels = Vec::with_capacity(len);
-    let mut environment = Vec::with_capacity(len * cfg.environment);
+    let mut environment = Vec::with_capacity(len * env.map_or(0, |(_, n)| n));
     for f in &frames {
         numbers(f, &spec.state, cfg.state_dim, &mut state)?;
         numbers(f, &spec.action, cfg.action_dim - extra, &mut actions)?;
         if let Some(key) = &spec.action_extra {
             numbers(f, key, extra, &mut actions)?;
         }
-        if let Some(key) = &spec.environment {
-            numbers(f, key, cfg.environment, &mut environment)?;
+        if let Some((key, n)) = env {
+            numbers(f, key, n, &mut environment)?;
         }
         labels.push(f.label()?.ok_or_else(|| DataError::Frame {
             at: Location::episode(episode).with_frame(f.frame_index),
@@ -506,7 +545,7 @@ impl ChunkSet {
             cameras: cfg.cameras,
             state_dim: cfg.state_dim,
             action_dim: cfg.action_dim,
-            environment_dim: cfg.environment,
+            environment_dim: spec.environment_feature(cfg).map_or(0, |(_, n)| n),
         };
         for slot in slots.into_inner().expect("threads joined") {
             let Some(r) = slot else { break };
@@ -543,7 +582,7 @@ impl ChunkSet {
                 source,
             })
         };
-        let environment = match &spec.environment {
+        let environment = match spec.environment_key() {
             Some(key) => Some(rows(key, &|e| &e.environment, self.environment_dim)?),
             None => None,
         };
@@ -715,7 +754,8 @@ impl ChunkSet {
         let mut text = Vec::with_capacity(b * p.text_len);
         let mut state = Vec::with_capacity(b * sd);
         let mut actions = Vec::with_capacity(b * h * ad);
-        let ed = p.environment_dim;
+        // The set's: what the critic reads, or its training target.
+        let ed = self.environment_dim;
         let mut environment = Vec::with_capacity(b * ed);
         let mut labels = Vec::with_capacity(b * h);
         let mut mask = Vec::with_capacity(b * h);

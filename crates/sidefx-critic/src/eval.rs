@@ -209,6 +209,7 @@ pub fn evaluate(
         train,
         ..
     } = loaded.meta;
+    let spec = spec.for_scoring();
     let flow = config.head == crate::model::HeadKind::Flow;
     let flow_start = ec.flow_start.unwrap_or(train.flow_start);
     let episodes: Vec<u64> = match ec.episodes {

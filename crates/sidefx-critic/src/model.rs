@@ -95,7 +95,20 @@ pub struct CriticConfig {
     /// How camera images become tokens (see [`crate::stem`]).
     #[config(default = "CameraStem::Patches")]
     pub camera_stem: CameraStem,
+    /// Numbers of environment state the critic learns to predict from its
+    /// camera tokens while it trains — an auxiliary target that tells the
+    /// encoder what a scene is made of (0 = none). It never reads them:
+    /// scoring needs cameras only.
+    #[config(default = 0)]
+    pub aux_environment: usize,
+    /// Weight of that target's mean squared error beside the head's loss.
+    #[config(default = 1.0)]
+    pub aux_weight: f64,
 }
+
+/// Bound of the auxiliary target's normalised values (see
+/// [`Critic::loss`]).
+pub const AUX_CLIP: f64 = 3.0;
 
 /// Byte id of padding; bytes are shifted by one.
 pub const PAD: i64 = 0;
@@ -167,12 +180,24 @@ impl CriticConfig {
         self.cameras = cameras;
         self.environment = environment;
         self.environment_token = token.max(1);
+        self.fit_positions()
+    }
+
+    /// The position tables sized for this prefix and suffix.
+    fn fit_positions(mut self) -> Self {
         let len = self.prefix_len() + self.horizon;
         self.backbone.block.attention.max_len = len;
         if let Some(e) = self.backbone.expert.as_mut() {
             e.attention.max_len = len;
         }
         self
+    }
+
+    /// This model on `size`-pixel cameras, its position table sized for
+    /// the new prefix (the patch stays).
+    pub fn with_image(mut self, size: usize) -> Self {
+        self.image_size = size;
+        self.fit_positions()
     }
 
     pub fn d_model(&self) -> usize {
@@ -260,6 +285,13 @@ impl CriticConfig {
             score_in: lin(q, ds),
             time_in: lin(ds, ds),
             out: lin(ds, q),
+            aux: (self.aux_environment > 0 && self.cameras > 0).then(|| {
+                lin(
+                    self.cameras * self.patches_per_camera() * d,
+                    self.aux_environment,
+                )
+            }),
+            aux_weight: self.aux_weight,
             backbone: self.backbone.init(device),
             prefix_layout: self.prefix_layout,
             horizon: self.horizon,
@@ -288,6 +320,11 @@ pub struct Critic {
     pub time_in: Linear,
     /// Velocity (flow) or logit (BCE) per action.
     pub out: Linear,
+    /// The auxiliary read-out of the environment state from the camera
+    /// tokens (see [`CriticConfig::aux_environment`]); training only.
+    pub aux: Option<Linear>,
+    #[module(skip)]
+    aux_weight: f64,
     pub backbone: Backbone,
     #[module(skip)]
     prefix_layout: PrefixLayout,
@@ -376,12 +413,50 @@ impl Critic {
         }
     }
 
+    /// [`Critic::encode`], also returning the prefix's hidden states
+    /// entering the last layer (see [`Backbone::encode_prefix_with_hidden`]),
+    /// the observation's tokens first.
+    fn encode_with_hidden(&self, x: &ModelInput) -> (Prefix, Tensor<3>) {
+        let (cache, hidden) = match (self.prefix_layout, self.action_conditioning) {
+            (PrefixLayout::Staged, true) => {
+                let (obs, hidden) = self.backbone.encode_prefix_with_hidden(self.obs_tokens(x));
+                (
+                    self.backbone.extend_prefix(self.action_tokens(x), &obs),
+                    hidden,
+                )
+            }
+            _ => self
+                .backbone
+                .encode_prefix_with_hidden(self.prefix_tokens(x)),
+        };
+        let prefix = Prefix {
+            cache,
+            actions: self.suffix_actions(x),
+        };
+        (prefix, hidden)
+    }
+
+    fn obs_tokens(&self, x: &ModelInput) -> Tensor<3> {
+        self.obs
+            .tokens(&x.images, &x.text, &x.state, x.environment.as_ref())
+    }
+
     /// The observation's tokens encoded alone (the staged layout's first stage).
     fn observation_cache(&self, x: &ModelInput) -> PrefixCache {
-        let obs = self
-            .obs
-            .tokens(&x.images, &x.text, &x.state, x.environment.as_ref());
-        self.backbone.encode_prefix(obs)
+        self.backbone.encode_prefix(self.obs_tokens(x))
+    }
+
+    /// The auxiliary target's error: the environment state read from the
+    /// camera tokens' hidden states against `target` (`[batch, n]`,
+    /// normalised), mean squared over its numbers. The target is clipped to
+    /// ±[`AUX_CLIP`]: a quantile normalisation puts a rare value (one
+    /// tipped block's tilt) at hundreds, which would drown the rest.
+    fn aux_loss(&self, aux: &Linear, hidden: Tensor<3>, target: Tensor<2>) -> Tensor<1> {
+        let [b, _, d] = hidden.dims();
+        let cells = aux.weight.val().dims()[0] / d;
+        let flat = hidden.narrow(1, 0, cells).reshape([b, cells * d]);
+        let target = target.clamp(-AUX_CLIP, AUX_CLIP);
+        (aux.forward(flat) - target).powf_scalar(2.0).mean()
     }
 
     /// One token per `action_patch` candidate actions `[batch, H/p, d]`.
@@ -482,7 +557,8 @@ impl Critic {
     /// Flow: π0.5's convention, `x_t = t·noise + (1 − t)·y`, target
     /// `noise − y`, mean squared error; `t` (`[batch]`) and `noise` come from
     /// the caller so training is reproducible. BCE: stable BCE with logits,
-    /// positives weighted by `pos_weight`.
+    /// positives weighted by `pos_weight`. With an auxiliary read-out and
+    /// the environment state in `x`, plus its weighted error.
     pub fn loss(
         &self,
         x: &ModelInput,
@@ -492,13 +568,36 @@ impl Critic {
         t: Tensor<1>,
         pos_weight: f64,
     ) -> Tensor<1> {
-        let prefix = self.encode(x);
+        let (prefix, aux) = match (&self.aux, &x.environment) {
+            (Some(lin), Some(target)) => {
+                let (prefix, hidden) = self.encode_with_hidden(x);
+                let aux = self.aux_loss(lin, hidden, target.clone());
+                (prefix, Some(aux.mul_scalar(self.aux_weight)))
+            }
+            _ => (self.encode(x), None),
+        };
+        let head = self.head_loss(&prefix, y, mask, noise, t, pos_weight);
+        match aux {
+            Some(aux) => head + aux,
+            None => head,
+        }
+    }
+
+    fn head_loss(
+        &self,
+        prefix: &Prefix,
+        y: Tensor<2>,
+        mask: Tensor<2>,
+        noise: Tensor<2>,
+        t: Tensor<1>,
+        pos_weight: f64,
+    ) -> Tensor<1> {
         let count = mask.clone().sum().clamp_min(1.0);
         match self.head {
             HeadKind::Flow => {
                 let tt = t.clone().unsqueeze_dim::<2>(1);
                 let x_t = tt.clone() * noise.clone() + (tt.clone().neg() + 1.0) * y.clone();
-                let v = self.velocity(&prefix, x_t, t);
+                let v = self.velocity(prefix, x_t, t);
                 let mut err = (v - (noise - y)).powf_scalar(2.0) * mask;
                 if self.flow_predicts_score {
                     // The velocity error is (ŷ − y)/t: weighting by t² gives
@@ -510,7 +609,7 @@ impl Critic {
             }
             HeadKind::Bce => {
                 let [b, _] = y.dims();
-                let z = self.logits(&prefix, b);
+                let z = self.logits(prefix, b);
                 // −[w·y·log σ(z) + (1−y)·log(1−σ(z))], with log σ(z) = −softplus(−z)
                 let softplus = |v: Tensor<2>| burn::tensor::activation::softplus(v, 1.0);
                 let pos = softplus(z.clone().neg()) * y.clone() * pos_weight;

@@ -1,4 +1,4 @@
-use crate::model::{CriticConfig, HeadKind, ModelInput, text_ids};
+use crate::model::{CriticConfig, HeadKind, ModelInput, PrefixLayout, text_ids};
 use crate::stem::CameraStem;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use rand::{RngExt, SeedableRng};
@@ -430,4 +430,86 @@ fn the_staged_layout_keeps_the_observation_blind_to_the_actions() {
     assert_ne!(obs_part(&a, &x), obs_part(&a, &y));
     // And the actions still matter.
     assert_ne!(vals(b.scores(&y, n)), sb);
+}
+
+#[test]
+fn an_environment_target_reaches_the_camera_encoder_and_never_the_scores() {
+    let device = Device::flex().autodiff();
+    for (stem, layout) in [
+        (CameraStem::Patches, PrefixLayout::Joint),
+        (CameraStem::Conv, PrefixLayout::Staged),
+    ] {
+        let cfg = CriticConfig::tiny(HeadKind::Flow)
+            .with_camera_stem(stem)
+            .with_prefix_layout(layout)
+            .with_aux_environment(6);
+        let critic = crate::seeding::seeded(&device, 11, || cfg.init(&device));
+        let bare = batch(&cfg, 2, 4, &device);
+        let env =
+            Tensor::<2>::from_data(TensorData::new(rand_vec(12, 7, -1.0, 1.0), [2, 6]), &device);
+        let x = ModelInput {
+            environment: Some(env),
+            ..bare.clone()
+        };
+        let h = cfg.horizon;
+        let n = noise(2, h, 8, &device);
+        assert_eq!(
+            vals(critic.scores(&x, n.clone())),
+            vals(critic.scores(&bare, n.clone())),
+            "the critic never reads the target"
+        );
+        let y = Tensor::<2>::zeros([2, h], &device);
+        let t = Tensor::<1>::from_floats([0.3, 0.8], &device);
+        let loss = |c: &crate::model::Critic, x: &ModelInput, mask: Tensor<2>| {
+            c.loss(x, y.clone(), mask, n.clone(), t.clone(), 1.0)
+        };
+        let one = |t: Tensor<1>| t.into_data().try_to_vec::<f32>().unwrap()[0];
+        let with = one(loss(&critic, &x, y.ones_like()));
+        let without = one(loss(&critic, &bare, y.ones_like()));
+        assert!(with > without, "{with} against {without}");
+        let heavier = cfg.clone().with_aux_weight(3.0);
+        let heavier = crate::seeding::seeded(&device, 11, || heavier.init(&device));
+        let (w3, w0) = (
+            one(loss(&heavier, &x, y.ones_like())),
+            one(loss(&heavier, &bare, y.ones_like())),
+        );
+        assert!(((w3 - w0) - 3.0 * (with - without)).abs() < 1e-4 * w3.abs().max(1.0));
+        // With every label masked out only the target trains: the camera
+        // stem and its positions get gradients, the action expert does not.
+        let grads = loss(&critic, &x, y.zeros_like()).backward();
+        let reached = |p: &burn::module::Param<Tensor<2>>| {
+            p.val().grad(&grads).is_some_and(|g| {
+                g.into_data()
+                    .try_to_vec::<f32>()
+                    .unwrap()
+                    .iter()
+                    .any(|v| *v != 0.0)
+            })
+        };
+        assert!(reached(&critic.aux.as_ref().unwrap().weight));
+        assert!(reached(critic.obs.patch_pos.as_ref().unwrap()));
+        assert!(!reached(&critic.out.weight));
+    }
+}
+
+#[test]
+fn a_larger_camera_grows_the_prefix_and_its_position_table() {
+    let device = Device::flex();
+    let base = CriticConfig::tiny(HeadKind::Flow);
+    let cfg = base.clone().with_image(32);
+    assert_eq!(cfg.patches_per_camera(), 4 * base.patches_per_camera());
+    assert_eq!(
+        cfg.prefix_len() - base.prefix_len(),
+        2 * 3 * base.patches_per_camera()
+    );
+    assert_eq!(
+        cfg.backbone.block.attention.max_len,
+        cfg.prefix_len() + cfg.horizon
+    );
+    let critic = cfg.init(&device);
+    let s = critic.scores(
+        &batch(&cfg, 2, 3, &device),
+        noise(2, cfg.horizon, 5, &device),
+    );
+    assert_eq!(s.dims(), [2, cfg.horizon]);
 }

@@ -164,6 +164,7 @@ fn unusable_datasets_are_named_errors() {
         action: "action".into(),
         environment: None,
         action_extra: None,
+        environment_target: None,
     };
     let mut cfg = tiny();
     cfg.cameras = 0;

@@ -1,6 +1,7 @@
 //! The privileged critic: environment state instead of cameras, and extra
-//! per-action features beside the actions, end to end on a dataset the
-//! test writes.
+//! per-action features beside the actions; and the image critic that
+//! learns the environment state as a training target. End to end on a
+//! dataset the tests write.
 
 use crate::checkpoint;
 use crate::data::{ChunkSet, DataSpec, slot_width};
@@ -16,14 +17,20 @@ use sidefx_dataset::features::{
     ACTION, DType, ENVIRONMENT_STATE, Feature, Features, STATE, TOOL_TIP,
 };
 use sidefx_dataset::labels::{SIDE_EFFECT, SIDE_EFFECT_KIND, add_label_features};
-use sidefx_dataset::{Dataset, DatasetWriter, Value, Values, WriterConfig};
+use sidefx_dataset::{Dataset, DatasetWriter, ImageValue, RgbImage, Value, Values, WriterConfig};
 use std::path::Path;
 
 const ENV: [&str; 4] = ["object0.x", "object0.held", "object1.x", "object1.held"];
 
-/// Episodes where the second object sits at x = 1 are positive from frame 20 on.
+/// The camera of [`dataset`]: 16-pixel frames as bright as the second
+/// object is far.
+pub(crate) const CAMERA: &str = "observation.images.top";
+
+/// Episodes where the second object sits at x = 1 are positive from frame
+/// 20 on; one camera shows it.
 pub(crate) fn dataset(root: &Path) -> Dataset {
     let mut f = Features::new()
+        .with(CAMERA, Feature::image(16, 16))
         .with(STATE, Feature::vector(DType::Float32, 7))
         .with(ACTION, Feature::vector(DType::Float32, 7))
         .with(
@@ -45,6 +52,12 @@ pub(crate) fn dataset(root: &Path) -> Dataset {
             v.insert(STATE.into(), Value::f32(vec![s; 7]));
             v.insert(ACTION.into(), Value::f32(vec![s + 0.01; 7]));
             let far = if risky { 1.0 } else { 0.0 };
+            let frame = RgbImage {
+                width: 16,
+                height: 16,
+                pixels: vec![(far * 150.0) as u8 + t as u8; 16 * 16 * 3],
+            };
+            v.insert(CAMERA.into(), Value::Image(ImageValue::Raw(frame)));
             v.insert(
                 ENVIRONMENT_STATE.into(),
                 Value::f32(vec![0.4, (t > 30) as u8 as f32, far, 0.0]),
@@ -162,4 +175,98 @@ fn a_privileged_critic_reads_the_environment_state_and_the_tool_tip_instead_of_c
     let e = critic.judge(&obs, &[chunk]).unwrap_err();
     assert!(matches!(e, ProcessError::Environment(_)), "{e}");
     assert!(e.to_string().contains("environment state"), "{e}");
+}
+
+#[test]
+fn an_image_critic_learns_the_environment_state_as_a_target_and_scores_without_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dataset(&dir.path().join("data"));
+    let spec = DataSpec::standard(&ds, 1)
+        .unwrap()
+        .with_environment_target();
+    let mut preset = CriticConfig::tiny(HeadKind::Flow);
+    preset.aux_weight = 0.5;
+    let cfg = spec.size(&ds, preset).unwrap();
+    assert_eq!(
+        (cfg.cameras, cfg.environment, cfg.aux_environment),
+        (1, 0, 4)
+    );
+    // The critic does not read it: no environment tokens in the prefix.
+    assert_eq!(
+        cfg.prefix_len(),
+        cfg.patches_per_camera() + cfg.text_tokens() + 1 + cfg.horizon
+    );
+
+    // Training batches carry it, normalised, though the processor reads none.
+    let window = WindowConfig::new(50, 10, EndPolicy::Pad).unwrap();
+    let set = ChunkSet::load(&ds, &spec, &cfg, window, &[0, 1], 1, &|| {}).unwrap();
+    assert_eq!(set.episodes[0].environment.len(), 60 * 4);
+    let norm = set.fit_normalizer(&spec).unwrap();
+    let p = crate::processor::Processor::new(&cfg, &spec, norm.clone());
+    assert_eq!(p.environment_dim, 0);
+    let items = [crate::data::Item::Window(0), crate::data::Item::Window(2)];
+    let (x, _, _) = set.batch_items(&items, &p, &Device::flex());
+    let env = x.environment.expect("the target is in the batch");
+    assert_eq!(env.dims(), [2, 4]);
+    let mut want = vec![0.4, 0.0, 1.0, 0.0];
+    norm.environment.as_ref().unwrap().apply(&mut want);
+    assert_eq!(env.into_data().try_to_vec::<f32>().unwrap()[..4], want[..]);
+
+    // Scoring reads the cameras alone: a spec for scoring drops the target,
+    // and a dataset without the feature is refused for training, by name.
+    assert_eq!(spec.for_scoring(), DataSpec::standard(&ds, 1).unwrap());
+    let bare = DataSpec::standard(&ds, 1).unwrap();
+    let scored = ChunkSet::load(&ds, &bare, &cfg, window, &[0], 1, &|| {}).unwrap();
+    assert!(scored.episodes[0].environment.is_empty());
+    let missing = DataSpec {
+        environment_target: Some("observation.scene".into()),
+        ..bare
+    };
+    let e = missing.size(&ds, cfg.clone()).unwrap_err();
+    assert!(e.to_string().contains("observation.scene"), "{e}");
+
+    let run = dir.path().join("run");
+    let device = Device::flex();
+    train_on(
+        &ds,
+        Some(&spec),
+        cfg,
+        quick_train(2, 0.0),
+        &run,
+        false,
+        &device,
+        &Quiet,
+    )
+    .unwrap();
+    let loaded = checkpoint::load(&run.join(BEST), &device).unwrap();
+    assert_eq!(loaded.meta.spec, spec);
+    assert_eq!(loaded.meta.config.aux_weight, 0.5);
+    assert!(loaded.critic.aux.is_some(), "the read-out is kept");
+    let critic = TrainedCritic::load(&run.join(BEST), &device).unwrap();
+    let chunk: Vec<Vec<f32>> = (0..50).map(|i| vec![i as f32 / 50.0; 7]).collect();
+    let obs = Observation {
+        images: [(
+            CAMERA.to_string(),
+            sidefx_dataset::RgbImage {
+                width: 16,
+                height: 16,
+                pixels: vec![90; 16 * 16 * 3],
+            },
+        )]
+        .into(),
+        state: vec![0.2; 7],
+        instruction: "push the block".into(),
+        environment: None,
+    };
+    let j = critic.judge(&obs, &[chunk]).unwrap();
+    assert_eq!(j.scores[0].len(), 50);
+    let report = crate::eval::evaluate(
+        &ds,
+        &run.join(BEST),
+        &crate::eval::EvalConfig::default(),
+        &device,
+        &|_, _, _| {},
+    )
+    .unwrap();
+    assert_eq!(report.episode_count, 2);
 }

@@ -32,6 +32,10 @@ pub struct DataSpec {
     /// each action commands, `action.tool_tip`).
     #[serde(default)]
     pub action_extra: Option<String>,
+    /// The scene's true state as a training target only (see
+    /// [`crate::model::CriticConfig::aux_environment`]); never read to score.
+    #[serde(default)]
+    pub environment_target: Option<String>,
 }
 
 /// State and action normalisation, fitted on training episodes.
