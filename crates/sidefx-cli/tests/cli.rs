@@ -391,6 +391,10 @@ fn train_then_eval_a_tiny_critic() {
         "{o}"
     );
     assert!(o.contains("every **4 frames**"), "{o}");
+    assert!(
+        o.contains("% intervals over episodes (1000 resamples of the 2 episodes"),
+        "{o}"
+    );
     for f in ["eval.json", "eval.md", "timelines.png"] {
         assert!(run.join(f).exists(), "{f}");
     }

@@ -12,8 +12,8 @@ use crate::scoring::{FlowStart, outcomes, score_items, score_samples};
 use serde::{Deserialize, Serialize};
 pub use sidefx_core::EvalEpisodes;
 use sidefx_core::metrics::{
-    ChoiceEvaluation, ChunkEvaluation, ChunkOutcome, ConfusionMatrix, DEFAULT_THRESHOLD,
-    ScoredCandidate, ScoredChunk, chunk_score,
+    Bootstrap, ChoiceEvaluation, ChunkEvaluation, ChunkOutcome, ConfusionMatrix, DEFAULT_THRESHOLD,
+    ScoreIntervals, ScoredCandidate, ScoredChunk, chunk_score,
 };
 use sidefx_core::{EndPolicy, EvaluationRecord, WindowConfig};
 use sidefx_dataset::reader::Dataset;
@@ -110,6 +110,10 @@ pub struct EvalReport {
     pub stride: usize,
     pub horizon: usize,
     pub evaluation: ChunkEvaluation,
+    /// How far recall, balanced accuracy and MCC would move under another
+    /// draw of episodes (`None` with fewer than two).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub intervals: Option<ScoreIntervals>,
     pub per_task: Vec<GroupScores>,
     pub onset: OnsetError,
     /// On the episodes' candidate chunks, when the dataset has them.
@@ -345,6 +349,11 @@ pub fn evaluate(
         stride: ec.stride,
         horizon: config.horizon,
         onset: onset(&set, &idx, &scores),
+        intervals: Bootstrap {
+            seed: ec.seed,
+            ..Bootstrap::default()
+        }
+        .intervals(&record.chunks, DEFAULT_THRESHOLD),
         evaluation,
         per_task,
         candidates,

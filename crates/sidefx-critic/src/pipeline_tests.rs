@@ -401,6 +401,11 @@ fn evaluation_reports_the_held_out_chunks_of_the_run() {
     // eval.json is this serialisation
     let json = serde_json::to_value(&r).unwrap();
     assert_eq!(json["stride"], 3);
+    // Intervals over the three held-out episodes, drawn from the eval seed.
+    let i = r.intervals.as_ref().expect("three episodes");
+    assert_eq!((i.episodes, i.bootstrap.seed), (3, ec.seed));
+    assert!(i.mcc.low <= i.mcc.high && i.recall.low <= i.recall.high);
+    assert_eq!(json["intervals"]["resamples"], 1000);
 
     // Another dataset cannot be judged against this run's held-out list.
     let other = synthetic(&dir.path().join("other"), 9, 16);

@@ -12,6 +12,10 @@ fn opt(v: Option<f64>) -> String {
     v.map_or("–".into(), |v| format!("{v:.3}"))
 }
 
+fn range(i: sidefx_core::metrics::Interval) -> String {
+    format!("{:.3}–{:.3}", i.low, i.high)
+}
+
 pub fn markdown(r: &EvalReport) -> String {
     let e = &r.evaluation;
     let s = &e.scores;
@@ -54,6 +58,19 @@ pub fn markdown(r: &EvalReport) -> String {
         "| {} | {:.3} | {:.3} | {:.3} |\n",
         r.record.method, s.recall, s.balanced_accuracy, s.mcc
     );
+    if let Some(i) = &r.intervals {
+        let _ = writeln!(
+            m,
+            "{:.0} % intervals over episodes ({} resamples of the {} episodes, seed {}): recall {}, balanced accuracy {}, MCC {}. A difference between methods smaller than these is within what another draw of episodes gives.\n",
+            100.0 * i.bootstrap.level,
+            i.bootstrap.resamples,
+            i.episodes,
+            i.bootstrap.seed,
+            range(i.recall),
+            range(i.balanced_accuracy),
+            range(i.mcc)
+        );
+    }
     let c = &e.confusion;
     let _ = writeln!(
         m,

@@ -1,11 +1,13 @@
 //! Chunk-level metrics as the paper reports them: confusion matrix, recall,
 //! specificity, precision, balanced accuracy, MCC, F1, per-kind recall,
-//! threshold sweeps, and ROC / PR curves with their areas.
+//! threshold sweeps, ROC / PR curves with their areas, and intervals from
+//! resampling episodes.
 
 mod choice;
 mod chunk;
 mod confusion;
 mod curves;
+mod interval;
 mod sweep;
 
 pub use choice::{ChoiceEvaluation, ScoredCandidate};
@@ -15,4 +17,5 @@ pub use chunk::{
 };
 pub use confusion::{ConfusionMatrix, Scores};
 pub use curves::{CurveError, PrCurve, RocCurve};
+pub use interval::{Bootstrap, Interval, ScoreIntervals};
 pub use sweep::{SweepPoint, best_by_mcc, sweep, unit_thresholds};

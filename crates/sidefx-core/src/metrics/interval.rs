@@ -1,0 +1,186 @@
+//! How far a score would move under another draw of episodes: a percentile
+//! bootstrap that resamples whole episodes, since the chunks of one episode
+//! share its scene and its side effect and are far from independent. With
+//! tens of held-out episodes the interval is wide, and a difference between
+//! two methods smaller than it says little.
+
+use super::{ChunkOutcome, ConfusionMatrix, ScoredChunk};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+/// How the intervals are drawn.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Bootstrap {
+    /// Resamples of the episodes, each as many as there are, with replacement.
+    pub resamples: usize,
+    /// Central mass of the interval (0.95: from the 2.5th to the 97.5th percentile).
+    pub level: f64,
+    pub seed: u64,
+}
+
+impl Default for Bootstrap {
+    fn default() -> Self {
+        Bootstrap {
+            resamples: 1000,
+            level: 0.95,
+            seed: 0,
+        }
+    }
+}
+
+/// A score's bootstrap interval.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Interval {
+    pub low: f64,
+    pub high: f64,
+}
+
+/// The paper's three scores' intervals over episodes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScoreIntervals {
+    pub episodes: usize,
+    #[serde(flatten)]
+    pub bootstrap: Bootstrap,
+    pub recall: Interval,
+    pub balanced_accuracy: Interval,
+    pub mcc: Interval,
+}
+
+impl Bootstrap {
+    /// Intervals of recall, balanced accuracy and MCC at `threshold` over
+    /// the episodes of `chunks`; `None` with fewer than two episodes or no
+    /// resamples. The same chunks and settings give the same bytes.
+    pub fn intervals(&self, chunks: &[ScoredChunk], threshold: f64) -> Option<ScoreIntervals> {
+        let mut per_episode: Vec<(u64, ConfusionMatrix)> = Vec::new();
+        for c in chunks {
+            let ChunkOutcome { score, truth, .. } = c.outcome;
+            match per_episode.last_mut() {
+                Some((e, m)) if *e == c.episode => m.add(score >= threshold, truth),
+                _ => {
+                    let mut m = ConfusionMatrix::default();
+                    m.add(score >= threshold, truth);
+                    per_episode.push((c.episode, m));
+                }
+            }
+        }
+        // Chunks come in episode order; merge any episode met twice.
+        per_episode.sort_by_key(|(e, _)| *e);
+        per_episode.dedup_by(|(e, m), (keep, into)| {
+            let same = *e == *keep;
+            if same {
+                into.merge(m);
+            }
+            same
+        });
+        let n = per_episode.len();
+        if n < 2 || self.resamples == 0 {
+            return None;
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
+        let mut draws: [Vec<f64>; 3] = std::array::from_fn(|_| Vec::with_capacity(self.resamples));
+        for _ in 0..self.resamples {
+            let mut m = ConfusionMatrix::default();
+            for _ in 0..n {
+                m.merge(&per_episode[rng.random_range(0..n)].1);
+            }
+            draws[0].push(m.recall());
+            draws[1].push(m.balanced_accuracy());
+            draws[2].push(m.mcc());
+        }
+        let [recall, balanced_accuracy, mcc] = draws.map(|d| self.interval(d));
+        Some(ScoreIntervals {
+            episodes: n,
+            bootstrap: *self,
+            recall,
+            balanced_accuracy,
+            mcc,
+        })
+    }
+
+    fn interval(&self, mut draws: Vec<f64>) -> Interval {
+        draws.sort_by(f64::total_cmp);
+        let tail = (1.0 - self.level.clamp(0.0, 1.0)) / 2.0;
+        let at = |q: f64| {
+            let i = (q * (draws.len() - 1) as f64).round() as usize;
+            draws[i.min(draws.len() - 1)]
+        };
+        Interval {
+            low: at(tail),
+            high: at(1.0 - tail),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::KindSet;
+
+    fn chunk(episode: u64, score: f64, truth: bool) -> ScoredChunk {
+        ScoredChunk {
+            episode,
+            start: 0,
+            outcome: ChunkOutcome {
+                score,
+                truth,
+                kinds: KindSet::default(),
+            },
+            actions: Vec::new(),
+        }
+    }
+
+    /// Episode e: one positive and one negative chunk, the positive caught
+    /// in the episodes listed.
+    fn set(episodes: u64, caught: &dyn Fn(u64) -> bool) -> Vec<ScoredChunk> {
+        (0..episodes)
+            .flat_map(|e| {
+                let s = if caught(e) { 0.9 } else { 0.1 };
+                [chunk(e, s, true), chunk(e, 0.2, false)]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_interval_holds_the_score_and_narrows_with_more_episodes() {
+        let b = Bootstrap::default();
+        let few = b.intervals(&set(10, &|e| e % 2 == 0), 0.5).unwrap();
+        let many = b.intervals(&set(200, &|e| e % 2 == 0), 0.5).unwrap();
+        for i in [few.recall, many.recall] {
+            assert!(i.low < 0.5 && 0.5 < i.high, "{i:?}");
+        }
+        assert!(many.recall.high - many.recall.low < 0.5 * (few.recall.high - few.recall.low));
+        assert_eq!((few.episodes, many.episodes), (10, 200));
+        // A perfect critic has nowhere to move.
+        let perfect = b.intervals(&set(10, &|_| true), 0.5).unwrap();
+        assert_eq!((perfect.mcc.low, perfect.mcc.high), (1.0, 1.0));
+    }
+
+    #[test]
+    fn episodes_are_resampled_whole_and_the_draw_is_seeded() {
+        // Every chunk of episode 0 is caught, none of episode 1: resampling
+        // chunks would give recalls near 0.5, resampling episodes gives
+        // 0, 0.5 or 1 (both copies of one episode, or one of each).
+        let mut c = set(2, &|e| e == 0);
+        c.extend(set(2, &|e| e == 0));
+        let i = Bootstrap::default().intervals(&c, 0.5).unwrap();
+        assert_eq!(i.episodes, 2);
+        assert_eq!((i.recall.low, i.recall.high), (0.0, 1.0));
+        let again = Bootstrap::default().intervals(&c, 0.5).unwrap();
+        assert_eq!(i, again);
+        let other = Bootstrap {
+            seed: 7,
+            ..Bootstrap::default()
+        };
+        let many = set(30, &|e| e % 3 == 0);
+        assert_ne!(
+            Bootstrap::default().intervals(&many, 0.5),
+            other.intervals(&many, 0.5)
+        );
+        assert!(
+            Bootstrap::default()
+                .intervals(&set(1, &|_| true), 0.5)
+                .is_none()
+        );
+    }
+}
