@@ -20,7 +20,7 @@ use sidefx_core::Progress;
 use sidefx_core::{EndPolicy, WindowConfig};
 use sidefx_critic::burn;
 use sidefx_critic::checkpoint::{
-    self, CheckpointError, DatasetFingerprint, Kind, Sections, read_container, write_container,
+    self, DatasetFingerprint, Kind, Sections, read_container, write_container,
 };
 use sidefx_critic::data::{ChunkSet, DataSpec, Normalizer};
 use sidefx_critic::draws::{flow_time, normals};
@@ -123,10 +123,7 @@ fn load_policy_state(
         weights,
         optimizer,
     } = read_container(path, POLICY, &bytes)?;
-    let meta: PolicyMeta = serde_json::from_slice(json).map_err(|e| CheckpointError::Corrupt {
-        path: path.to_path_buf(),
-        detail: format!("meta section: {e}"),
-    })?;
+    let meta: PolicyMeta = checkpoint::meta_from_json(path, json, "/config/base")?;
     let policy = checkpoint::load_weights(path, meta.config.init(device), weights)?;
     Ok((meta, policy, optimizer.to_vec()))
 }

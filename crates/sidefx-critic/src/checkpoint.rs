@@ -279,12 +279,61 @@ fn sections<'a>(
         weights,
         optimizer,
     } = read_container(path, CRITIC, bytes)?;
-    let meta: CheckpointMeta =
-        serde_json::from_slice(json).map_err(|e| CheckpointError::Corrupt {
-            path: path.to_path_buf(),
-            detail: format!("meta section: {e}"),
-        })?;
+    let meta = meta_from_json(path, json, "/config")?;
     Ok((meta, weights, optimizer))
+}
+
+/// The fields of [`CriticConfig`] every file has: the ones
+/// `CriticConfig::new` takes.
+const REQUIRED: [&str; 9] = [
+    "backbone",
+    "cameras",
+    "image_size",
+    "patch",
+    "text_len",
+    "state_dim",
+    "action_dim",
+    "horizon",
+    "head",
+];
+
+/// A meta section whose [`CriticConfig`] sits at the JSON pointer
+/// `config_at`. A file written before a defaulted field joined the config
+/// (within one format version) reads with that field's default, which is
+/// how the model it holds was built; burn's config deserialiser would
+/// refuse it as missing a field.
+pub fn meta_from_json<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    json: &[u8],
+    config_at: &str,
+) -> Result<T, CheckpointError> {
+    let corrupt = |e: serde_json::Error| CheckpointError::Corrupt {
+        path: path.to_path_buf(),
+        detail: format!("meta section: {e}"),
+    };
+    let mut value: serde_json::Value = serde_json::from_slice(json).map_err(corrupt)?;
+    if let Some(serde_json::Value::Object(config)) = value.pointer_mut(config_at) {
+        let t = CriticConfig::tiny(crate::model::HeadKind::Flow);
+        let fresh = CriticConfig::new(
+            t.backbone,
+            t.cameras,
+            t.image_size,
+            t.patch,
+            t.text_len,
+            t.state_dim,
+            t.action_dim,
+            t.horizon,
+            t.head,
+        );
+        if let Ok(serde_json::Value::Object(defaults)) = serde_json::to_value(&fresh) {
+            for (key, v) in defaults {
+                if !REQUIRED.contains(&key.as_str()) {
+                    config.entry(key).or_insert(v);
+                }
+            }
+        }
+    }
+    serde_json::from_value(value).map_err(corrupt)
 }
 
 /// The sections of a container.

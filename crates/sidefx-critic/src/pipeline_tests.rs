@@ -307,6 +307,33 @@ fn save_then_load_gives_bit_identical_scores_and_foreign_files_are_refused() {
     checkpoint::save(&copy, &l.meta, &l.critic, None).unwrap();
     let again = checkpoint::load(&copy, &device).unwrap();
     assert_eq!(before, score(&again.critic));
+    // A file written before defaulted fields joined the config reads with
+    // their defaults, as the model in it was built.
+    let bytes = std::fs::read(&copy).unwrap();
+    let sections = checkpoint::read_container(&copy, checkpoint::CRITIC, &bytes).unwrap();
+    let mut meta: serde_json::Value = serde_json::from_slice(sections.json).unwrap();
+    let config = meta["config"].as_object_mut().unwrap();
+    for key in [
+        "aux_environment",
+        "aux_weight",
+        "action_patch",
+        "camera_stem",
+    ] {
+        assert!(config.remove(key).is_some(), "{key}");
+    }
+    let older = dir.path().join("older.sfxc");
+    let json = serde_json::to_vec(&meta).unwrap();
+    checkpoint::write_container(&older, checkpoint::CRITIC, &json, sections.weights, &[]).unwrap();
+    let read = checkpoint::load(&older, &device).unwrap();
+    assert_eq!(read.meta.config.aux_environment, 0);
+    assert_eq!(read.meta.config.action_patch, 1);
+    assert_eq!(before, score(&read.critic));
+    // A required field is not made up.
+    meta["config"].as_object_mut().unwrap().remove("horizon");
+    let json = serde_json::to_vec(&meta).unwrap();
+    checkpoint::write_container(&older, checkpoint::CRITIC, &json, sections.weights, &[]).unwrap();
+    let e = checkpoint::read_meta(&older).unwrap_err();
+    assert!(e.to_string().contains("horizon"), "{e}");
     // Flow scores do not depend on the batch a chunk lands in.
     let flow = CriticConfig::tiny(HeadKind::Flow).init(&device);
     let with = |batch, noise| {
