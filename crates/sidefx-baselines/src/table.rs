@@ -11,7 +11,9 @@ use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
 use sidefx_core::EvaluationRecord;
 use sidefx_core::Progress;
-use sidefx_core::metrics::{ChunkEvaluation, ConfusionMatrix, DEFAULT_THRESHOLD, ScoredChunk};
+use sidefx_core::metrics::{
+    Bootstrap, ChunkEvaluation, ConfusionMatrix, DEFAULT_THRESHOLD, Interval, ScoredChunk,
+};
 use sidefx_critic::checkpoint;
 use sidefx_critic::eval::{EvalConfig, EvalEpisodes, evaluate};
 use sidefx_critic::train::BEST;
@@ -40,6 +42,10 @@ pub struct TableRow {
     pub mcc: f64,
     pub confusion: ConfusionMatrix,
     pub roc_auc: Option<f64>,
+    /// MCC's 95 % interval over the episodes (see
+    /// [`sidefx_core::metrics::Bootstrap`]); `None` with fewer than two.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mcc_interval: Option<Interval>,
     pub record: EvaluationRecord,
 }
 
@@ -97,6 +103,9 @@ fn row(e: &ChunkEvaluation, record: EvaluationRecord) -> TableRow {
         mcc: e.scores.mcc,
         confusion: e.confusion,
         roc_auc: e.roc_auc,
+        mcc_interval: Bootstrap::default()
+            .intervals(&record.chunks, record.threshold)
+            .map(|i| i.mcc),
         record,
     }
 }

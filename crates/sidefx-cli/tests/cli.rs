@@ -522,6 +522,21 @@ fn policy_fail_detect_and_table_one() {
         assert!(o.contains(row), "{o}");
     }
     assert!(table.join("table.json").exists() && table.join("table.md").exists());
+    // Every row's MCC interval over the three held-out episodes, in the
+    // table and in its JSON.
+    assert!(
+        o.contains("MCC's 95 % interval over its 3 episodes") && o.contains("FAIL-Detect RND "),
+        "{o}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(table.join("table.json")).unwrap()).unwrap();
+    for r in json["sections"][0]["rows"].as_array().unwrap() {
+        let i = &r["mcc_interval"];
+        assert!(
+            i["low"].as_f64().unwrap() <= i["high"].as_f64().unwrap(),
+            "{r}"
+        );
+    }
     // a critic of another split is refused by name
     let other = dir.path().join("other");
     ok(&[

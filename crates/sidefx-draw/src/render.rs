@@ -80,7 +80,7 @@ fn task_rows(r: &Report) -> Vec<[String; 4]> {
         .collect()
 }
 
-fn table_rows(rows: &[TableRow]) -> Vec<[String; 5]> {
+fn table_rows(rows: &[TableRow]) -> Vec<[String; 6]> {
     rows.iter()
         .map(|t| {
             [
@@ -88,6 +88,8 @@ fn table_rows(rows: &[TableRow]) -> Vec<[String; 5]> {
                 format!("{:.3}", t.recall),
                 format!("{:.3}", t.balanced_accuracy),
                 format!("{:.3}", t.mcc),
+                t.mcc_interval
+                    .map_or("–".into(), |i| format!("{:.2}–{:.2}", i.low, i.high)),
                 t.roc_auc.map_or("–".into(), |a| format!("{a:.3}")),
             ]
         })
@@ -127,7 +129,14 @@ fn candidate_row(c: &CandidateRanking) -> [String; 6] {
 
 const CANDIDATE_NOTE: &str = "Ranking: the probability that a safe candidate scores below an unsafe one at the same branch point. Safe choice: how often the lowest-scored candidate is safe, where one is; random choice: the same for a pick at random.";
 
-const TABLE_HEAD: [&str; 5] = ["Method", "Recall", "Bal. acc.", "MCC", "ROC AUC"];
+const TABLE_HEAD: [&str; 6] = [
+    "Method",
+    "Recall",
+    "Bal. acc.",
+    "MCC",
+    "MCC, 95 % interval over episodes",
+    "ROC AUC",
+];
 const KIND_HEAD: [&str; 4] = ["Kind", "Positive frames", "Positive chunks", "Episodes"];
 const TASK_HEAD: [&str; 4] = ["Task", "Episodes", "Success", "With side effects"];
 

@@ -55,6 +55,25 @@ pub fn markdown(t: &Table) -> String {
         }
         m.push('\n');
     }
+    for s in &t.sections {
+        let known: Vec<String> = s
+            .rows
+            .iter()
+            .filter_map(|r| {
+                let i = r.mcc_interval?;
+                Some(format!("{} {:.2}–{:.2}", r.method(), i.low, i.high))
+            })
+            .collect();
+        if !known.is_empty() {
+            let _ = writeln!(
+                m,
+                "\n{}: MCC's 95 % interval over its {} episodes (1,000 bootstrap resamples of whole episodes): {}.",
+                s.name,
+                s.held_out_episodes,
+                known.join("; ")
+            );
+        }
+    }
     let median: Vec<&str> = t
         .sections
         .iter()

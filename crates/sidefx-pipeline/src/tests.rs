@@ -148,6 +148,10 @@ fn check_report(out: &Path) {
             "report.md lacks the row {m}"
         );
     }
+    assert!(
+        md.contains("| MCC, 95 % interval over episodes |"),
+        "Table I gives each MCC's interval"
+    );
     let links: Vec<&str> = md
         .split("](")
         .skip(1)
