@@ -353,7 +353,7 @@ pub fn evaluate(
             seed: ec.seed,
             ..Bootstrap::default()
         }
-        .intervals(&record.chunks, DEFAULT_THRESHOLD),
+        .intervals(&record.chunks, record.threshold),
         evaluation,
         per_task,
         candidates,

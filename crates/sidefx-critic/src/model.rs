@@ -400,22 +400,12 @@ impl Critic {
 
     /// Encodes the prefix once.
     pub fn encode(&self, x: &ModelInput) -> Prefix {
-        let cache = match (self.prefix_layout, self.action_conditioning) {
-            (PrefixLayout::Staged, true) => {
-                let obs = self.observation_cache(x);
-                self.backbone.extend_prefix(self.action_tokens(x), &obs)
-            }
-            _ => self.backbone.encode_prefix(self.prefix_tokens(x)),
-        };
-        Prefix {
-            cache,
-            actions: self.suffix_actions(x),
-        }
+        self.encode_with_hidden(x).0
     }
 
     /// [`Critic::encode`], also returning the prefix's hidden states
-    /// entering the last layer (see [`Backbone::encode_prefix_with_hidden`]),
-    /// the observation's tokens first.
+    /// entering the last layer (see [`Backbone::encode_prefix_with_hidden`],
+    /// which encoding computes anyway), the observation's tokens first.
     fn encode_with_hidden(&self, x: &ModelInput) -> (Prefix, Tensor<3>) {
         let (cache, hidden) = match (self.prefix_layout, self.action_conditioning) {
             (PrefixLayout::Staged, true) => {

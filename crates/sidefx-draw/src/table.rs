@@ -5,6 +5,7 @@
 use crate::confusion::confusion_png;
 use sidefx_baselines::table::{METHODS, Table};
 use sidefx_core::FlowStart;
+use sidefx_core::metrics::Bootstrap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -65,11 +66,15 @@ pub fn markdown(t: &Table) -> String {
             })
             .collect();
         if !known.is_empty() {
+            // The rows' intervals are drawn with the default bootstrap.
+            let b = Bootstrap::default();
             let _ = writeln!(
                 m,
-                "\n{}: MCC's 95 % interval over its {} episodes (1,000 bootstrap resamples of whole episodes): {}.",
+                "\n{}: MCC's {:.0} % interval over its {} episodes ({} bootstrap resamples of whole episodes): {}.",
                 s.name,
+                100.0 * b.level,
                 s.held_out_episodes,
+                b.resamples,
                 known.join("; ")
             );
         }
