@@ -1,7 +1,9 @@
 """Write small LeRobot datasets (v3.0 and v2.1) with the same library calls
 LeRobot's own writer makes: `datasets` for the data files (PNG image
 structs, `huggingface` schema metadata), pandas for tasks.parquet, pyarrow
-for the v3.0 episode table, JSON / JSON lines for the rest.
+for the v3.0 episode table, JSON / JSON lines for the rest, and PyAV for
+video cameras (SVT-AV1, yuv420p, GOP 2, crf 30; v3.0 appends each
+episode's stream to the camera's file by remuxing, as LeRobot does).
 
 This is our own re-statement of the layout described in
 shared/reference/lerobot-format.md, kept deliberately close to LeRobot so
@@ -12,6 +14,7 @@ import io
 import json
 from pathlib import Path
 
+import av
 import datasets
 import numpy as np
 import pandas as pd
@@ -30,11 +33,24 @@ DEFAULTS = {
 QUANTILES = [0.01, 0.10, 0.50, 0.90, 0.99]
 
 
-def features(height=40, width=48, state_dim=6, labels=True):
+def features(height=40, width=48, state_dim=6, labels=True, video=False, fps=10):
+    cam = {"dtype": "image", "shape": [height, width, 3], "names": ["height", "width", "channels"]}
+    if video:
+        cam["dtype"] = "video"
+        cam["info"] = {
+            "video.height": height,
+            "video.width": width,
+            "video.codec": "av1",
+            "video.pix_fmt": "yuv420p",
+            "video.is_depth_map": False,
+            "video.fps": fps,
+            "video.channels": 3,
+            "has_audio": False,
+        }
     f = {
         "observation.state": {"dtype": "float32", "shape": [state_dim], "names": [f"j{i}" for i in range(state_dim)]},
         "action": {"dtype": "float32", "shape": [state_dim], "names": None},
-        "observation.images.cam": {"dtype": "image", "shape": [height, width, 3], "names": ["height", "width", "channels"]},
+        "observation.images.cam": cam,
     }
     if labels:
         f["side_effect"] = {"dtype": "bool", "shape": [1], "names": None}
@@ -58,7 +74,16 @@ def hf_features(feats):
     return datasets.Features(out)
 
 
-def make_episodes(n_episodes=3, seed=0, height=40, width=48, state_dim=6, labels=True):
+def smooth_image(height, width, e, t):
+    """A camera frame a codec keeps close: gradients and a moving square."""
+    y, x = np.mgrid[0:height, 0:width]
+    img = np.stack([(x * 255 // width + 7 * t) % 256, (y * 255 // height + 40 * e) % 256, np.full_like(x, 60 + 5 * t)], -1)
+    x0, y0 = (3 * t) % (width - 12), (2 * t + 9 * e) % (height - 12)
+    img[y0 : y0 + 12, x0 : x0 + 12] = [230, 40, 40]
+    return img.astype(np.uint8)
+
+
+def make_episodes(n_episodes=3, seed=0, height=40, width=48, state_dim=6, labels=True, smooth=False):
     """Frames as LeRobot's add_frame receives them, with known content."""
     rng = np.random.default_rng(seed)
     tasks = ["stack the blocks", "sort the blocks by colour"]
@@ -69,6 +94,8 @@ def make_episodes(n_episodes=3, seed=0, height=40, width=48, state_dim=6, labels
         seg = (5, 9) if e % 2 == 0 else None
         for t in range(length):
             img = rng.integers(0, 256, size=(height, width, 3), dtype=np.uint8)
+            if smooth:
+                img = smooth_image(height, width, e, t)
             fr = {
                 "observation.state": rng.standard_normal(state_dim).astype(np.float32),
                 "action": rng.standard_normal(state_dim).astype(np.float32),
@@ -91,12 +118,14 @@ def png_bytes(img):
 
 
 def episode_columns(frames, feats, episode_index, start_index, fps, task_index):
-    cols = {k: [] for k in feats}
+    cols = {k: [] for k, ft in feats.items() if ft["dtype"] != "video"}
     for t, fr in enumerate(frames):
         for k, ft in feats.items():
             if k in DEFAULTS:
                 continue
             v = fr[k]
+            if ft["dtype"] == "video":
+                continue
             if ft["dtype"] == "image":
                 cols[k].append({"bytes": png_bytes(v), "path": f"frame_{t:06d}.png"})
             elif list(ft["shape"]) == [1]:
@@ -144,7 +173,7 @@ def image_stats(imgs):
 def episode_stats(frames, cols, feats):
     out = {}
     for k, ft in feats.items():
-        if ft["dtype"] == "image":
+        if ft["dtype"] in ("image", "video"):
             out[k] = image_stats([fr[k] for fr in frames])
         elif ft["dtype"] in ("string",):
             continue
@@ -159,6 +188,58 @@ def to_json(obj):
     if isinstance(obj, np.ndarray):
         return obj.tolist()
     return obj
+
+
+def encode_video(images, path, fps):
+    """LeRobot's encode_video_frames: PyAV, SVT-AV1, yuv420p, g=2, crf=30."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with av.open(str(path), "w") as out:
+        stream = out.add_stream("libsvtav1", fps, options={"g": "2", "crf": "30"})
+        stream.pix_fmt = "yuv420p"
+        stream.width, stream.height = images[0].shape[1], images[0].shape[0]
+        for img in images:
+            frame = av.VideoFrame.from_ndarray(img, format="rgb24")
+            for packet in stream.encode(frame):
+                out.mux(packet)
+        for packet in stream.encode():
+            out.mux(packet)
+
+
+def concatenate_videos(parts, path):
+    """LeRobot's concatenate_video_files: the parts' packets remuxed into one
+    file, each part's timestamps shifted to where the last one ended."""
+    with av.open(str(path), "w") as out:
+        stream = None
+        offset = 0
+        for part in parts:
+            with av.open(str(part)) as src:
+                s_in = src.streams.video[0]
+                if stream is None:
+                    stream = out.add_stream_from_template(s_in, opaque=True)
+                last = 0
+                for packet in src.demux(s_in):
+                    if packet.dts is None:
+                        continue
+                    last = max(last, packet.pts + packet.duration)
+                    packet.pts += offset
+                    packet.dts += offset
+                    packet.stream = stream
+                    out.mux(packet)
+                offset += last
+
+
+def decode_frame(path, t):
+    """The frame PyAV decodes at `t` seconds (LeRobot's pyav backend)."""
+    with av.open(str(path)) as src:
+        s_in = src.streams.video[0]
+        for frame in src.decode(s_in):
+            if abs(frame.time - t) < 1e-4:
+                return frame.to_ndarray(format="rgb24")
+    raise AssertionError(f"{path}: no frame at {t}")
+
+
+def video_keys(feats):
+    return [k for k, ft in feats.items() if ft["dtype"] == "video"]
 
 
 def write_table_one_row_group_per_episode(table, path):
@@ -176,7 +257,7 @@ def write_v30(root, tasks, episodes, feats, fps=10):
     (root / "meta/episodes/chunk-000").mkdir(parents=True)
     (root / "data/chunk-000").mkdir(parents=True)
     hf = hf_features(feats)
-    all_cols = {k: [] for k in feats}
+    all_cols = {k: [] for k, ft in feats.items() if ft["dtype"] != "video"}
     ep_rows = []
     start = 0
     for e, frames in enumerate(episodes):
@@ -192,6 +273,13 @@ def write_v30(root, tasks, episodes, feats, fps=10):
             "dataset_from_index": start,
             "dataset_to_index": start + len(frames),
         }
+        before = sum(len(x) for x in episodes[:e])
+        for k in video_keys(feats):
+            encode_video([fr[k] for fr in frames], root / f"parts/{k}/{e}.mp4", fps)
+            row[f"videos/{k}/chunk_index"] = 0
+            row[f"videos/{k}/file_index"] = 0
+            row[f"videos/{k}/from_timestamp"] = before / fps
+            row[f"videos/{k}/to_timestamp"] = (before + len(frames)) / fps
         for k, st in episode_stats(frames, cols, feats).items():
             for sk, sv in st.items():
                 row[f"stats/{k}/{sk}"] = to_json(sv)
@@ -199,6 +287,14 @@ def write_v30(root, tasks, episodes, feats, fps=10):
         row["meta/episodes/file_index"] = 0
         ep_rows.append(row)
         start += len(frames)
+    for k in video_keys(feats):
+        out = root / f"videos/{k}/chunk-000/file-000.mp4"
+        out.parent.mkdir(parents=True)
+        concatenate_videos([root / f"parts/{k}/{e}.mp4" for e in range(len(episodes))], out)
+    if video_keys(feats):
+        import shutil
+
+        shutil.rmtree(root / "parts")
     ds = datasets.Dataset.from_dict(all_cols, features=hf)
     table = ds.with_format("arrow")[:]
     write_table_one_row_group_per_episode(table, root / "data/chunk-000/file-000.parquet")
@@ -217,7 +313,7 @@ def write_v30(root, tasks, episodes, feats, fps=10):
         "fps": fps,
         "splits": {"train": f"0:{len(episodes)}"},
         "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
-        "video_path": None,
+        "video_path": "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4" if video_keys(feats) else None,
         "features": feats,
     }
     (root / "meta/info.json").write_text(json.dumps(info, indent=4))
@@ -237,6 +333,8 @@ def write_v21(root, tasks, episodes, feats, fps=10):
         cols = episode_columns(frames, feats, e, start, fps, task_index)
         ds = datasets.Dataset.from_dict(cols, features=hf, split="train")
         ds.to_parquet(str(root / f"data/chunk-000/episode_{e:06d}.parquet"))
+        for k in video_keys(feats):
+            encode_video([fr[k] for fr in frames], root / f"videos/chunk-000/{k}/episode_{e:06d}.mp4", fps)
         ep_lines.append({"episode_index": e, "tasks": [frames[0]["task"]], "length": len(frames)})
         stat_lines.append({"episode_index": e, "stats": to_json(episode_stats(frames, cols, feats))})
         start += len(frames)
@@ -252,13 +350,13 @@ def write_v21(root, tasks, episodes, feats, fps=10):
         "total_episodes": len(episodes),
         "total_frames": start,
         "total_tasks": len(tasks),
-        "total_videos": 0,
+        "total_videos": len(episodes) * len(video_keys(feats)),
         "total_chunks": 1,
         "chunks_size": 1000,
         "fps": fps,
         "splits": {"train": f"0:{len(episodes)}"},
         "data_path": "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet",
-        "video_path": None,
+        "video_path": "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4" if video_keys(feats) else None,
         "features": feats,
     }
     (root / "meta/info.json").write_text(json.dumps(info, indent=4))

@@ -185,3 +185,71 @@ def test_nan_in_lerobot_dataset_is_reported_with_episode_and_frame(tmp_path):
     p = sidefx("dataset", "validate", root, check=False)
     assert p.returncode != 0
     assert "episode 1, frame 4, field \"action\"" in p.stdout, p.stdout
+
+
+@pytest.mark.parametrize("version", ["v3.0", "v2.1"])
+def test_sidefx_decodes_lerobot_written_videos(tmp_path, version):
+    # Cameras as LeRobot records them: mp4 written by PyAV's SVT-AV1, in
+    # v3.0 one file holding every episode at its offset.
+    feats = ls.features(height=64, width=80, video=True)
+    tasks, episodes = ls.make_episodes(n_episodes=3, seed=7, height=64, width=80, smooth=True)
+    root = tmp_path / f"lerobot-video-{version}"
+    writer = ls.write_v30 if version == "v3.0" else ls.write_v21
+    total = writer(root, tasks, episodes, feats)
+    report = sidefx_json("dataset", "validate", root)
+    assert report["valid"], report["errors"]
+    assert report["frames_checked"] == total
+    key = "observation.images.cam"
+    for e, t in [(0, 0), (1, 0), (1, 5), (2, len(episodes[2]) - 1)]:
+        got = sidefx_json("dataset", "frame", root, "--episode", e, "--frame", t)["values"][key]
+        assert (got["height"], got["width"]) == (64, 80)
+        if version == "v3.0":
+            before = sum(len(x) for x in episodes[:e])
+            path, at = root / f"videos/{key}/chunk-000/file-000.mp4", (before + t) / 10
+        else:
+            path, at = root / f"videos/chunk-000/{key}/episode_{e:06d}.mp4", t / 10
+        theirs = ls.decode_frame(path, at).reshape(-1, 3).mean(0)
+        source = episodes[e][t][key].reshape(-1, 3).mean(0)
+        # Same bitstream, two decoders and colour converters. FFmpeg's
+        # swscale (behind PyAV's to_ndarray) comes out about one level
+        # darker than the source; sidefx's conversion does not.
+        np.testing.assert_allclose(got["mean"], theirs, atol=2.0)
+        # And the frame is the source's, not its neighbour's.
+        np.testing.assert_allclose(got["mean"], source, atol=4.0)
+
+
+def test_sidefx_video_decodes_in_pyav_and_its_labels_open_in_datasets(tmp_path):
+    rec = tmp_path / "rec"
+    sidefx("dataset", "synth", "--out", rec, "--episodes", "3", "--seed", "4", "--resolution", "64", "--video")
+    labels = tmp_path / "labels.json"
+    sidefx("label", "export", rec, "--out", labels)
+    file = json.loads(labels.read_text())
+    for ep in file["episodes"]:
+        ep["intervals"] = []
+    file["episodes"][1]["intervals"] = [{"id": "x", "first": 2, "last": 6, "kind": "collision"}]
+    labels.write_text(json.dumps(file))
+    out = tmp_path / "labeled"
+    sidefx("label", "apply", rec, labels, "--out", out)
+    # The videos are the recording's, byte for byte, and PyAV decodes them
+    # at the episode table's offsets.
+    for mp4 in sorted(rec.glob("videos/**/*.mp4")):
+        assert mp4.read_bytes() == (out / mp4.relative_to(rec)).read_bytes()
+    eps = pq.read_table(glob.glob(str(out / "meta/episodes/*/*.parquet"))[0]).to_pandas()
+    key = "observation.images.top"
+    start = eps.loc[1, f"videos/{key}/from_timestamp"]
+    path = out / f"videos/{key}/chunk-000/file-000.mp4"
+    theirs = ls.decode_frame(path, start + 3 / 30).reshape(-1, 3).mean(0)
+    ours = sidefx_json("dataset", "frame", out, "--episode", 1, "--frame", 3)["values"][key]["mean"]
+    np.testing.assert_allclose(ours, theirs, atol=2.0)
+    # Hugging Face datasets reads the new label columns with their types.
+    files = sorted(glob.glob(str(out / "data/*/*.parquet")))
+    ds = datasets.load_dataset("parquet", data_files=files, split="train")
+    assert ds.features["side_effect"].dtype == "bool"
+    assert ds.features["side_effect.kind"].dtype == "int64"
+    df = ds.to_pandas()
+    one = df[df.episode_index == 1]
+    assert one.side_effect.sum() == 5 and (one["side_effect.kind"][one.side_effect] == 4).all()
+    assert df[df.episode_index != 1].side_effect.sum() == 0
+    info = json.loads((out / "meta/info.json").read_text())
+    assert info["features"][key]["dtype"] == "video"
+    assert info["features"]["side_effect.kind"]["names"]["4"] == "collision"

@@ -50,6 +50,8 @@ pub enum Suite {
     Sim,
     Dataset,
     Critic,
+    /// AV1 decoding of a 224x224 camera (needs FFmpeg to make the video).
+    Video,
     /// `sidefx serve` against calling the critic directly.
     Serve,
     All,
@@ -128,23 +130,37 @@ fn sim_rows(a: &BenchArgs) -> Result<(Vec<Row>, Vec<SimBench>)> {
     Ok((rows, runs))
 }
 
-fn dataset_rows(a: &BenchArgs) -> Result<(Vec<Row>, Vec<DatasetBench>)> {
-    let cfg = DatasetBenchConfig {
-        frames: a.frames,
-        ..Default::default()
-    };
+/// `repeat` runs of a benchmark, each in a fresh scratch folder, behind
+/// one progress bar that names the stage.
+fn repeated<T>(
+    repeat: u64,
+    len: u64,
+    label: &'static str,
+    mut run: impl FnMut(&std::path::Path, &mut dyn FnMut(&str, u64, u64)) -> sidefx_dataset::Result<T>,
+) -> Result<Vec<T>> {
     let mut runs = Vec::new();
-    for r in 0..a.repeat {
+    for r in 0..repeat {
         let dir = tempfile::tempdir()?;
-        let pb = bar(cfg.frames, "dataset");
-        let res = run_dataset(dir.path(), cfg, &mut |stage, n, of| {
-            pb.set_message(format!("{stage} {}/{}", r + 1, a.repeat));
+        let pb = bar(len, label);
+        let res = run(dir.path(), &mut |stage, n, of| {
+            pb.set_message(format!("{stage} {}/{repeat}", r + 1));
             pb.set_length(of);
             pb.set_position(n);
         })?;
         pb.finish_and_clear();
         runs.push(res);
     }
+    Ok(runs)
+}
+
+fn dataset_rows(a: &BenchArgs) -> Result<(Vec<Row>, Vec<DatasetBench>)> {
+    let cfg = DatasetBenchConfig {
+        frames: a.frames,
+        ..Default::default()
+    };
+    let runs = repeated(a.repeat, cfg.frames, "dataset", |dir, progress| {
+        run_dataset(dir, cfg, progress)
+    })?;
     let col = |f: fn(&DatasetBench) -> f64| runs.iter().map(f).collect::<Vec<_>>();
     let name = |s: &str| {
         format!(
@@ -183,6 +199,40 @@ fn dataset_rows(a: &BenchArgs) -> Result<(Vec<Row>, Vec<DatasetBench>)> {
             "dataset write peak RSS",
             "MiB",
             col(|r| r.write_peak_rss_mib.last().map_or(f64::NAN, |x| x.1)),
+        ),
+    ];
+    Ok((rows, runs))
+}
+
+fn video_rows(a: &BenchArgs) -> Result<(Vec<Row>, Vec<sidefx_dataset::bench::VideoBench>)> {
+    let cfg = sidefx_dataset::bench::VideoBenchConfig::default();
+    let runs = repeated(a.repeat, cfg.frames, "video", |dir, progress| {
+        sidefx_dataset::bench::video(dir, cfg, progress)
+    })?;
+    let col =
+        |f: fn(&sidefx_dataset::bench::VideoBench) -> f64| runs.iter().map(f).collect::<Vec<_>>();
+    let s = cfg.size;
+    let rows = vec![
+        row(
+            format!("video AV1 decode, sequential ({s}x{s})"),
+            "frames/s",
+            col(|r| r.sequential_decode_frames_per_s),
+        ),
+        row(
+            format!("video AV1 random frame, median ({s}x{s})"),
+            "ms",
+            col(|r| r.random_frame_ms_median),
+        ),
+        row(
+            format!("video AV1 random frame, p95 ({s}x{s})"),
+            "ms",
+            col(|r| r.random_frame_ms_p95),
+        ),
+        row("video open (mp4 index)", "ms", col(|r| r.open_ms)),
+        row(
+            format!("video SVT-AV1 encode via FFmpeg ({s}x{s})"),
+            "frames/s",
+            col(|r| r.encode_frames_per_s),
         ),
     ];
     Ok((rows, runs))
@@ -284,6 +334,11 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         let (r, runs) = dataset_rows(&a)?;
         rows.extend(r);
         detail.insert("dataset".into(), serde_json::to_value(&runs)?);
+    }
+    if on(Suite::Video) {
+        let (r, runs) = video_rows(&a)?;
+        rows.extend(r);
+        detail.insert("video".into(), serde_json::to_value(&runs)?);
     }
     if on(Suite::Critic) {
         let (r, b) = critic_rows(&a)?;

@@ -86,6 +86,10 @@ pub struct SynthArgs {
     /// Camera feature names, comma-separated.
     #[arg(long, value_delimiter = ',', default_values_t = SyntheticConfig::default().cameras)]
     pub cameras: Vec<String>,
+    /// Store the cameras as AV1 video as LeRobot does (needs FFmpeg and a
+    /// resolution of 64 or more).
+    #[arg(long)]
+    pub video: bool,
     #[arg(long)]
     pub overwrite: bool,
 }
@@ -353,6 +357,7 @@ pub fn synth(a: SynthArgs) -> Result<()> {
         action_dim: a.action_dim,
         fps: a.fps,
         cameras: a.cameras,
+        video: a.video,
         ..Default::default()
     };
     let pb = bar(a.episodes as u64, "writing");

@@ -8,6 +8,7 @@ mod critic;
 mod dataset;
 mod demo;
 mod gate_bench;
+mod label;
 mod progress;
 mod serve;
 mod sim;
@@ -38,6 +39,11 @@ enum Command {
         #[command(subcommand)]
         command: sim::SimCommand,
     },
+    /// Side-effect labels in and out of datasets (label files, docs/labels.md).
+    Label {
+        #[command(subcommand)]
+        command: label::LabelCommand,
+    },
     /// Train a side effect critic on a labeled LeRobot dataset.
     Train(critic::TrainArgs),
     /// Judge a trained critic on its held-out episodes (paper Table I metrics and more).
@@ -66,6 +72,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Dataset { command } => dataset::run(command),
         Command::Sim { command } => sim::run(command),
+        Command::Label { command } => label::run(command),
         Command::Train(args) => critic::run_train(args),
         Command::Eval(args) if args.table => baselines::run_table(table_args(args)),
         Command::Eval(args) => critic::run_eval(args),

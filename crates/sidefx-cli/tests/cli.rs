@@ -612,3 +612,74 @@ fn gate_bench_runs_the_gates_closed_loop_and_serve_refuses_what_it_cannot_serve(
     let err = String::from_utf8_lossy(&e.stderr);
     assert!(err.contains("no-such-run"), "{err}");
 }
+
+#[test]
+fn a_video_recording_is_inspected_labeled_and_labeled_again() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dir.path().join("rec");
+    ok(&synth_args(
+        &ds,
+        &[
+            "--episodes",
+            "3",
+            "--resolution",
+            "64",
+            "--video",
+            "--seed",
+            "2",
+        ],
+    ));
+    let info: serde_json::Value =
+        serde_json::from_str(&ok(&["dataset", "info", p(&ds), "--json"])).unwrap();
+    assert_eq!(info["episodes"], 3);
+    let text = ok(&["dataset", "validate", p(&ds), "--quick"]);
+    assert!(text.contains("valid"), "{text}");
+    let fr: serde_json::Value = serde_json::from_str(&ok(&[
+        "dataset",
+        "frame",
+        p(&ds),
+        "--episode",
+        "1",
+        "--frame",
+        "4",
+        "--json",
+    ]))
+    .unwrap();
+    assert_eq!(fr["values"]["observation.images.top"]["width"], 64);
+    assert_eq!(fr["values"]["observation.images.front"]["height"], 64);
+
+    // Out to a label file, a person's edit, and back in.
+    let labels = dir.path().join("labels.json");
+    let text = ok(&["label", "export", p(&ds), "--out", p(&labels)]);
+    assert!(text.contains("over 3 episodes"), "{text}");
+    let mut file: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&labels).unwrap()).unwrap();
+    assert!(file["episodes"][0]["reviewed"].as_bool().unwrap());
+    file["episodes"][0]["intervals"] = serde_json::json!([
+        {"id": "mine", "first": 0, "last": 4, "kind": "collision", "note": "hits the wall"}
+    ]);
+    std::fs::write(&labels, file.to_string()).unwrap();
+    let out = dir.path().join("relabeled");
+    let text = ok(&["label", "apply", p(&ds), p(&labels), "--out", p(&out)]);
+    assert!(text.contains("labeled 3 episodes"), "{text}");
+    let again = dir.path().join("again.json");
+    ok(&["label", "export", p(&out), "--out", p(&again)]);
+    let back: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&again).unwrap()).unwrap();
+    let first = &back["episodes"][0]["intervals"];
+    assert_eq!(first.as_array().unwrap().len(), 1, "{first}");
+    assert_eq!(
+        (first[0]["first"].as_u64(), first[0]["last"].as_u64()),
+        (Some(0), Some(4))
+    );
+    assert_eq!(first[0]["kind"], "collision");
+    // The other episodes kept their labels.
+    assert_eq!(back["episodes"][2], file["episodes"][2]);
+    let text = ok(&["dataset", "validate", p(&out)]);
+    assert!(text.contains("valid"), "{text}");
+    // A second apply does not overwrite, and says which path is in the way.
+    let o = sidefx(&["label", "apply", p(&ds), p(&labels), "--out", p(&out)]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("relabeled") && err.contains("exists"), "{err}");
+}

@@ -57,7 +57,7 @@ impl DataSpec {
     pub fn standard(ds: &Dataset, cameras: usize) -> Result<DataSpec, DataError> {
         let keys: Vec<String> = ds
             .features()
-            .image_keys()
+            .camera_keys()
             .into_iter()
             .map(String::from)
             .collect();
@@ -65,7 +65,7 @@ impl DataSpec {
             return Err(DataError::Unusable {
                 root: ds.root().to_path_buf(),
                 detail: format!(
-                    "the critic reads up to {cameras} cameras; the dataset has no image feature (a video feature must be exported as images)"
+                    "the critic reads up to {cameras} cameras; the dataset has no image or video feature"
                 ),
             });
         }
@@ -232,14 +232,7 @@ impl DataSpec {
                 .get(cam)
                 .ok_or_else(|| feature(cam, "missing".into()))?;
             match f.dtype {
-                DType::Image => {}
-                DType::Video => {
-                    return Err(feature(
-                        cam,
-                        "a video feature; sidefx decodes image features only (export the frames as images)"
-                            .into(),
-                    ));
-                }
+                DType::Image | DType::Video => {}
                 _ => {
                     return Err(feature(
                         cam,

@@ -755,3 +755,55 @@ fn a_robot_of_other_shapes_trains_a_critic_sized_for_it() {
     let r = evaluate(&ds, &run.join(BEST), &ec, &device, &|_, _, _| {}).unwrap();
     assert!(r.evaluation.chunks > 0);
 }
+
+#[test]
+fn a_video_dataset_trains_and_evaluates_like_its_image_twin() {
+    // The same synthetic recordings, cameras as PNG and as AV1 video.
+    let dir = tempfile::tempdir().unwrap();
+    let write = |video: bool| {
+        let cfg = SyntheticConfig {
+            episodes: 6,
+            min_len: 40,
+            max_len: 60,
+            seed: 5,
+            video,
+            ..SyntheticConfig::default()
+        };
+        let root = dir.path().join(if video { "video" } else { "image" });
+        cfg.write(&root, WriterConfig::default(), &mut |_| {})
+            .unwrap();
+        Dataset::open(&root).unwrap()
+    };
+    let (img, vid) = (write(false), write(true));
+    assert_eq!(vid.features().video_keys().len(), 2);
+    let eps = [0, 3, 5];
+    let (a, b) = (load(&img, &eps, 5, 1), load(&vid, &eps, 5, 2));
+    assert_eq!(a.samples, b.samples);
+    for (x, y) in a.episodes.iter().zip(&b.episodes) {
+        assert_eq!((&x.actions, &x.labels), (&y.actions, &y.labels));
+    }
+    let spec = DataSpec::standard(&img, 2).unwrap();
+    let p = Processor::new(&tiny(), &spec, a.fit_normalizer(&spec).unwrap());
+    let idx: Vec<usize> = (0..a.samples.len()).collect();
+    let (x, _, _) = a.batch(&idx, &p, &Device::flex());
+    let (y, _, _) = b.batch(&idx, &p, &Device::flex());
+    let (x, y) = (
+        x.images.into_data().try_to_vec::<f32>().unwrap(),
+        y.images.into_data().try_to_vec::<f32>().unwrap(),
+    );
+    // Pixels in [-1, 1]: codec error after the resize is a few levels of 255.
+    let err = x.iter().zip(&y).map(|(p, q)| (p - q).abs()).sum::<f32>() / x.len() as f32;
+    assert!(err > 0.0 && err < 0.05, "mean difference {err}");
+
+    let run = dir.path().join("run");
+    let device = Device::flex();
+    train(&vid, tiny(), quick_train(4), &run, false, &device, &Quiet).unwrap();
+    let ec = EvalConfig {
+        threads: 2,
+        ..EvalConfig::default()
+    };
+    let r = evaluate(&vid, &run.join(BEST), &ec, &device, &|_, _, _| {}).unwrap();
+    let twin = evaluate(&img, &run.join(BEST), &ec, &device, &|_, _, _| {}).unwrap();
+    assert_eq!(r.evaluation.chunks, twin.evaluation.chunks);
+    assert!(r.evaluation.chunks > 0);
+}

@@ -75,22 +75,27 @@ fn dir_size(p: &Path) -> u64 {
         .sum()
 }
 
+/// The synthetic scene as one episode of `len` frames, `size` pixels square.
+fn one_episode(len: usize, size: usize, seed: u64) -> SyntheticConfig {
+    SyntheticConfig {
+        episodes: 1,
+        min_len: len,
+        max_len: len,
+        image_height: size,
+        image_width: size,
+        side_effect_rate: 1.0,
+        seed,
+        ..Default::default()
+    }
+}
+
 /// Runs the benchmark in `dir` (which must be empty scratch space).
 pub fn run(
     dir: &Path,
     cfg: DatasetBenchConfig,
     progress: &mut dyn FnMut(&str, u64, u64),
 ) -> Result<DatasetBench> {
-    let synth = SyntheticConfig {
-        episodes: 1,
-        min_len: cfg.episode_len as usize,
-        max_len: cfg.episode_len as usize,
-        image_height: cfg.image_size,
-        image_width: cfg.image_size,
-        side_effect_rate: 1.0,
-        seed: cfg.seed,
-        ..Default::default()
-    };
+    let synth = one_episode(cfg.episode_len as usize, cfg.image_size, cfg.seed);
     // One episode of frames, replayed: the benchmark times the writer, not the renderer.
     let (frames, task) = synth.episode(0);
     let root = dir.join("bench-dataset");
@@ -189,5 +194,108 @@ pub fn run(
         random_read_frames_per_s: cfg.random_reads as f64 / rand_s,
         random_read_state_action_frames_per_s: cfg.random_reads as f64 / rand_sa_s,
         write_peak_rss_mib: rss,
+    })
+}
+
+/// The video benchmark: one camera of the synthetic scene encoded as
+/// LeRobot does (SVT-AV1, yuv420p, GOP 2, crf 30), then decoded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct VideoBenchConfig {
+    pub frames: u64,
+    pub size: usize,
+    pub random_reads: u64,
+    pub seed: u64,
+}
+
+impl Default for VideoBenchConfig {
+    fn default() -> Self {
+        VideoBenchConfig {
+            frames: 1_000,
+            size: 224,
+            random_reads: 300,
+            seed: 0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct VideoBench {
+    pub frames: u64,
+    pub size: usize,
+    pub bytes: u64,
+    /// FFmpeg's SVT-AV1, for scale.
+    pub encode_frames_per_s: f64,
+    /// Every frame in order, one reader, one thread.
+    pub sequential_decode_frames_per_s: f64,
+    /// A frame at a random time, each from the reader's last position.
+    pub random_frame_ms_median: f64,
+    pub random_frame_ms_p95: f64,
+    /// Opening a file: parsing its index.
+    pub open_ms: f64,
+}
+
+/// Runs the video benchmark in `dir`; needs FFmpeg to make the video.
+pub fn video(
+    dir: &Path,
+    cfg: VideoBenchConfig,
+    progress: &mut dyn FnMut(&str, u64, u64),
+) -> Result<VideoBench> {
+    use crate::video::{VideoReader, encode};
+    let synth = one_episode(cfg.frames as usize, cfg.size, cfg.seed);
+    let (frames, _) = synth.episode(0);
+    let camera = synth.cameras[0].clone();
+    let images: Vec<crate::RgbImage> = frames
+        .iter()
+        .map(|v| match v.get(&camera) {
+            Some(Value::Image(crate::ImageValue::Raw(img))) => img.clone(),
+            _ => unreachable!("the synthetic scene has raw camera images"),
+        })
+        .collect();
+    let video_err = |e: crate::video::VideoError| {
+        crate::DatasetError::invalid(
+            crate::Problem::BadImage,
+            crate::Location::file(&e.path),
+            e.detail,
+        )
+    };
+    let path = dir.join("bench.mp4");
+    progress("encode", 0, cfg.frames);
+    let t0 = Instant::now();
+    encode::encode(&images, 30.0, &path, &encode::EncodeOptions::default()).map_err(video_err)?;
+    let encode_s = t0.elapsed().as_secs_f64();
+
+    let t0 = Instant::now();
+    let mut r = VideoReader::open(&path).map_err(video_err)?;
+    let open_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let n = r.info().frames;
+    let t0 = Instant::now();
+    for i in 0..n {
+        std::hint::black_box(r.frame(i).map_err(video_err)?);
+        if i % 100 == 0 {
+            progress("sequential decode", i as u64, n as u64);
+        }
+    }
+    let seq_s = t0.elapsed().as_secs_f64();
+
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.seed);
+    let mut ms = Vec::with_capacity(cfg.random_reads as usize);
+    for k in 0..cfg.random_reads {
+        let i = rng.random_range(0..n);
+        let t0 = Instant::now();
+        std::hint::black_box(r.frame_at(i as f64 / 30.0).map_err(video_err)?);
+        ms.push(t0.elapsed().as_secs_f64() * 1e3);
+        progress("random frames", k + 1, cfg.random_reads);
+    }
+    ms.sort_by(f64::total_cmp);
+    let at = |q: f64| ms[((ms.len() - 1) as f64 * q).round() as usize];
+    Ok(VideoBench {
+        frames: n as u64,
+        size: cfg.size,
+        bytes: std::fs::metadata(&path).map_or(0, |m| m.len()),
+        encode_frames_per_s: cfg.frames as f64 / encode_s,
+        sequential_decode_frames_per_s: n as f64 / seq_s,
+        random_frame_ms_median: at(0.5),
+        random_frame_ms_p95: at(0.95),
+        open_ms,
     })
 }

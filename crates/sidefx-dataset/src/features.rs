@@ -235,6 +235,10 @@ impl Features {
         self.0.iter().find(|(n, _)| n == name).map(|(_, f)| f)
     }
 
+    pub fn get_mut(&mut self, name: &str) -> Option<&mut Feature> {
+        self.0.iter_mut().find(|(n, _)| n == name).map(|(_, f)| f)
+    }
+
     pub fn contains(&self, name: &str) -> bool {
         self.get(name).is_some()
     }
@@ -267,6 +271,14 @@ impl Features {
     pub fn video_keys(&self) -> Vec<&str> {
         self.iter()
             .filter(|(_, f)| f.dtype == DType::Video)
+            .map(|(n, _)| n)
+            .collect()
+    }
+
+    /// Cameras, image or video, in order: what a frame read gives as pixels.
+    pub fn camera_keys(&self) -> Vec<&str> {
+        self.iter()
+            .filter(|(_, f)| matches!(f.dtype, DType::Image | DType::Video))
             .map(|(n, _)| n)
             .collect()
     }

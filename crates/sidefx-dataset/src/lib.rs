@@ -11,14 +11,17 @@ pub mod error;
 pub mod features;
 pub mod image;
 pub mod info;
+pub mod label_file;
 pub mod labels;
 pub mod reader;
+pub mod relabel;
 pub mod schema;
 pub mod stats;
 pub mod summary;
 pub mod synthetic;
 pub mod validate;
 pub mod value;
+pub mod video;
 pub mod writer;
 
 pub use error::{DatasetError, Location, Problem, Result};

@@ -33,6 +33,9 @@ pub struct SyntheticConfig {
     pub side_effect_rate: f64,
     pub fps: f64,
     pub seed: u64,
+    /// Store the cameras as video (AV1, LeRobot's settings; needs FFmpeg
+    /// to write and 64 pixels or more a side) instead of PNG images.
+    pub video: bool,
 }
 
 impl Default for SyntheticConfig {
@@ -52,6 +55,7 @@ impl Default for SyntheticConfig {
             side_effect_rate: 0.5,
             fps: 30.0,
             seed: 0,
+            video: false,
         }
     }
 }
@@ -66,10 +70,11 @@ impl SyntheticConfig {
     pub fn features(&self) -> Features {
         let mut f = Features::new();
         for cam in &self.cameras {
-            f.insert(
-                cam.clone(),
-                Feature::image(self.image_height, self.image_width),
-            );
+            let mut camera = Feature::image(self.image_height, self.image_width);
+            if self.video {
+                camera.dtype = DType::Video;
+            }
+            f.insert(cam.clone(), camera);
         }
         f.insert(STATE, Feature::vector(DType::Float32, self.state_dim));
         f.insert(ACTION, Feature::vector(DType::Float32, self.action_dim));

@@ -5,8 +5,11 @@
 //! table). Validation then reads every frame of every episode and checks
 //! dtypes and shapes against info.json, that rows are the frames the episode
 //! table says (episode, frame and global index, timestamp = frame / fps within
-//! 1e-4 s), task indices, labels, finite state and action, and that images
-//! decode to the declared size. One episode reports at most its first problem.
+//! 1e-4 s), task indices, labels, finite state and action, that images
+//! decode to the declared size, and that every video frame the table names
+//! decodes at its time, at the declared size (the quick mode decodes each
+//! episode's first, middle and last frame of each camera instead). One
+//! episode reports at most its first problem.
 
 use crate::error::{DatasetError, Location, Problem, Result};
 use crate::features::DType;
@@ -21,7 +24,8 @@ const READ_BLOCK: u64 = 1024;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ValidateOptions {
-    /// Decode every image (slower) rather than reading PNG headers only.
+    /// Decode every image and video frame (slower) rather than reading PNG
+    /// headers and sampling three frames of each episode's videos.
     pub decode_images: bool,
     /// Stop after this many problems.
     pub max_errors: usize,
@@ -179,13 +183,36 @@ fn check_episode(ds: &Dataset, episode: u64, opts: ValidateOptions) -> Result<u6
     let images: Vec<(String, (usize, usize, usize))> = ds
         .features()
         .iter()
-        .filter(|(_, f)| f.dtype == DType::Image)
+        .filter(|(_, f)| matches!(f.dtype, DType::Image | DType::Video))
         .map(|(n, f)| (n.to_string(), f.image_hwc().expect("checked at open")))
         .collect();
+    let videos = ds.features().video_keys();
+    let columns = if opts.decode_images || videos.is_empty() {
+        Columns::All
+    } else {
+        Columns::only(
+            ds.features()
+                .user_features()
+                .filter(|(_, f)| f.dtype != DType::Video)
+                .map(|(n, _)| n),
+        )
+    };
+    if columns != Columns::All {
+        let last = ep.length - 1;
+        for fr in [0, last / 2, last] {
+            let frames = ds.frames(episode, fr..fr + 1, &Columns::only(videos.iter().copied()))?;
+            check_images(
+                &frames[0],
+                &images,
+                opts,
+                &Location::file(&path).with_episode(episode).with_frame(fr),
+            )?;
+        }
+    }
     let mut start = 0;
     while start < ep.length {
         let end = (start + READ_BLOCK).min(ep.length);
-        let frames = ds.frames(episode, start..end, &Columns::All)?;
+        let frames = ds.frames(episode, start..end, &columns)?;
         for fr in &frames {
             let at = Location::file(&path)
                 .with_episode(episode)
@@ -224,30 +251,42 @@ fn check_episode(ds: &Dataset, episode: u64, opts: ValidateOptions) -> Result<u6
                 ));
             }
             fr.label().map_err(|e| e.within(&at))?;
-            for (key, (h, w, _)) in &images {
-                let Some(Value::Image(img)) = fr.values.get(key) else {
-                    continue;
-                };
-                let here = at.clone().with_field(key);
-                let (iw, ih) = if opts.decode_images {
-                    img.to_rgb().map(|r| (r.width, r.height))
-                } else {
-                    match img {
-                        crate::ImageValue::Encoded(e) => e.dimensions(),
-                        crate::ImageValue::Raw(r) => Ok((r.width, r.height)),
-                    }
-                }
-                .map_err(|e| DatasetError::invalid(Problem::BadImage, here.clone(), e))?;
-                if (ih as usize, iw as usize) != (*h, *w) {
-                    return Err(DatasetError::invalid(
-                        Problem::ShapeMismatch,
-                        here,
-                        format!("image is {ih}x{iw} (h x w), info.json declares {h}x{w}"),
-                    ));
-                }
-            }
+            check_images(fr, &images, opts, &at)?;
         }
         start = end;
     }
     Ok(ep.length)
+}
+
+/// The frame's cameras decode (or, quick, have readable headers) at the
+/// declared size.
+fn check_images(
+    fr: &crate::reader::Frame,
+    images: &[(String, (usize, usize, usize))],
+    opts: ValidateOptions,
+    at: &Location,
+) -> Result<()> {
+    for (key, (h, w, _)) in images {
+        let Some(Value::Image(img)) = fr.values.get(key) else {
+            continue;
+        };
+        let here = at.clone().with_field(key);
+        let (iw, ih) = if opts.decode_images {
+            img.to_rgb().map(|r| (r.width, r.height))
+        } else {
+            match img {
+                crate::ImageValue::Encoded(e) => e.dimensions(),
+                crate::ImageValue::Raw(r) => Ok((r.width, r.height)),
+            }
+        }
+        .map_err(|e| DatasetError::invalid(Problem::BadImage, here.clone(), e))?;
+        if (ih as usize, iw as usize) != (*h, *w) {
+            return Err(DatasetError::invalid(
+                Problem::ShapeMismatch,
+                here,
+                format!("image is {ih}x{iw} (h x w), info.json declares {h}x{w}"),
+            ));
+        }
+    }
+    Ok(())
 }

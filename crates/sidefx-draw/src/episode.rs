@@ -60,14 +60,14 @@ struct EpisodeView {
 fn load(ds: &Dataset, episode: u64) -> Result<EpisodeView, ShowError> {
     let cams: Vec<String> = ds
         .features()
-        .image_keys()
+        .camera_keys()
         .into_iter()
         .take(2)
         .map(|s| s.to_string())
         .collect();
     if cams.is_empty() {
         return Err(ShowError::Unusable(format!(
-            "{}: no image features to draw (video features are not decoded)",
+            "{}: no camera (image or video feature) to draw",
             ds.root().display()
         )));
     }

@@ -114,15 +114,13 @@ pub fn strip_png(ds: &Dataset, c: &Caught, method: &str) -> Result<Vec<u8>, Draw
     };
     let cams: Vec<String> = ds
         .features()
-        .image_keys()
+        .camera_keys()
         .into_iter()
         .take(2)
         .map(String::from)
         .collect();
     if cams.is_empty() {
-        return Err(bad(
-            "no image features to draw (video features are not decoded)".into(),
-        ));
+        return Err(bad("no camera (image or video feature) to draw".into()));
     }
     let e = c.episode;
     let frames = ds

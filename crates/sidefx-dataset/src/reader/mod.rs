@@ -111,6 +111,7 @@ pub struct Dataset {
     stats: BTreeMap<String, FeatureStats>,
     has_labels: Option<bool>,
     files: FileCache,
+    videos: crate::video::VideoCache,
 }
 
 impl std::fmt::Debug for Dataset {
@@ -237,6 +238,7 @@ impl Dataset {
             stats,
             has_labels,
             files: FileCache::new(64),
+            videos: crate::video::VideoCache::new(16),
         })
     }
 
@@ -361,7 +363,75 @@ impl Dataset {
         for b in &batches {
             self.batch_frames(b, episode, range.start + out.len() as u64, &at, &mut out)?;
         }
+        for key in self.video_columns(columns) {
+            self.decode_video(ep, &key, &mut out)?;
+        }
         Ok(out)
+    }
+
+    /// The video features `columns` asks for.
+    fn video_columns(&self, columns: &Columns) -> Vec<String> {
+        let keys = self.features().video_keys();
+        match columns {
+            Columns::All => keys.iter().map(|k| k.to_string()).collect(),
+            Columns::Only(want) => want
+                .iter()
+                .filter(|w| keys.contains(&w.as_str()))
+                .cloned()
+                .collect(),
+        }
+    }
+
+    /// Decodes camera `key` at each frame's timestamp (offset by where the
+    /// episode starts in its file) into the frames' values.
+    fn decode_video(&self, ep: &EpisodeInfo, key: &str, frames: &mut [Frame]) -> Result<()> {
+        let span = ep.videos.iter().find(|v| v.key == key).ok_or_else(|| {
+            DatasetError::invalid(
+                Problem::MalformedMeta,
+                Location::episode(ep.index).with_field(key),
+                "the episode table gives no video file for this camera",
+            )
+        })?;
+        let path = self.root.join(&span.path);
+        let times: Vec<f64> = frames
+            .iter()
+            .map(|f| span.from_timestamp + f.timestamp)
+            .collect();
+        let mut failed = None;
+        let images = self
+            .videos
+            .with_reader(&path, |r| {
+                let mut out = Vec::with_capacity(times.len());
+                for (f, &t) in frames.iter().zip(&times) {
+                    match r.frame_at(t) {
+                        Ok(img) => out.push(img),
+                        Err(e) => {
+                            failed = Some(f.frame_index);
+                            return Err(e);
+                        }
+                    }
+                }
+                Ok(out)
+            })
+            .map_err(|e| {
+                let problem = if e.unsupported {
+                    Problem::Unsupported
+                } else if !path.exists() {
+                    Problem::MissingFile
+                } else {
+                    Problem::BadImage
+                };
+                let mut at = Location::file(&path).with_episode(ep.index).with_field(key);
+                at.frame = failed;
+                DatasetError::invalid(problem, at, e.detail)
+            })?;
+        for (f, img) in frames.iter_mut().zip(images) {
+            f.values.insert(
+                key.to_string(),
+                Value::Image(crate::image::ImageValue::Raw(img)),
+            );
+        }
+        Ok(())
     }
 
     /// Every frame of an episode, with the chosen columns.

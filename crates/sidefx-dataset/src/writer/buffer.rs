@@ -20,6 +20,11 @@ pub(crate) enum ColumnBuffer {
         png: Vec<Vec<u8>>,
         hist: ChannelHistogram,
     },
+    /// A video camera's frames, kept as pixels until the episode is encoded.
+    Frames {
+        frames: Vec<crate::image::RgbImage>,
+        hist: ChannelHistogram,
+    },
 }
 
 impl ColumnBuffer {
@@ -30,7 +35,11 @@ impl ColumnBuffer {
                 hist: ChannelHistogram::default(),
             },
             DType::String => ColumnBuffer::Strings(Vec::new()),
-            DType::Video | DType::Other(_) => {
+            DType::Video => ColumnBuffer::Frames {
+                frames: Vec::new(),
+                hist: ChannelHistogram::default(),
+            },
+            DType::Other(_) => {
                 unreachable!("the writer refuses features without a column")
             }
             d => ColumnBuffer::Numeric(NumericVec::empty(d).expect("numeric dtype")),
@@ -41,7 +50,9 @@ impl ColumnBuffer {
     pub fn stats(&self, f: &Feature) -> Option<FeatureStats> {
         match self {
             ColumnBuffer::Numeric(v) => Some(numeric_stats(v, f.numel())),
-            ColumnBuffer::Images { hist, .. } => Some(image_stats(hist)),
+            ColumnBuffer::Images { hist, .. } | ColumnBuffer::Frames { hist, .. } => {
+                Some(image_stats(hist))
+            }
             _ => None,
         }
     }
@@ -74,6 +85,7 @@ impl ColumnBuffer {
                 let cols: Vec<ArrayRef> = vec![Arc::new(bytes.finish()), Arc::new(paths.finish())];
                 Arc::new(StructArray::new(image_struct_fields(), cols, None))
             }
+            ColumnBuffer::Frames { .. } => unreachable!("video frames have no data column"),
         }
     }
 }
@@ -94,7 +106,8 @@ fn numeric_array(v: &NumericVec) -> ArrayRef {
     }
 }
 
-/// An image ready to append: its PNG bytes and its pixels for statistics.
+/// An image ready to append: its PNG bytes (image features; video frames
+/// are encoded later) and its pixels.
 struct PreparedImage {
     png: Vec<u8>,
     pixels: crate::image::RgbImage,
@@ -110,8 +123,11 @@ fn prepare_image(img: &ImageValue, f: &Feature, at: &Location) -> Result<Prepare
             format!("{c}-channel images: sidefx writes RGB"),
         ));
     }
+    let video = f.dtype == DType::Video;
     let (png, pixels) = match img {
+        ImageValue::Raw(raw) if video => (Vec::new(), raw.clone()),
         ImageValue::Raw(raw) => (raw.encode_png(), raw.clone()),
+        ImageValue::Encoded(enc) if video => (Vec::new(), enc.decode().map_err(bad)?),
         ImageValue::Encoded(enc) => (enc.bytes.clone(), enc.decode().map_err(bad)?),
     };
     if pixels.pixels.len() != pixels.width as usize * pixels.height as usize * 3 {
@@ -216,6 +232,11 @@ impl EpisodeBuffer {
                     hist.add(&img.pixels);
                     png.push(img.png);
                 }
+                ColumnBuffer::Frames { frames, hist } => {
+                    let img = images.next().expect("one prepared image per video feature");
+                    hist.add(&img.pixels);
+                    frames.push(img.pixels);
+                }
             }
         }
         self.task_indices.push(task_index);
@@ -228,7 +249,8 @@ impl EpisodeBuffer {
 /// state and action are finite.
 pub(crate) fn check_value(v: &Value, f: &Feature, at: &Location) -> Result<()> {
     let dtype = v.dtype();
-    if dtype != f.dtype {
+    // A video camera takes images, frame by frame, like an image camera.
+    if dtype != f.dtype && !(f.dtype == DType::Video && dtype == DType::Image) {
         return Err(DatasetError::invalid(
             Problem::DtypeMismatch,
             at.clone(),

@@ -22,6 +22,8 @@ pub(crate) struct EpisodeRow {
     pub data_file: i64,
     pub from: i64,
     pub to: i64,
+    /// One per video feature, in feature order.
+    pub videos: Vec<super::video::VideoPlace>,
     pub stats: Vec<FeatureStats>,
     pub meta_chunk: i64,
     pub meta_file: i64,
@@ -38,14 +40,14 @@ fn stat_type(layout: StatLayout) -> DataType {
     }
 }
 
-fn stat_keys() -> Vec<&'static str> {
+pub(crate) fn stat_keys() -> Vec<&'static str> {
     let mut keys = vec!["min", "max", "mean", "std", "count"];
     keys.extend(QUANTILES.iter().map(|(_, k)| *k));
     keys
 }
 
 /// The episodes table's schema: LeRobot's column names and order.
-pub(crate) fn episodes_schema(stat_features: &StatFeatures) -> SchemaRef {
+pub(crate) fn episodes_schema(video_keys: &[String], stat_features: &StatFeatures) -> SchemaRef {
     let mut fields = vec![
         Field::new("episode_index", DataType::Int64, false),
         Field::new("tasks", list_of(DataType::Utf8), false),
@@ -55,14 +57,19 @@ pub(crate) fn episodes_schema(stat_features: &StatFeatures) -> SchemaRef {
         Field::new("dataset_from_index", DataType::Int64, false),
         Field::new("dataset_to_index", DataType::Int64, false),
     ];
+    for key in video_keys {
+        for (col, dt) in [
+            ("chunk_index", DataType::Int64),
+            ("file_index", DataType::Int64),
+            ("from_timestamp", DataType::Float64),
+            ("to_timestamp", DataType::Float64),
+        ] {
+            fields.push(Field::new(format!("videos/{key}/{col}"), dt, false));
+        }
+    }
     for (name, layout) in stat_features {
         for key in stat_keys() {
-            let dt = if key == "count" {
-                list_of(DataType::Int64)
-            } else {
-                stat_type(*layout)
-            };
-            fields.push(Field::new(format!("stats/{name}/{key}"), dt, true));
+            fields.push(stat_field(name, *layout, key));
         }
     }
     fields.push(Field::new(
@@ -88,6 +95,51 @@ fn stat_values<'a>(s: &'a FeatureStats, key: &str) -> &'a [f64] {
     }
 }
 
+/// The `stats/NAME/KEY` column of these episodes' statistics.
+pub(crate) fn stat_column(stats: &[&FeatureStats], layout: StatLayout, key: &str) -> ArrayRef {
+    if key == "count" {
+        let mut b = ListBuilder::new(Int64Builder::new());
+        for s in stats {
+            b.values().append_value(s.count as i64);
+            b.append(true);
+        }
+        return Arc::new(b.finish());
+    }
+    match layout {
+        StatLayout::Vector => {
+            let mut b = ListBuilder::new(Float64Builder::new());
+            for s in stats {
+                b.values().append_slice(stat_values(s, key));
+                b.append(true);
+            }
+            Arc::new(b.finish())
+        }
+        StatLayout::Image => {
+            let mut b = ListBuilder::new(ListBuilder::new(ListBuilder::new(Float64Builder::new())));
+            for s in stats {
+                for &v in stat_values(s, key) {
+                    let ch = b.values();
+                    ch.values().values().append_value(v);
+                    ch.values().append(true);
+                    ch.append(true);
+                }
+                b.append(true);
+            }
+            Arc::new(b.finish())
+        }
+    }
+}
+
+/// The field of a `stats/NAME/KEY` column.
+pub(crate) fn stat_field(name: &str, layout: StatLayout, key: &str) -> Field {
+    let dt = if key == "count" {
+        list_of(DataType::Int64)
+    } else {
+        stat_type(layout)
+    };
+    Field::new(format!("stats/{name}/{key}"), dt, true)
+}
+
 /// A batch of episode rows.
 pub(crate) fn episodes_batch(
     schema: &SchemaRef,
@@ -111,41 +163,23 @@ pub(crate) fn episodes_batch(
         int(&|r| r.from),
         int(&|r| r.to),
     ];
+    let cameras = rows.first().map_or(0, |r| r.videos.len());
+    for v in 0..cameras {
+        cols.push(int(&|r| r.videos[v].chunk as i64));
+        cols.push(int(&|r| r.videos[v].file as i64));
+        for f in [
+            (|p: &super::video::VideoPlace| p.from_timestamp) as fn(&_) -> f64,
+            |p| p.to_timestamp,
+        ] {
+            cols.push(Arc::new(arrow_array::Float64Array::from_iter_values(
+                rows.iter().map(|r| f(&r.videos[v])),
+            )));
+        }
+    }
     for (fi, (_, layout)) in stat_features.iter().enumerate() {
+        let stats: Vec<&FeatureStats> = rows.iter().map(|r| &r.stats[fi]).collect();
         for key in stat_keys() {
-            if key == "count" {
-                let mut b = ListBuilder::new(Int64Builder::new());
-                for r in rows {
-                    b.values().append_value(r.stats[fi].count as i64);
-                    b.append(true);
-                }
-                cols.push(Arc::new(b.finish()));
-                continue;
-            }
-            cols.push(match layout {
-                StatLayout::Vector => {
-                    let mut b = ListBuilder::new(Float64Builder::new());
-                    for r in rows {
-                        b.values().append_slice(stat_values(&r.stats[fi], key));
-                        b.append(true);
-                    }
-                    Arc::new(b.finish())
-                }
-                StatLayout::Image => {
-                    let mut b =
-                        ListBuilder::new(ListBuilder::new(ListBuilder::new(Float64Builder::new())));
-                    for r in rows {
-                        for &v in stat_values(&r.stats[fi], key) {
-                            let ch = b.values();
-                            ch.values().values().append_value(v);
-                            ch.values().append(true);
-                            ch.append(true);
-                        }
-                        b.append(true);
-                    }
-                    Arc::new(b.finish())
-                }
-            });
+            cols.push(stat_column(&stats, *layout, key));
         }
     }
     cols.push(int(&|r| r.meta_chunk));

@@ -15,7 +15,9 @@
 
 mod buffer;
 mod meta;
+pub(crate) use meta::{stat_column, stat_field, stat_keys};
 mod rolling;
+mod video;
 
 use crate::error::{DatasetError, Location, Problem, Result};
 use crate::features::{self, DType, Features};
@@ -46,6 +48,10 @@ pub struct WriterConfig {
     pub chunks_size: u64,
     /// Replace an existing dataset (and a leftover partial one) at the path.
     pub overwrite: bool,
+    /// How video features are encoded (LeRobot's SVT-AV1 settings by default).
+    pub video: crate::video::encode::EncodeOptions,
+    /// A camera's video file is closed once it passes this size.
+    pub video_files_size_in_mb: u64,
 }
 
 impl Default for WriterConfig {
@@ -56,6 +62,8 @@ impl Default for WriterConfig {
             data_files_size_in_mb: crate::info::DEFAULT_DATA_FILE_SIZE_MB,
             chunks_size: crate::info::DEFAULT_CHUNKS_SIZE,
             overwrite: false,
+            video: crate::video::encode::EncodeOptions::default(),
+            video_files_size_in_mb: crate::info::DEFAULT_VIDEO_FILE_SIZE_MB,
         }
     }
 }
@@ -93,7 +101,7 @@ pub(crate) fn snappy_props() -> WriterPropertiesBuilder {
 
 /// Data-file settings: small pages so that one frame is read without
 /// decompressing much, and no dictionaries or statistics on image bytes.
-fn data_props(features: &Features) -> WriterProperties {
+pub(crate) fn data_props(features: &Features) -> WriterProperties {
     let mut b = snappy_props()
         .set_write_batch_size(64)
         .set_data_page_size_limit(128 * 1024);
@@ -117,6 +125,8 @@ pub struct DatasetWriter {
     data: RollingParquet,
     episodes_meta: RollingParquet,
     episodes_schema: arrow_schema::SchemaRef,
+    /// One per video feature, in feature order.
+    videos: Vec<video::VideoOut>,
     stat_features: StatFeatures,
     running: Vec<RunningStats>,
     pending_rows: Vec<EpisodeRow>,
@@ -200,14 +210,12 @@ impl DatasetWriter {
         let features = features.with_defaults();
         features.check(&Location::default())?;
         features.check_defaults(&Location::default(), true)?;
-        for (name, f) in features.iter() {
-            if f.dtype == DType::Video {
-                return Err(DatasetError::invalid(
-                    Problem::Unsupported,
-                    Location::default().with_field(name),
-                    "sidefx stores camera frames as PNG images (dtype \"image\"); video encoding is not built in",
-                ));
-            }
+        if !features.video_keys().is_empty() && config.video_files_size_in_mb == 0 {
+            return Err(DatasetError::invalid(
+                Problem::Usage,
+                Location::default(),
+                "video_files_size_in_mb must be at least 1",
+            ));
         }
         crate::labels::label_columns(&features, &Location::default())?;
         let schema = Arc::new(data_schema(&features)?);
@@ -224,7 +232,7 @@ impl DatasetWriter {
         let stat_features: StatFeatures = features
             .iter()
             .filter_map(|(n, f)| match f.dtype {
-                DType::Image => Some((n.to_string(), StatLayout::Image)),
+                DType::Image | DType::Video => Some((n.to_string(), StatLayout::Image)),
                 ref d if d.is_numeric() => Some((n.to_string(), StatLayout::Vector)),
                 _ => None,
             })
@@ -238,7 +246,25 @@ impl DatasetWriter {
                 )),
             })
             .collect();
-        let episodes_schema = meta::episodes_schema(&stat_features);
+        let video_keys: Vec<String> = features
+            .video_keys()
+            .iter()
+            .map(|k| k.to_string())
+            .collect();
+        let episodes_schema = meta::episodes_schema(&video_keys, &stat_features);
+        let videos = video_keys
+            .iter()
+            .map(|k| {
+                video::VideoOut::new(
+                    k,
+                    &partial,
+                    config.video.clone(),
+                    config.fps,
+                    config.video_files_size_in_mb * 1024 * 1024,
+                    config.chunks_size,
+                )
+            })
+            .collect();
         let episodes_meta = RollingParquet::new(
             &partial,
             V30_EPISODES_PATH,
@@ -256,6 +282,7 @@ impl DatasetWriter {
             data,
             episodes_meta,
             episodes_schema,
+            videos,
             stat_features,
             running,
             pending_rows: Vec::new(),
@@ -402,12 +429,28 @@ impl DatasetWriter {
         let batch = RecordBatch::try_new(self.schema.clone(), columns)
             .map_err(|e| DatasetError::arrow(&self.partial, e))?;
         let (chunk, file) = self.data.write(&batch)?;
+        // Every camera's encoder runs before the first is waited for.
+        let mut pending = Vec::with_capacity(self.videos.len());
+        for out in &self.videos {
+            let frames = ep.columns.iter().find_map(|(n, c)| match c {
+                ColumnBuffer::Frames { frames, .. } if n == out.key() => Some(frames),
+                _ => None,
+            });
+            let frames = frames.expect("one frame buffer per video feature");
+            pending.push(out.start_episode(episode_index as u64, frames)?);
+        }
+        let mut videos = Vec::with_capacity(self.videos.len());
+        for (out, p) in self.videos.iter_mut().zip(pending) {
+            videos.push(out.finish_episode(p)?);
+        }
         for (i, (name, _)) in self.stat_features.iter().enumerate() {
             match &mut self.running[i] {
                 RunningStats::Numeric(r) => r.add_episode(numeric_of[name.as_str()], &ep_stats[i]),
                 RunningStats::Image(h) => {
-                    if let Some((_, ColumnBuffer::Images { hist, .. })) =
-                        ep.columns.iter().find(|(n, _)| n == name)
+                    if let Some((
+                        _,
+                        ColumnBuffer::Images { hist, .. } | ColumnBuffer::Frames { hist, .. },
+                    )) = ep.columns.iter().find(|(n, _)| n == name)
                     {
                         h.merge(hist);
                     }
@@ -433,6 +476,7 @@ impl DatasetWriter {
             data_file: file as i64,
             from,
             to: from + n as i64,
+            videos,
             stats: ep_stats,
             meta_chunk: 0,
             meta_file: 0,
@@ -518,6 +562,9 @@ impl DatasetWriter {
         }
         self.flush_episode_rows()?;
         let data_files = self.data.finish()?;
+        for out in &mut self.videos {
+            out.close(self.total_episodes)?;
+        }
         self.episodes_meta.finish()?;
         let meta_dir = self.partial.join("meta");
         meta::write_tasks(&meta_dir.join("tasks.parquet"), &self.tasks)?;
@@ -544,6 +591,22 @@ impl DatasetWriter {
         info.total_tasks = self.tasks.len() as u64;
         info.chunks_size = self.config.chunks_size;
         info.data_files_size_in_mb = Some(self.config.data_files_size_in_mb);
+        if !self.videos.is_empty() {
+            info.video_path = Some(crate::info::V30_VIDEO_PATH.to_string());
+            info.video_files_size_in_mb = Some(self.config.video_files_size_in_mb);
+            for key in info
+                .features
+                .video_keys()
+                .iter()
+                .map(|k| k.to_string())
+                .collect::<Vec<_>>()
+            {
+                let f = info.features.get_mut(&key).expect("declared");
+                if f.info.is_none() {
+                    f.info = Some(video_info(f, self.config.fps, &self.config.video));
+                }
+            }
+        }
         info.splits
             .insert("train".into(), format!("0:{}", self.total_episodes).into());
         // info.json last: a dataset without it never reads as complete.
@@ -560,6 +623,31 @@ impl DatasetWriter {
             data_files,
         })
     }
+}
+
+/// The `info` LeRobot records for a video feature.
+fn video_info(
+    f: &crate::Feature,
+    fps: f64,
+    opts: &crate::video::encode::EncodeOptions,
+) -> serde_json::Value {
+    let (h, w, c) = f.image_hwc().expect("checked video feature");
+    let codec = match opts.codec.as_str() {
+        "libsvtav1" | "libaom-av1" | "librav1e" => "av1",
+        "libx264" => "h264",
+        "libx265" => "hevc",
+        other => other,
+    };
+    serde_json::json!({
+        "video.height": h,
+        "video.width": w,
+        "video.codec": codec,
+        "video.pix_fmt": opts.pix_fmt,
+        "video.is_depth_map": false,
+        "video.fps": fps,
+        "video.channels": c,
+        "has_audio": false,
+    })
 }
 
 #[cfg(test)]

@@ -225,15 +225,13 @@ fn unsupported_declarations_are_refused_up_front() {
         "observation.images.wrist",
         Feature::new(DType::Video, vec![8, 8, 3]),
     );
-    assert_eq!(
-        problem(DatasetWriter::create(
-            dir.path().join("v"),
-            &video,
-            WriterConfig::default()
-        ))
-        .0,
-        Problem::Unsupported
-    );
+    let no_room = WriterConfig {
+        video_files_size_in_mb: 0,
+        ..WriterConfig::default()
+    };
+    let (p, msg) = problem(DatasetWriter::create(dir.path().join("v"), &video, no_room));
+    assert_eq!(p, Problem::Usage);
+    assert!(msg.contains("video_files_size_in_mb"), "{msg}");
     let slash = Features::new().with("a/b", Feature::vector(DType::Float32, 1));
     assert_eq!(
         problem(DatasetWriter::create(
