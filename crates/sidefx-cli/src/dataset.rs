@@ -21,6 +21,21 @@ pub enum DatasetCommand {
     Synth(SynthArgs),
     /// Print one frame's values (images as size, channel means and a pixel hash).
     Frame(FrameArgs),
+    /// Merge datasets of the same features and fps into one v3.0 dataset:
+    /// tasks and indices renumbered, statistics recomputed, videos copied
+    /// without re-encoding, sidefx's side files carried along.
+    Merge(MergeArgs),
+}
+
+#[derive(Args)]
+pub struct MergeArgs {
+    /// The datasets, in the order their episodes take.
+    #[arg(required = true)]
+    pub inputs: Vec<PathBuf>,
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub overwrite: bool,
 }
 
 #[derive(Args)]
@@ -100,6 +115,7 @@ pub fn run(cmd: DatasetCommand) -> Result<ExitCode> {
         DatasetCommand::Validate(a) => validate_cmd(a),
         DatasetCommand::Synth(a) => synth(a).map(|_| ExitCode::SUCCESS),
         DatasetCommand::Frame(a) => frame(a),
+        DatasetCommand::Merge(a) => merge(a),
     }
 }
 
@@ -161,6 +177,31 @@ fn frame(a: FrameArgs) -> Result<ExitCode> {
             println!("  {k:28} {v}");
         }
     }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn merge(a: MergeArgs) -> Result<ExitCode> {
+    let inputs = a
+        .inputs
+        .iter()
+        .map(|p| open(p))
+        .collect::<Result<Vec<_>>>()?;
+    let total: u64 = inputs.iter().map(|d| d.num_episodes() as u64).sum();
+    let pb = bar(total, "merging");
+    let opts = sidefx_dataset::merge::MergeOptions {
+        overwrite: a.overwrite,
+    };
+    let s = sidefx_dataset::merge::merge(&inputs, &a.out, opts, &mut |n, _| pb.set_position(n))
+        .with_context(|| format!("merging into {}", a.out.display()))?;
+    pb.finish_and_clear();
+    println!(
+        "merged {} datasets into {}: {} episodes, {} frames, {} tasks",
+        inputs.len(),
+        a.out.display(),
+        s.episodes,
+        s.frames,
+        s.tasks
+    );
     Ok(ExitCode::SUCCESS)
 }
 

@@ -114,6 +114,11 @@ pub struct GenerateArgs {
     /// Worker threads (0 = all cores). The output does not depend on it.
     #[arg(long, default_value_t = GenerateConfig::default().threads)]
     pub threads: usize,
+    /// Write only shard I of N (`I/N`, I from 0): a contiguous share of the
+    /// --episodes. `sidefx dataset merge` of the N shards in order is the
+    /// unsharded dataset, byte for byte.
+    #[arg(long, value_parser = parse_shard)]
+    pub shard: Option<(usize, usize)>,
     #[arg(long, default_value_t = GenerateConfig::default().episode.world.physics_hz)]
     pub physics_hz: u32,
     #[arg(long, default_value_t = GenerateConfig::default().episode.world.control_hz)]
@@ -250,7 +255,25 @@ pub fn config(a: &GenerateArgs) -> Result<GenerateConfig> {
     if let Err(e) = cfg.check() {
         bail!("--{}: {}", e.setting, e.detail);
     }
+    if let Some((i, n)) = a.shard {
+        cfg = cfg
+            .shard(i, n)
+            .map_err(|e| anyhow::anyhow!("{}: {}", e.setting, e.detail))?;
+    }
     Ok(cfg)
+}
+
+/// `I/N` of `--shard`.
+fn parse_shard(s: &str) -> std::result::Result<(usize, usize), String> {
+    let (i, n) = s
+        .split_once('/')
+        .ok_or_else(|| format!("{s:?} is not I/N (e.g. 0/4)"))?;
+    let num = |x: &str| {
+        x.trim()
+            .parse::<usize>()
+            .map_err(|e| format!("{x:?} in {s:?}: {e}"))
+    };
+    Ok((num(i)?, num(n)?))
 }
 
 fn run_generate(a: GenerateArgs) -> Result<ExitCode> {

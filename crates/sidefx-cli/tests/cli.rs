@@ -683,3 +683,68 @@ fn a_video_recording_is_inspected_labeled_and_labeled_again() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("relabeled") && err.contains("exists"), "{err}");
 }
+
+#[test]
+fn sharded_generation_merges_into_the_unsharded_dataset() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |n: &str| dir.path().join(n);
+    let gen_args = [
+        "sim",
+        "generate",
+        "--episodes",
+        "4",
+        "--resolution",
+        "16",
+        "--seed",
+        "3",
+    ];
+    let (all, bad_out) = (d("all"), d("bad"));
+    let mut whole = gen_args.to_vec();
+    whole.extend(["--out", p(&all)]);
+    ok(&whole);
+    for i in 0..2 {
+        let shard = format!("{i}/2");
+        let out = d(&format!("s{i}"));
+        let mut args = gen_args.to_vec();
+        args.extend(["--shard", &shard, "--out", p(&out)]);
+        ok(&args);
+    }
+    let text = ok(&[
+        "dataset",
+        "merge",
+        p(&d("s0")),
+        p(&d("s1")),
+        "--out",
+        p(&d("merged")),
+    ]);
+    assert!(text.contains("4 episodes"), "{text}");
+    let files = |root: &Path| {
+        let mut out = std::collections::BTreeMap::new();
+        let mut stack = vec![root.to_path_buf()];
+        while let Some(dir) = stack.pop() {
+            for e in std::fs::read_dir(&dir).unwrap() {
+                let path = e.unwrap().path();
+                if path.is_dir() {
+                    stack.push(path);
+                } else {
+                    let rel = path
+                        .strip_prefix(root)
+                        .unwrap()
+                        .to_string_lossy()
+                        .into_owned();
+                    out.insert(rel, std::fs::read(&path).unwrap());
+                }
+            }
+        }
+        out
+    };
+    assert!(
+        files(&d("all")) == files(&d("merged")),
+        "the merged shards differ from the run"
+    );
+    let mut bad = gen_args.to_vec();
+    bad.extend(["--shard", "2/2", "--out", p(&bad_out)]);
+    let o = sidefx(&bad);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--shard"));
+}

@@ -13,6 +13,7 @@ pub mod image;
 pub mod info;
 pub mod label_file;
 pub mod labels;
+pub mod merge;
 pub mod reader;
 pub mod relabel;
 pub mod schema;

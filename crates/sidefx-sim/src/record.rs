@@ -43,6 +43,10 @@ pub struct GenerateConfig {
     /// Episode `i` runs task `tasks[i % tasks.len()]`; no task twice.
     pub tasks: Vec<TaskKind>,
     pub episodes: usize,
+    /// The run's episode index of this dataset's episode 0: a shard of a
+    /// larger run holds its episodes `first..first + episodes`, planned as
+    /// the whole run plans them.
+    pub first: usize,
     pub seed: u64,
     pub episode: EpisodeConfig,
     /// Worker threads (0 = all cores).
@@ -54,10 +58,37 @@ impl GenerateConfig {
     /// Task, seed and perturbation of episode `i`: task `tasks[i % n]`, and
     /// the perturbation of that task's own `(i / n)`-th episode.
     pub fn episode_plan(&self, i: usize) -> (TaskKind, u64, Option<SideEffectKind>) {
+        let i = self.first + i;
         let n = self.tasks.len();
         let task = self.tasks[i % n];
         let inject = self.episode.injection.choose(task, self.seed, i / n);
         (task, episode_seed(self.seed, i as u64), inject)
+    }
+
+    /// Shard `index` of `count` of a run of `self.episodes` episodes: a
+    /// contiguous run of them, so that the shards merged in order are the
+    /// whole run. An empty shard is an error.
+    pub fn shard(&self, index: usize, count: usize) -> Result<GenerateConfig, SettingError> {
+        let bad = |detail: String| SettingError {
+            setting: "--shard",
+            detail,
+        };
+        if count == 0 || index >= count {
+            return Err(bad(format!("shard {index}/{count}: need 0 <= I < N")));
+        }
+        let lo = index * self.episodes / count;
+        let hi = (index + 1) * self.episodes / count;
+        if lo == hi {
+            return Err(bad(format!(
+                "shard {index}/{count} of {} episodes would be empty; use at most {} shards",
+                self.episodes, self.episodes
+            )));
+        }
+        Ok(GenerateConfig {
+            first: self.first + lo,
+            episodes: hi - lo,
+            ..self.clone()
+        })
     }
 }
 
@@ -139,6 +170,7 @@ impl Default for GenerateConfig {
         GenerateConfig {
             tasks: TaskKind::ALL.to_vec(),
             episodes: 30,
+            first: 0,
             seed: 0,
             episode: EpisodeConfig::default(),
             threads: 0,

@@ -37,6 +37,48 @@ fn files(root: &Path) -> BTreeMap<String, Vec<u8>> {
 }
 
 #[test]
+fn shards_merged_in_order_are_the_unsharded_run_byte_for_byte() {
+    use sidefx_dataset::merge::{MergeOptions, merge};
+    let tmp = tempfile::tempdir().unwrap();
+    let mut whole = small(5, 16, 2);
+    whole.episode.candidates = Some(sidefx_sim::candidates::CandidateConfig {
+        k: 2,
+        ..Default::default()
+    });
+    let all = tmp.path().join("all");
+    generate(&all, &whole, |_, _| {}).unwrap();
+    let shards: Vec<_> = (0..3)
+        .map(|i| {
+            let cfg = whole.shard(i, 3).unwrap();
+            let root = tmp.path().join(format!("shard-{i}"));
+            generate(&root, &cfg, |_, _| {}).unwrap();
+            Dataset::open(&root).unwrap()
+        })
+        .collect();
+    // 5 episodes in 3 shards: 1, 2 and 2, disjoint and in order.
+    let lens: Vec<usize> = shards.iter().map(Dataset::num_episodes).collect();
+    assert_eq!(lens, [1, 2, 2]);
+    let merged = tmp.path().join("merged");
+    merge(&shards, &merged, MergeOptions::default(), &mut |_, _| {}).unwrap();
+    let (fa, fm) = (files(&all), files(&merged));
+    assert!(fa.contains_key("candidates/chunk-000/file-000.parquet"));
+    assert_eq!(fa.keys().collect::<Vec<_>>(), fm.keys().collect::<Vec<_>>());
+    for (k, v) in &fa {
+        assert!(
+            v == &fm[k],
+            "{k} differs between the run and its merged shards"
+        );
+    }
+    // A shard that would be empty, or past the end, is refused by name.
+    assert!(whole.shard(5, 5).is_err());
+    let e = whole.shard(0, 6).unwrap_err();
+    assert!(
+        e.to_string().contains("--shard") && e.to_string().contains("empty"),
+        "{e}"
+    );
+}
+
+#[test]
 fn same_seed_same_bytes_whatever_the_thread_count() {
     let tmp = tempfile::tempdir().unwrap();
     let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));

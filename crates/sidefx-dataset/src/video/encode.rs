@@ -204,6 +204,33 @@ pub fn encode<'a>(
     enc.finish()
 }
 
+/// Runs FFmpeg on files (no standard input): `before`, the input paths,
+/// `after`, then the output. The error says how to get FFmpeg.
+fn run_ffmpeg(
+    before: &[&str],
+    inputs: &[&std::ffi::OsStr],
+    after: &[&str],
+    out: &Path,
+    doing: &str,
+) -> Result<std::process::Output, String> {
+    Command::new(program())
+        .args(["-hide_banner", "-loglevel", "error", "-nostdin", "-y"])
+        .args(before)
+        .args(inputs)
+        .args(after)
+        .arg(out)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .output()
+        .map_err(|e| {
+            format!(
+                "cannot run `{}` ({e}); {doing} videos needs FFmpeg: run scripts/setup-video or set SIDEFX_FFMPEG",
+                program()
+            )
+        })
+}
+
 /// Joins mp4 files of one stream (same size and settings, each starting on
 /// a keyframe) into `out` without re-encoding, the way LeRobot appends an
 /// episode to a camera's file: FFmpeg's concat demuxer, stream copy.
@@ -231,22 +258,15 @@ pub fn concat(parts: &[(PathBuf, u64)], fps: f64, out: &Path) -> VideoResult<()>
         ));
     }
     std::fs::write(&list, text).map_err(|e| err(format!("writing the list of parts: {e}")))?;
-    let output = Command::new(program())
-        .args(["-hide_banner", "-loglevel", "error", "-nostdin", "-y"])
-        .args(["-f", "concat", "-safe", "0", "-i"])
-        .arg(&list)
-        .args(["-c", "copy"])
-        .arg(&tmp)
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .output()
-        .map_err(|e| {
-            err(format!(
-                "cannot run `{}` ({e}); joining videos needs FFmpeg: run scripts/setup-video or set SIDEFX_FFMPEG",
-                program()
-            ))
-        });
+    let list_arg = list.as_os_str().to_owned();
+    let output = run_ffmpeg(
+        &["-f", "concat", "-safe", "0", "-i"],
+        &[&list_arg],
+        &["-c", "copy"],
+        &tmp,
+        "joining",
+    )
+    .map_err(err);
     let _ = std::fs::remove_file(&list);
     let output = output?;
     if !output.status.success() {
@@ -285,4 +305,99 @@ pub fn concat(parts: &[(PathBuf, u64)], fps: f64, out: &Path) -> VideoResult<()>
         return Err(e);
     }
     std::fs::rename(&tmp, out).map_err(|e| err(format!("renaming into place: {e}")))
+}
+
+/// Copies `frames` frames of `src`, starting with the keyframe presented at
+/// `from` seconds, into `out` without re-encoding (FFmpeg stream copy): one
+/// episode out of a concatenated camera file. The copy is checked sample by
+/// sample against the source, so an episode that does not start on a
+/// keyframe is an error rather than a shifted video.
+pub fn extract(src: &Path, from: f64, frames: u64, fps: f64, out: &Path) -> VideoResult<()> {
+    let err = |d: String| VideoError::new(src, d);
+    let source = super::Container::open(src)?;
+    let start = source.nearest(from);
+    let end = start + frames as usize;
+    if (source.samples[start].pts - from).abs() > super::TIMESTAMP_TOLERANCE_S
+        || end > source.samples.len()
+    {
+        return Err(err(format!(
+            "no {frames} frames from {from:.6} s (the file holds {} frames, {:.6}–{:.6} s)",
+            source.samples.len(),
+            source.samples[0].pts,
+            source.samples[source.samples.len() - 1].pts
+        )));
+    }
+    if !source.samples[start].keyframe {
+        return Err(err(format!(
+            "the frame at {from:.6} s is not a keyframe: its episode cannot be copied without re-encoding"
+        )));
+    }
+    let name = out
+        .file_name()
+        .map(|n| n.to_string_lossy())
+        .unwrap_or_default();
+    let tmp = out.with_file_name(format!(".{name}.partial.mp4"));
+    // A quarter frame late, so that rounding never seeks to the keyframe
+    // before; the seek lands on the keyframe at or before the time.
+    let seek = from + 0.25 / fps;
+    let seek = format!("{seek:.6}");
+    let n = frames.to_string();
+    let output = run_ffmpeg(
+        &["-ss", &seek, "-i"],
+        &[src.as_os_str()],
+        &["-map", "0:v:0", "-frames:v", &n, "-c", "copy"],
+        &tmp,
+        "copying",
+    )
+    .map_err(err)?;
+    let checked = if output.status.success() {
+        check_copy(&source, start, frames, fps, &tmp)
+    } else {
+        Err(err(format!(
+            "FFmpeg could not copy frames from {from:.6} s: {}",
+            String::from_utf8_lossy(&output.stderr).trim()
+        )))
+    };
+    if let Err(e) = checked {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e);
+    }
+    std::fs::rename(&tmp, out)
+        .map_err(|e| VideoError::new(out, format!("renaming into place: {e}")))
+}
+
+/// The copy holds exactly the source's samples `start..start + frames`, at
+/// `k / fps`.
+fn check_copy(
+    source: &super::Container,
+    start: usize,
+    frames: u64,
+    fps: f64,
+    copy: &Path,
+) -> VideoResult<()> {
+    let src_path = source.path.clone();
+    let mut source = super::Container::open(&src_path)?;
+    let mut got = super::Container::open(copy)?;
+    let err = |d: String| VideoError::new(&src_path, format!("copying frames {start}..: {d}"));
+    if got.samples.len() as u64 != frames {
+        return Err(err(format!(
+            "the copy has {} frames, not {frames}",
+            got.samples.len()
+        )));
+    }
+    for k in 0..got.samples.len() {
+        if (got.samples[k].pts - k as f64 / fps).abs() > super::TIMESTAMP_TOLERANCE_S / 2.0 {
+            return Err(err(format!(
+                "frame {k} of the copy is at {:.6} s",
+                got.samples[k].pts
+            )));
+        }
+        if got.read_sample(k)? != source.read_sample(start + k)? {
+            return Err(err(format!(
+                "frame {k} of the copy is not frame {} of the source",
+                start + k
+            )));
+        }
+    }
+    Ok(())
 }

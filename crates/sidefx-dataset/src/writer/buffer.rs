@@ -157,6 +157,8 @@ pub(crate) struct EpisodeBuffer {
     pub columns: Vec<(String, ColumnBuffer)>,
     pub task_indices: Vec<i64>,
     pub frames: usize,
+    /// Video cameras whose episode is already encoded: (key, file, frames).
+    pub encoded: Vec<(String, std::path::PathBuf, u64)>,
 }
 
 impl EpisodeBuffer {
@@ -168,6 +170,7 @@ impl EpisodeBuffer {
                 .collect(),
             task_indices: Vec::new(),
             frames: 0,
+            encoded: Vec::new(),
         }
     }
 

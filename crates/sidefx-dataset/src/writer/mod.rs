@@ -350,6 +350,28 @@ impl DatasetWriter {
         Ok(())
     }
 
+    /// Gives the open episode's video of camera `key` as an encoded file
+    /// of `frames` frames (moved into the dataset at `end_episode`) instead
+    /// of encoding the frames pushed: how a merge copies video without
+    /// re-encoding it. The frames must still be pushed, for the statistics.
+    pub fn set_episode_video(&mut self, key: &str, part: &Path, frames: u64) -> Result<()> {
+        self.check_usable()?;
+        if self.features.get(key).map(|f| &f.dtype) != Some(&DType::Video) {
+            return Err(DatasetError::invalid(
+                Problem::Usage,
+                Location::episode(self.total_episodes).with_field(key),
+                "not a video feature of this dataset",
+            ));
+        }
+        let Some(ep) = self.episode.as_mut() else {
+            return Err(self.usage("set_episode_video called outside an episode"));
+        };
+        ep.encoded.retain(|(k, _, _)| k != key);
+        ep.encoded
+            .push((key.to_string(), part.to_path_buf(), frames));
+        Ok(())
+    }
+
     /// Drops the open episode's frames (and tasks only it used).
     pub fn abort_episode(&mut self) {
         self.episode = None;
@@ -365,6 +387,19 @@ impl DatasetWriter {
         if ep.frames == 0 {
             self.new_tasks.clear();
             return Err(self.usage("an episode needs at least one frame"));
+        }
+        if let Some((key, part, n)) = ep.encoded.iter().find(|(_, _, n)| *n != ep.frames as u64) {
+            self.new_tasks.clear();
+            return Err(DatasetError::invalid(
+                Problem::Usage,
+                Location::file(part)
+                    .with_episode(self.total_episodes)
+                    .with_field(key),
+                format!(
+                    "the encoded video has {n} frames, the episode {}",
+                    ep.frames
+                ),
+            ));
         }
         let written = self.write_episode(ep);
         if let Err(e) = &written {
@@ -432,16 +467,31 @@ impl DatasetWriter {
         // Every camera's encoder runs before the first is waited for.
         let mut pending = Vec::with_capacity(self.videos.len());
         for out in &self.videos {
+            if ep.encoded.iter().any(|(k, _, _)| k == out.key()) {
+                pending.push(None);
+                continue;
+            }
             let frames = ep.columns.iter().find_map(|(n, c)| match c {
                 ColumnBuffer::Frames { frames, .. } if n == out.key() => Some(frames),
                 _ => None,
             });
             let frames = frames.expect("one frame buffer per video feature");
-            pending.push(out.start_episode(episode_index as u64, frames)?);
+            pending.push(Some(out.start_episode(episode_index as u64, frames)?));
         }
         let mut videos = Vec::with_capacity(self.videos.len());
         for (out, p) in self.videos.iter_mut().zip(pending) {
-            videos.push(out.finish_episode(p)?);
+            let place = match p {
+                Some(p) => out.finish_episode(p)?,
+                None => {
+                    let (_, part, frames) = ep
+                        .encoded
+                        .iter()
+                        .find(|(k, _, _)| k == out.key())
+                        .expect("checked above");
+                    out.add_encoded(episode_index as u64, part, *frames)?
+                }
+            };
+            videos.push(place);
         }
         for (i, (name, _)) in self.stat_features.iter().enumerate() {
             match &mut self.running[i] {

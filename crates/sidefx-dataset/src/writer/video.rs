@@ -89,11 +89,10 @@ impl VideoOut {
     /// Starts encoding an episode's frames; FFmpeg works on them while the
     /// caller starts the other cameras.
     pub fn start_episode(&self, episode: u64, frames: &[RgbImage]) -> Result<Pending> {
-        let path = self
-            .root
-            .join("videos")
-            .join(&self.key)
-            .join(format!(".episode-{episode:06}.mp4"));
+        let path = self.part_path(episode);
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).map_err(|e| DatasetError::io(dir, e))?;
+        }
         let first = &frames[0];
         let mut encoder = Encoder::start(&path, first.width, first.height, self.fps, &self.opts)
             .map_err(|e| self.error(episode, e))?;
@@ -111,11 +110,35 @@ impl VideoOut {
     pub fn finish_episode(&mut self, p: Pending) -> Result<VideoPlace> {
         let frames = p.encoder.frames();
         p.encoder.finish().map_err(|e| self.error(p.episode, e))?;
-        let size = std::fs::metadata(&p.path)
-            .map_err(|e| DatasetError::io(&p.path, e))?
+        self.place(p.episode, p.path, frames)
+    }
+
+    /// Places an episode already encoded (a stream copy out of another
+    /// dataset's file), moving `part` into the camera's folder.
+    pub fn add_encoded(&mut self, episode: u64, part: &Path, frames: u64) -> Result<VideoPlace> {
+        let path = self.part_path(episode);
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).map_err(|e| DatasetError::io(dir, e))?;
+        }
+        std::fs::rename(part, &path)
+            .or_else(|_| std::fs::copy(part, &path).map(|_| ()))
+            .map_err(|e| DatasetError::io(part, e))?;
+        self.place(episode, path, frames)
+    }
+
+    fn part_path(&self, episode: u64) -> PathBuf {
+        self.root
+            .join("videos")
+            .join(&self.key)
+            .join(format!(".episode-{episode:06}.mp4"))
+    }
+
+    fn place(&mut self, episode: u64, path: PathBuf, frames: u64) -> Result<VideoPlace> {
+        let size = std::fs::metadata(&path)
+            .map_err(|e| DatasetError::io(&path, e))?
             .len();
         if !self.parts.is_empty() && self.part_bytes + size > self.cap_bytes {
-            self.close(p.episode)?;
+            self.close(episode)?;
             self.file += 1;
             if self.file >= self.chunks_size {
                 self.file = 0;
@@ -123,7 +146,7 @@ impl VideoOut {
             }
         }
         let from = self.part_frames as f64 / self.fps;
-        self.parts.push((p.path, frames));
+        self.parts.push((path, frames));
         self.part_bytes += size;
         self.part_frames += frames;
         Ok(VideoPlace {
