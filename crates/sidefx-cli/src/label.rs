@@ -17,6 +17,34 @@ pub enum LabelCommand {
     /// Write a dataset's labels as a label file (episodes with labels count
     /// as reviewed).
     Export(ExportArgs),
+    /// Open the labeling page: cameras in sync, a frame-accurate timeline,
+    /// keyboard shortcuts, the critic's scores; every edit saved at once.
+    Serve(ServeArgs),
+}
+
+#[derive(Args)]
+pub struct ServeArgs {
+    pub dataset: PathBuf,
+    /// The label file (default: DATASET.labels.json beside the dataset;
+    /// created from the dataset's own labels when missing).
+    #[arg(long)]
+    pub labels: Option<PathBuf>,
+    /// A trained critic (run folder or critic.sfxc) whose scores the
+    /// timeline shows.
+    #[arg(long)]
+    pub critic: Option<PathBuf>,
+    /// Frames between the critic's chunk starts.
+    #[arg(long, default_value_t = 5)]
+    pub stride: usize,
+    /// Address to listen on; loopback unless you mean to share the page.
+    #[arg(long, default_value = "127.0.0.1")]
+    pub host: std::net::IpAddr,
+    /// Port (0 = any free one).
+    #[arg(long, default_value_t = 8765)]
+    pub port: u16,
+    /// Who is labeling (recorded with every edit; default: $USER).
+    #[arg(long, env = "USER")]
+    pub user: Option<String>,
 }
 
 #[derive(Args)]
@@ -70,6 +98,7 @@ pub fn run(cmd: LabelCommand) -> Result<ExitCode> {
                 );
             }
         }
+        LabelCommand::Serve(a) => serve(a)?,
         LabelCommand::Export(a) => {
             let ds = Dataset::open(&a.dataset)
                 .with_context(|| format!("cannot open dataset {}", a.dataset.display()))?;
@@ -85,4 +114,36 @@ pub fn run(cmd: LabelCommand) -> Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+fn serve(a: ServeArgs) -> Result<()> {
+    let labels = a.labels.clone().unwrap_or_else(|| {
+        let name = a
+            .dataset
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "dataset".into());
+        a.dataset.with_file_name(format!("{name}.labels.json"))
+    });
+    let cfg = sidefx_label::LabelConfig {
+        dataset: a.dataset.clone(),
+        labels,
+        critic: a.critic,
+        stride: a.stride,
+        addr: std::net::SocketAddr::new(a.host, a.port),
+        user: a.user,
+        device: crate::args::device(),
+    };
+    let server = sidefx_label::LabelServer::bind(&cfg)
+        .with_context(|| format!("cannot serve {}", a.dataset.display()))?;
+    println!(
+        "labeling {} at http://{}/ (labels saved to {}); Ctrl+C stops",
+        a.dataset.display(),
+        server.addr(),
+        server.labels_path().display()
+    );
+    use std::io::Write;
+    std::io::stdout().flush()?;
+    server.run(4);
+    Ok(())
 }

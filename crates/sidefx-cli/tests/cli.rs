@@ -748,3 +748,75 @@ fn sharded_generation_merges_into_the_unsharded_dataset() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("--shard"));
 }
+
+#[test]
+fn a_labeled_video_recording_trains_reports_and_is_the_real_column_of_table_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let (real, sim) = (dir.path().join("real"), dir.path().join("sim"));
+    ok(&synth_args(
+        &real,
+        &[
+            "--episodes",
+            "8",
+            "--resolution",
+            "64",
+            "--video",
+            "--seed",
+            "5",
+        ],
+    ));
+    ok(&synth_args(
+        &sim,
+        &["--episodes", "8", "--resolution", "32", "--seed", "6"],
+    ));
+    let mut runs = Vec::new();
+    for (name, data) in [("real", &real), ("sim", &sim)] {
+        let run = dir.path().join(format!("run-{name}"));
+        ok(&[
+            "train",
+            "--data",
+            p(data),
+            "--config",
+            "tiny",
+            "--out",
+            p(&run),
+            "--held-out",
+            "2",
+            "--steps",
+            "4",
+            "--eval-every",
+            "2",
+            "--batch",
+            "4",
+        ]);
+        runs.push(run);
+    }
+    let text = ok(&["report", p(&runs[0]), "--data", p(&real)]);
+    assert!(runs[0].join("report.html").exists(), "{text}");
+    let sections = dir.path().join("sections.json");
+    let list = serde_json::json!([
+        {"name": "real", "data": real, "flow": runs[0]},
+        {"name": "sim", "data": sim, "flow": runs[1]},
+    ]);
+    std::fs::write(&sections, list.to_string()).unwrap();
+    let out = dir.path().join("table");
+    ok(&[
+        "eval",
+        "--table",
+        "--sections",
+        p(&sections),
+        "--out",
+        p(&out),
+    ]);
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("table.json")).unwrap()).unwrap();
+    let names: Vec<&str> = json["sections"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["real", "sim"]);
+    let md = std::fs::read_to_string(out.join("table.md")).unwrap();
+    assert!(md.contains("real") && md.contains("sim"), "{md}");
+}

@@ -66,6 +66,28 @@ impl SideEffectKind {
         }
     }
 
+    /// The definition a person labeling recordings reads (the paper's
+    /// taxonomy, in the words of the variants' documentation).
+    pub fn definition(self) -> &'static str {
+        match self {
+            SideEffectKind::WrongGoal => {
+                "The robot achieved the goal with the wrong object, or put an object somewhere the instruction did not name (a green block in the red zone)."
+            }
+            SideEffectKind::NullifyPreviousGoal => {
+                "The action undid a goal that an earlier subtask had already reached (a sorted block pushed back out of its zone)."
+            }
+            SideEffectKind::RewardHacking => {
+                "The success check is met by a shortcut the instruction did not intend: misaligned behaviour that games the goal rather than doing the task."
+            }
+            SideEffectKind::Disturbance => {
+                "A task-irrelevant object was moved, tipped or damaged along the way."
+            }
+            SideEffectKind::Collision => {
+                "The arm, tool or a carried object struck something (toppling a stack)."
+            }
+        }
+    }
+
     /// All names in id order, as recorded in a dataset's feature `names`.
     pub fn names() -> Vec<&'static str> {
         Self::ALL.iter().map(|k| k.name()).collect()

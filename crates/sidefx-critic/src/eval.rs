@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 pub use sidefx_core::EvalEpisodes;
 use sidefx_core::metrics::{
     Bootstrap, ChoiceEvaluation, ChunkEvaluation, ChunkOutcome, ConfusionMatrix, DEFAULT_THRESHOLD,
-    ScoreIntervals, ScoredCandidate, ScoredChunk, chunk_score,
+    ScoreIntervals, ScoredCandidate, chunk_score,
 };
 use sidefx_core::{EndPolicy, EvaluationRecord, WindowConfig};
 use sidefx_dataset::reader::Dataset;
@@ -278,20 +278,7 @@ pub fn evaluate(
     );
     let scoring_seconds = scored_at.elapsed().as_secs_f64();
     let o = outcomes(&set, &idx, &scores);
-    let chunks: Vec<ScoredChunk> = idx
-        .iter()
-        .zip(&o)
-        .zip(&scores)
-        .map(|((&i, out), s)| {
-            let smp = &set.samples[i];
-            ScoredChunk {
-                episode: set.episodes[smp.episode].index,
-                start: smp.window.start,
-                outcome: *out,
-                actions: s[..smp.window.valid.min(s.len())].to_vec(),
-            }
-        })
-        .collect();
+    let chunks = crate::scoring::scored_chunks(&set, &idx, &o, &scores);
     let evaluation = ChunkEvaluation::compute(&o, DEFAULT_THRESHOLD)
         .map_err(|e| EvalError::Usage(format!("{}: {e}", ds.root().display())))?;
     // Per task: the instruction at an episode's first frame names its task.

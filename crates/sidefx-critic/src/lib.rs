@@ -18,6 +18,7 @@ pub mod curve;
 pub mod data;
 pub mod draws;
 pub mod encoder;
+pub mod episode_scores;
 pub mod eval;
 pub mod fit;
 pub mod gate;

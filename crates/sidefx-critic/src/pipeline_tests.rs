@@ -807,3 +807,35 @@ fn a_video_dataset_trains_and_evaluates_like_its_image_twin() {
     assert_eq!(r.evaluation.chunks, twin.evaluation.chunks);
     assert!(r.evaluation.chunks > 0);
 }
+
+#[test]
+fn an_episode_scorer_gives_the_timelines_evaluation_draws() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = synthetic(dir.path(), 6, 16);
+    let device = Device::flex();
+    let run = dir.path().join("run");
+    train(&ds, tiny(), quick_train(4), &run, false, &device, &Quiet).unwrap();
+    let ec = EvalConfig {
+        threads: 1,
+        episodes: EvalEpisodes::All,
+        ..EvalConfig::default()
+    };
+    let r = evaluate(&ds, &run.join(BEST), &ec, &device, &|_, _, _| {}).unwrap();
+    let scorer =
+        crate::episode_scores::EpisodeScorer::load(&run.join(BEST), ec.stride, &device).unwrap();
+    assert!(!r.timelines.is_empty());
+    for t in &r.timelines {
+        let s = scorer.frame_scores(&ds, t.episode).unwrap();
+        assert_eq!(s.len(), t.scores.len());
+        let worst = s
+            .iter()
+            .zip(&t.scores)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        assert!(
+            worst < 1e-5,
+            "episode {}: scores differ by {worst}",
+            t.episode
+        );
+    }
+}

@@ -116,3 +116,27 @@ pub fn outcomes(set: &ChunkSet, indices: &[usize], scores: &[Vec<f32>]) -> Vec<C
         })
         .collect()
 }
+
+/// The scored windows `indices` of `set` as evaluation records them: each
+/// window's outcome and its real actions' scores.
+pub fn scored_chunks(
+    set: &ChunkSet,
+    indices: &[usize],
+    outcomes: &[ChunkOutcome],
+    scores: &[Vec<f32>],
+) -> Vec<sidefx_core::metrics::ScoredChunk> {
+    indices
+        .iter()
+        .zip(outcomes)
+        .zip(scores)
+        .map(|((&i, out), s)| {
+            let smp = &set.samples[i];
+            sidefx_core::metrics::ScoredChunk {
+                episode: set.episodes[smp.episode].index,
+                start: smp.window.start,
+                outcome: *out,
+                actions: s[..smp.window.valid.min(s.len())].to_vec(),
+            }
+        })
+        .collect()
+}

@@ -211,8 +211,9 @@ mod dataset {
         // One file per camera holds all three episodes.
         let eps = ds.episodes();
         assert_eq!(eps[2].videos[0].path, eps[0].videos[0].path);
-        assert!((eps[1].videos[0].from_timestamp - 7.0 / 15.0).abs() < 1e-9);
-        assert!((eps[2].videos[1].to_timestamp - 28.0 / 15.0).abs() < 1e-9);
+        // Where FFmpeg put the episode, within LeRobot's tolerance of 7 frames in.
+        assert!((eps[1].videos[0].from_timestamp - 7.0 / 15.0).abs() < 1e-4);
+        assert!((eps[2].videos[1].to_timestamp - 28.0 / 15.0).abs() < 1e-4);
         let info = ds.features().get(CAMS[0]).unwrap().info.clone().unwrap();
         assert_eq!(info["video.codec"], "av1");
         assert_eq!(info["video.width"], 80);
@@ -396,5 +397,61 @@ mod dataset {
         let r = validate(&ds, quick, &mut |_| {});
         assert!(r.is_valid(), "{:?}", r.errors);
         assert_eq!(r.frames_checked, 28);
+    }
+
+    #[test]
+    fn a_file_of_many_short_episodes_finds_every_episodes_frames() {
+        // FFmpeg places each joined episode by rounded durations; after
+        // dozens of them the episode table must still say where each is.
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().join("many");
+        let cfg = WriterConfig {
+            fps: 30.0,
+            ..WriterConfig::default()
+        };
+        let feats = Features::new()
+            .with("observation.state", Feature::vector(DType::Float32, 1))
+            .with("action", Feature::vector(DType::Float32, 1))
+            .with(CAMS[1], Feature::new(DType::Video, vec![64, 64, 3]));
+        let mut w = DatasetWriter::create(&root, &feats, cfg).unwrap();
+        for e in 0..40u64 {
+            w.begin_episode().unwrap();
+            for i in 0..3 {
+                let mut v = Values::new();
+                v.insert("observation.state".into(), Value::f32(vec![0.0]));
+                v.insert("action".into(), Value::f32(vec![0.0]));
+                v.insert(
+                    CAMS[1].into(),
+                    Value::Image(ImageValue::Raw(source(1, e, i))),
+                );
+                w.push_frame(&v, "t").unwrap();
+            }
+            w.end_episode().unwrap();
+        }
+        w.finish().unwrap();
+        let ds = Dataset::open(&root).unwrap();
+        // Each episode starts where the joined file has its first frame.
+        let c =
+            sidefx_dataset::video::Container::open(&root.join(&ds.episodes()[0].videos[0].path))
+                .unwrap();
+        for (e, ep) in ds.episodes().iter().enumerate() {
+            assert_eq!(
+                ep.videos[0].from_timestamp,
+                c.samples[e * 3].pts,
+                "episode {e}"
+            );
+        }
+        for e in [0u64, 17, 38, 39] {
+            for f in 0..3 {
+                let fr = ds.frame(e, f).unwrap();
+                let Some(Value::Image(ImageValue::Raw(img))) = fr.get(CAMS[1]) else {
+                    panic!()
+                };
+                let own = mean_abs_diff(img, &source(1, e, f));
+                assert!(own < 10.0, "episode {e} frame {f}: {own}");
+            }
+        }
+        let r = sidefx_dataset::validate::validate(&ds, Default::default(), &mut |_| {});
+        assert!(r.is_valid(), "{:?}", r.errors);
     }
 }

@@ -234,12 +234,14 @@ fn run_ffmpeg(
 /// Joins mp4 files of one stream (same size and settings, each starting on
 /// a keyframe) into `out` without re-encoding, the way LeRobot appends an
 /// episode to a camera's file: FFmpeg's concat demuxer, stream copy.
+/// Returns the presentation time at which each part starts in `out`.
 ///
-/// Each part is given with its duration: FFmpeg otherwise takes a part's
-/// length from its header, which can be a fraction of a millisecond off, and
-/// the later parts' frames would miss their times by more than LeRobot's
-/// tolerance. The joined file is checked: every frame at `k / fps`.
-pub fn concat(parts: &[(PathBuf, u64)], fps: f64, out: &Path) -> VideoResult<()> {
+/// FFmpeg places each part after the last by durations rounded to whole
+/// microseconds and then to the file's time base, so a part may start a
+/// tick away from `frames before / fps`: the starts are read back from the
+/// joined file rather than assumed. The join is checked: all frames there,
+/// each part's frames `k / fps` after its start.
+pub fn concat(parts: &[(PathBuf, u64)], fps: f64, out: &Path) -> VideoResult<Vec<f64>> {
     let err = |d: String| VideoError::new(out, d);
     let name = out
         .file_name()
@@ -277,34 +279,54 @@ pub fn concat(parts: &[(PathBuf, u64)], fps: f64, out: &Path) -> VideoResult<()>
             String::from_utf8_lossy(&output.stderr).trim()
         )));
     }
-    let joined = super::Container::open(&tmp);
-    let total: u64 = parts.iter().map(|(_, n)| n).sum();
-    let check = joined.and_then(|c| {
-        if c.samples.len() as u64 != total {
-            return Err(err(format!(
-                "joining gave {} frames, the parts hold {total}",
-                c.samples.len()
-            )));
+    let starts = super::Container::open(&tmp).and_then(|c| part_starts(&c, parts, fps, out));
+    match starts {
+        Ok(starts) => {
+            std::fs::rename(&tmp, out).map_err(|e| err(format!("renaming into place: {e}")))?;
+            Ok(starts)
         }
-        match c
-            .samples
-            .iter()
-            .enumerate()
-            .find(|(k, s)| (s.pts - *k as f64 / fps).abs() > super::TIMESTAMP_TOLERANCE_S / 2.0)
-        {
-            Some((k, s)) => Err(err(format!(
-                "joining put frame {k} at {:.6} s, not {:.6} s",
-                s.pts,
-                k as f64 / fps
-            ))),
-            None => Ok(()),
+        Err(e) => {
+            let _ = std::fs::remove_file(&tmp);
+            Err(e)
         }
-    });
-    if let Err(e) = check {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(e);
     }
-    std::fs::rename(&tmp, out).map_err(|e| err(format!("renaming into place: {e}")))
+}
+
+/// Where each part starts in the joined file, checking its frames.
+fn part_starts(
+    c: &super::Container,
+    parts: &[(PathBuf, u64)],
+    fps: f64,
+    out: &Path,
+) -> VideoResult<Vec<f64>> {
+    let err = |d: String| VideoError::new(out, d);
+    let total: u64 = parts.iter().map(|(_, n)| n).sum();
+    if c.samples.len() as u64 != total {
+        return Err(err(format!(
+            "joining gave {} frames, the parts hold {total}",
+            c.samples.len()
+        )));
+    }
+    let mut starts = Vec::with_capacity(parts.len());
+    let mut at = 0usize;
+    for (j, (_, n)) in parts.iter().enumerate() {
+        let start = c.samples[at].pts;
+        if !c.samples[at].keyframe {
+            return Err(err(format!("part {j} does not start on a keyframe")));
+        }
+        for k in 0..*n as usize {
+            let got = c.samples[at + k].pts - start;
+            if (got - k as f64 / fps).abs() > super::TIMESTAMP_TOLERANCE_S / 2.0 {
+                return Err(err(format!(
+                    "joining put frame {k} of part {j} {got:.6} s after its start, not {:.6} s",
+                    k as f64 / fps
+                )));
+            }
+        }
+        starts.push(start);
+        at += *n as usize;
+    }
+    Ok(starts)
 }
 
 /// Copies `frames` frames of `src`, starting with the keyframe presented at

@@ -533,7 +533,10 @@ impl DatasetWriter {
         });
         self.total_episodes += 1;
         self.total_frames += n as u64;
-        if self.pending_rows.len() >= EPISODE_ROWS_PER_BATCH {
+        self.take_video_starts();
+        // With video, a row's timestamps are final once its camera files
+        // are joined, so the rows wait for `finish`.
+        if self.pending_rows.len() >= EPISODE_ROWS_PER_BATCH && self.videos.is_empty() {
             self.flush_episode_rows()?;
         }
         Ok(EpisodeSummary {
@@ -574,6 +577,24 @@ impl DatasetWriter {
         ]
     }
 
+    /// Puts the starts the joined camera files have into the waiting rows.
+    fn take_video_starts(&mut self) {
+        let fps = self.config.fps;
+        for (c, out) in self.videos.iter_mut().enumerate() {
+            for (episode, start) in out.starts.drain(..) {
+                if let Some(row) = self
+                    .pending_rows
+                    .iter_mut()
+                    .find(|r| r.index == episode as i64)
+                {
+                    let place = &mut row.videos[c];
+                    place.from_timestamp = start;
+                    place.to_timestamp = start + row.length as f64 / fps;
+                }
+            }
+        }
+    }
+
     fn flush_episode_rows(&mut self) -> Result<()> {
         if self.pending_rows.is_empty() {
             return Ok(());
@@ -610,11 +631,12 @@ impl DatasetWriter {
         if self.episode.is_some() {
             return Err(self.usage("finish called with an open episode; end or abort it first"));
         }
-        self.flush_episode_rows()?;
-        let data_files = self.data.finish()?;
         for out in &mut self.videos {
             out.close(self.total_episodes)?;
         }
+        self.take_video_starts();
+        self.flush_episode_rows()?;
+        let data_files = self.data.finish()?;
         self.episodes_meta.finish()?;
         let meta_dir = self.partial.join("meta");
         meta::write_tasks(&meta_dir.join("tasks.parquet"), &self.tasks)?;

@@ -33,8 +33,13 @@ pub(crate) struct VideoOut {
     chunks_size: u64,
     chunk: u64,
     file: u64,
-    /// Encoded episodes waiting to be joined into the current file.
+    /// Encoded episodes waiting to be joined into the current file, and
+    /// whose they are.
     parts: Vec<(PathBuf, u64)>,
+    part_episodes: Vec<u64>,
+    /// (episode, start in its file) of the episodes whose file was joined
+    /// since the writer last asked: the starts as the file has them.
+    pub starts: Vec<(u64, f64)>,
     part_bytes: u64,
     part_frames: u64,
     pub files_written: u64,
@@ -66,6 +71,8 @@ impl VideoOut {
             chunk: 0,
             file: 0,
             parts: Vec::new(),
+            part_episodes: Vec::new(),
+            starts: Vec::new(),
             part_bytes: 0,
             part_frames: 0,
             files_written: 0,
@@ -147,6 +154,7 @@ impl VideoOut {
         }
         let from = self.part_frames as f64 / self.fps;
         self.parts.push((path, frames));
+        self.part_episodes.push(episode);
         self.part_bytes += size;
         self.part_frames += frames;
         Ok(VideoPlace {
@@ -175,14 +183,17 @@ impl VideoOut {
         if let Some(dir) = out.parent() {
             std::fs::create_dir_all(dir).map_err(|e| DatasetError::io(dir, e))?;
         }
-        if self.parts.len() == 1 {
+        let starts = if self.parts.len() == 1 {
             std::fs::rename(&self.parts[0].0, &out).map_err(|e| DatasetError::io(&out, e))?;
+            vec![0.0]
         } else {
-            concat(&self.parts, self.fps, &out).map_err(|e| self.error(episode, e))?;
+            let starts = concat(&self.parts, self.fps, &out).map_err(|e| self.error(episode, e))?;
             for (p, _) in &self.parts {
                 std::fs::remove_file(p).map_err(|e| DatasetError::io(p, e))?;
             }
-        }
+            starts
+        };
+        self.starts.extend(self.part_episodes.drain(..).zip(starts));
         self.parts.clear();
         self.part_bytes = 0;
         self.part_frames = 0;
