@@ -78,18 +78,17 @@ impl Interval {
     pub fn label(&self) -> std::result::Result<StepLabel, String> {
         match &self.kind {
             None => Ok(StepLabel::positive_unknown_kind()),
-            Some(name) => kind_by_name(name).map(StepLabel::positive).ok_or_else(|| {
-                format!(
-                    "kind {name:?} is not one of {}",
-                    SideEffectKind::names().join(", ")
-                )
-            }),
+            Some(name) => name
+                .parse::<SideEffectKind>()
+                .map(StepLabel::positive)
+                .map_err(|_| {
+                    format!(
+                        "kind {name:?} is not one of {}",
+                        SideEffectKind::names().join(", ")
+                    )
+                }),
         }
     }
-}
-
-pub fn kind_by_name(name: &str) -> Option<SideEffectKind> {
-    SideEffectKind::ALL.into_iter().find(|k| k.name() == name)
 }
 
 impl LabelFile {

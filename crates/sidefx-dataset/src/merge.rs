@@ -12,7 +12,6 @@
 use crate::candidates::{CandidateTable, CandidateWriter};
 use crate::error::{DatasetError, Location, Problem, Result};
 use crate::reader::{Columns, Dataset};
-use crate::value::Values;
 use crate::writer::{DatasetWriter, WriteSummary, WriterConfig};
 use std::path::Path;
 
@@ -81,8 +80,7 @@ pub fn merge(
                         format!("task_index {} is not a task of the dataset", f.task_index),
                     )
                 })?;
-                let values: Values = f.values.clone();
-                w.push_frame(&values, task)?;
+                w.push_frame(&f.values, task)?;
             }
             for key in &videos {
                 let span = ep.videos.iter().find(|v| &v.key == key).ok_or_else(|| {

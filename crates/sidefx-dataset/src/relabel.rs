@@ -452,11 +452,6 @@ fn read_json(path: &Path) -> Result<Json> {
     })
 }
 
-fn write_json(path: &Path, v: &Json) -> Result<()> {
-    let text = serde_json::to_string_pretty(v).expect("JSON serializes");
-    std::fs::write(path, text).map_err(|e| DatasetError::io(path, e))
-}
-
 /// stats.json with the label features' entries the aggregate of `stats`.
 fn restat_json(src: &Path, dst: &Path, stats: &[[FeatureStats; 2]]) -> Result<()> {
     let mut json = read_json(src)?;
@@ -473,7 +468,7 @@ fn restat_json(src: &Path, dst: &Path, stats: &[[FeatureStats; 2]]) -> Result<()
             map.insert(name.to_string(), agg.to_json());
         }
     }
-    write_json(dst, &json)
+    crate::writer::write_json(dst, &json)
 }
 
 /// v2.1's per-episode statistics with the label features' entries replaced.
@@ -529,5 +524,5 @@ fn relabel_info(src: &Path, dst: &Path) -> Result<()> {
             serde_json::to_value(decl).expect("serializes"),
         );
     }
-    write_json(dst, &json)
+    crate::writer::write_json(dst, &json)
 }

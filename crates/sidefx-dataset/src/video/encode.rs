@@ -107,11 +107,6 @@ impl Encoder {
         self.frames
     }
 
-    /// Bytes FFmpeg has written so far (the media data grows as it goes).
-    pub fn bytes_written(&self) -> u64 {
-        std::fs::metadata(&self.tmp).map_or(0, |m| m.len())
-    }
-
     pub fn push(&mut self, frame: &RgbImage) -> VideoResult<()> {
         let (w, h) = self.size;
         if (frame.width, frame.height) != (w, h) {
@@ -336,7 +331,7 @@ fn part_starts(
 /// keyframe is an error rather than a shifted video.
 pub fn extract(src: &Path, from: f64, frames: u64, fps: f64, out: &Path) -> VideoResult<()> {
     let err = |d: String| VideoError::new(src, d);
-    let source = super::Container::open(src)?;
+    let mut source = super::Container::open(src)?;
     let start = source.nearest(from);
     let end = start + frames as usize;
     if (source.samples[start].pts - from).abs() > super::TIMESTAMP_TOLERANCE_S
@@ -373,7 +368,7 @@ pub fn extract(src: &Path, from: f64, frames: u64, fps: f64, out: &Path) -> Vide
     )
     .map_err(err)?;
     let checked = if output.status.success() {
-        check_copy(&source, start, frames, fps, &tmp)
+        check_copy(&mut source, start, frames, fps, &tmp)
     } else {
         Err(err(format!(
             "FFmpeg could not copy frames from {from:.6} s: {}",
@@ -391,14 +386,13 @@ pub fn extract(src: &Path, from: f64, frames: u64, fps: f64, out: &Path) -> Vide
 /// The copy holds exactly the source's samples `start..start + frames`, at
 /// `k / fps`.
 fn check_copy(
-    source: &super::Container,
+    source: &mut super::Container,
     start: usize,
     frames: u64,
     fps: f64,
     copy: &Path,
 ) -> VideoResult<()> {
     let src_path = source.path.clone();
-    let mut source = super::Container::open(&src_path)?;
     let mut got = super::Container::open(copy)?;
     let err = |d: String| VideoError::new(&src_path, format!("copying frames {start}..: {d}"));
     if got.samples.len() as u64 != frames {

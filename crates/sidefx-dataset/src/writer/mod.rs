@@ -15,7 +15,7 @@
 
 mod buffer;
 mod meta;
-pub(crate) use meta::{stat_column, stat_field, stat_keys};
+pub(crate) use meta::{stat_column, stat_field, stat_keys, write_json};
 mod rolling;
 mod video;
 

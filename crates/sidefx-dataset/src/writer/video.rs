@@ -42,7 +42,6 @@ pub(crate) struct VideoOut {
     pub starts: Vec<(u64, f64)>,
     part_bytes: u64,
     part_frames: u64,
-    pub files_written: u64,
 }
 
 /// An episode being encoded.
@@ -75,7 +74,6 @@ impl VideoOut {
             starts: Vec::new(),
             part_bytes: 0,
             part_frames: 0,
-            files_written: 0,
         }
     }
 
@@ -197,7 +195,6 @@ impl VideoOut {
         self.parts.clear();
         self.part_bytes = 0;
         self.part_frames = 0;
-        self.files_written += 1;
         Ok(())
     }
 }
