@@ -437,11 +437,7 @@ mod dataset {
             sidefx_dataset::video::Container::open(&root.join(&ds.episodes()[0].videos[0].path))
                 .unwrap();
         for (e, ep) in ds.episodes().iter().enumerate() {
-            assert_eq!(
-                ep.videos[0].from_timestamp,
-                c.samples[e * 3].pts,
-                "episode {e}"
-            );
+            assert_eq!(ep.videos[0].from_timestamp, c.samples[e].pts, "episode {e}");
         }
         for e in [0u64, 17, 118, 119] {
             for f in 0..1 {
