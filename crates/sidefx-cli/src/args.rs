@@ -2,6 +2,7 @@
 
 use clap::ValueEnum;
 use sidefx_critic::burn::tensor::Device;
+use sidefx_critic::device::DeviceSpec;
 use sidefx_critic::model::{CriticConfig, HeadKind};
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -10,6 +11,8 @@ pub enum Preset {
     Tiny,
     /// The CPU default.
     Small,
+    /// For GPUs (≈8 M parameters, 128-pixel cameras).
+    Wide,
 }
 
 impl Preset {
@@ -17,6 +20,7 @@ impl Preset {
         match self {
             Preset::Tiny => CriticConfig::tiny(head),
             Preset::Small => CriticConfig::small(head),
+            Preset::Wide => CriticConfig::wide(head),
         }
     }
 
@@ -24,6 +28,7 @@ impl Preset {
         match self {
             Preset::Tiny => "tiny",
             Preset::Small => "small",
+            Preset::Wide => "wide",
         }
     }
 }
@@ -40,14 +45,18 @@ pub fn tasks(name: &str) -> anyhow::Result<Vec<sidefx_sim::tasks::TaskKind>> {
     }
 }
 
-/// The compute device: the GPU when built with `--features cuda`.
-pub fn device() -> Device {
-    #[cfg(feature = "cuda")]
-    {
-        Device::cuda(0)
-    }
-    #[cfg(not(feature = "cuda"))]
-    {
-        Device::flex()
+/// `--device`: where the command's models run.
+#[derive(clap::Args, Clone, Copy)]
+pub struct DeviceArg {
+    /// Where models run: cpu, cuda[:N] or vulkan[:N]. The GPU backends need
+    /// a build with `--features cuda` (after scripts/setup-cuda) or
+    /// `--features vulkan`.
+    #[arg(long = "device", env = "SIDEFX_DEVICE", default_value = "cpu")]
+    pub spec: DeviceSpec,
+}
+
+impl DeviceArg {
+    pub fn open(self) -> anyhow::Result<Device> {
+        Ok(self.spec.open()?)
     }
 }

@@ -1,7 +1,7 @@
 //! `sidefx policy train`, `sidefx fail-detect` and `sidefx eval --table`:
 //! the baselines the critic is compared with, and the paper's Table I.
 
-use crate::args::{Preset, device};
+use crate::args::{DeviceArg, Preset};
 use crate::progress::Bars;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
@@ -58,6 +58,8 @@ pub struct RolloutArgs {
     pub overwrite: bool,
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub device: DeviceArg,
 }
 
 #[derive(Args)]
@@ -95,6 +97,8 @@ pub struct PolicyTrainArgs {
     pub threads: usize,
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub device: DeviceArg,
 }
 
 #[derive(Args)]
@@ -140,6 +144,8 @@ pub struct FailDetectArgs {
     pub threads: usize,
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub device: DeviceArg,
 }
 
 /// Table I over the runs of one dataset, or of several (`sections`).
@@ -154,6 +160,7 @@ pub struct TableArgs {
     pub stride: usize,
     pub out: PathBuf,
     pub json: bool,
+    pub device: DeviceArg,
 }
 
 pub fn run_policy(c: PolicyCommand) -> Result<ExitCode> {
@@ -178,7 +185,7 @@ fn policy_rollout(a: RolloutArgs) -> Result<ExitCode> {
         overwrite: a.overwrite,
     };
     let bars = Bars::new();
-    let results = rollouts(&file, &plan, &device(), &bars)?;
+    let results = rollouts(&file, &plan, &a.device.open()?, &bars)?;
     bars.finish();
     if a.json {
         println!("{}", serde_json::to_string_pretty(&results)?);
@@ -220,7 +227,7 @@ fn policy_train(a: PolicyTrainArgs) -> Result<ExitCode> {
         threads: a.threads,
     };
     let bars = Bars::new();
-    let s = train_policy(&ds, cfg, tc, &a.out, a.resume, &device(), &bars)?;
+    let s = train_policy(&ds, cfg, tc, &a.out, a.resume, &a.device.open()?, &bars)?;
     bars.finish();
     if a.json {
         println!("{}", serde_json::to_string_pretty(&s)?);
@@ -275,7 +282,7 @@ pub fn run_fail_detect(a: FailDetectArgs) -> Result<ExitCode> {
         ..FailDetectConfig::default()
     };
     let bars = Bars::new();
-    let s = train_fail_detect(&ds, &policy_file, fc, &out, &device(), &bars)?;
+    let s = train_fail_detect(&ds, &policy_file, fc, &out, &a.device.open()?, &bars)?;
     bars.finish();
     if a.json {
         println!("{}", serde_json::to_string_pretty(&s)?);
@@ -306,7 +313,7 @@ pub fn run_table(a: TableArgs) -> Result<ExitCode> {
         _ => bail!("give either --data (with the runs) or --sections FILE"),
     };
     let bars = Bars::new();
-    let t = table::build(&inputs, a.stride, &device(), &bars)?;
+    let t = table::build(&inputs, a.stride, &a.device.open()?, &bars)?;
     bars.finish();
     let files = sidefx_draw::table::write_all(&t, &a.out)
         .with_context(|| format!("writing the table into {}", a.out.display()))?;

@@ -1,6 +1,7 @@
 //! `sidefx bench`: the project's performance benchmarks on small fixed
 //! workloads, printed as one table (median and spread over repetitions).
 
+use crate::args::DeviceArg;
 use crate::progress::bar;
 use anyhow::Result;
 use clap::Args;
@@ -41,8 +42,13 @@ pub struct BenchArgs {
     /// the server without it.
     #[arg(long)]
     pub serve_critic: Option<std::path::PathBuf>,
-    #[arg(long)]
+    #[arg(long, conflicts_with = "markdown")]
     pub json: bool,
+    /// Print a Markdown title and table (as scripts/gpu-check collects).
+    #[arg(long)]
+    pub markdown: bool,
+    #[command(flatten)]
+    pub device: DeviceArg,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -252,12 +258,12 @@ fn critic_rows(a: &BenchArgs) -> Result<(Vec<Row>, CriticBench)> {
         ..CriticBenchConfig::default()
     };
     let pb = indicatif::ProgressBar::new_spinner();
-    let b = sidefx_critic::bench::run(&cfg, &bc, &crate::args::device(), &|stage| {
+    let b = sidefx_critic::bench::run(&cfg, &bc, &a.device.open()?, &|stage| {
         pb.set_message(format!("critic: {stage}"))
     });
     pb.finish_and_clear();
     let k = b.candidates;
-    let rows = vec![
+    let mut rows = vec![
         spread("critic: 1 chunk (H=50, 10 flow steps)", "ms", b.one_chunk),
         spread(
             "critic: 1 chunk, no prefix cache",
@@ -317,6 +323,9 @@ fn critic_rows(a: &BenchArgs) -> Result<(Vec<Row>, CriticBench)> {
             vec![b.peak_rss_mib.unwrap_or(f64::NAN)],
         ),
     ];
+    if let Some(mib) = b.device_reserved_mib {
+        rows.push(row("critic: device memory reserved", "MiB", vec![mib]));
+    }
     Ok((rows, b))
 }
 
@@ -348,7 +357,7 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
     if on(Suite::Serve) {
         match (&a.serve_critic, a.suite) {
             (Some(run), _) => {
-                let (r, b) = serve_rows(run)?;
+                let (r, b) = serve_rows(run, a.device)?;
                 rows.extend(r);
                 detail.insert("serve".into(), serde_json::to_value(&b)?);
             }
@@ -359,32 +368,53 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         }
     }
     if a.json {
-        let out = serde_json::json!({"cores": cores, "repeat": a.repeat, "critic_preset": a.critic.name(), "rows": rows, "detail": detail});
+        let out = serde_json::json!({"cores": cores, "repeat": a.repeat, "critic_preset": a.critic.name(), "device": a.device.spec.to_string(), "rows": rows, "detail": detail});
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
-        println!(
-            "sidefx bench: {cores} cores, {} repetitions (critic latencies: 20), critic preset {}",
+        let device = detail
+            .get("critic")
+            .and_then(|c| c["device"].as_str())
+            .map(|name| format!(", device {} ({name})", a.device.spec))
+            .unwrap_or_default();
+        let title = format!(
+            "sidefx bench: {cores} cores, {} repetitions (critic latencies: 20), critic preset {}{device}",
             a.repeat,
             a.critic.name()
         );
-        println!(
-            "{:46} {:>12} {:>12} {:>12}  unit",
-            "benchmark", "median", "min", "max"
-        );
-        for r in &rows {
+        if a.markdown {
             println!(
-                "{:46} {:>12.1} {:>12.1} {:>12.1}  {}",
-                r.name, r.median, r.min, r.max, r.unit
+                "# {title}\n\n| benchmark | median | min | max | unit |\n|---|---:|---:|---:|---|"
             );
+            for r in &rows {
+                println!(
+                    "| {} | {:.1} | {:.1} | {:.1} | {} |",
+                    r.name, r.median, r.min, r.max, r.unit
+                );
+            }
+        } else {
+            println!("{title}");
+            println!(
+                "{:46} {:>12} {:>12} {:>12}  unit",
+                "benchmark", "median", "min", "max"
+            );
+            for r in &rows {
+                println!(
+                    "{:46} {:>12.1} {:>12.1} {:>12.1}  {}",
+                    r.name, r.median, r.min, r.max, r.unit
+                );
+            }
         }
     }
     Ok(ExitCode::SUCCESS)
 }
 
-fn serve_rows(run: &std::path::Path) -> Result<(Vec<Row>, sidefx_serve::bench::ServeBench)> {
+fn serve_rows(
+    run: &std::path::Path,
+    device: DeviceArg,
+) -> Result<(Vec<Row>, sidefx_serve::bench::ServeBench)> {
     use sidefx_critic::checkpoint::run_file;
     let file = run_file(run, "critic.sfxc");
-    let critic = sidefx_critic::judge::TrainedCritic::load(&file, &crate::args::device())?;
+    let critic = sidefx_critic::judge::TrainedCritic::load(&file, &device.open()?)?;
     let cfg = sidefx_serve::bench::ServeBenchConfig::default();
     let b = sidefx_serve::bench::run(critic, &cfg).map_err(anyhow::Error::msg)?;
     let px = format!("2×{0}×{0}", b.image);

@@ -1,7 +1,7 @@
 //! `sidefx train` and `sidefx eval`: the side effect critic on a labeled
 //! LeRobot dataset.
 
-use crate::args::{Preset, device};
+use crate::args::{DeviceArg, Preset};
 use crate::progress::{Bars, bar};
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
@@ -149,6 +149,8 @@ pub struct TrainArgs {
     pub threads: usize,
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub device: DeviceArg,
 }
 
 /// Where the flow head's integration starts.
@@ -234,6 +236,8 @@ pub struct EvalArgs {
     pub threads: usize,
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub device: DeviceArg,
 }
 
 pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
@@ -324,7 +328,7 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
         tc,
         &a.out,
         a.resume,
-        &device(),
+        &a.device.open()?,
         &bars,
     )?;
     bars.finish();
@@ -394,7 +398,7 @@ pub fn run_eval(a: EvalArgs) -> Result<ExitCode> {
             pb.set_position(done as u64);
         }
     };
-    let report = evaluate(&ds, &file, &ec, &device(), &progress)?;
+    let report = evaluate(&ds, &file, &ec, &a.device.open()?, &progress)?;
     if let Some((_, pb)) = current.lock().expect("bar").take() {
         pb.finish_and_clear();
     }
@@ -409,7 +413,7 @@ pub fn run_eval(a: EvalArgs) -> Result<ExitCode> {
         .with_context(|| format!("writing the report into {}", dir.display()))?;
     if a.curve {
         let run_dir = file.parent().map(Path::to_path_buf).unwrap_or_default();
-        let curve = learning_curve(&ds, &run_dir, &ec, &device(), &|done, total| {
+        let curve = learning_curve(&ds, &run_dir, &ec, &a.device.open()?, &|done, total| {
             progress("learning curve", done, total)
         })?;
         if let Some((_, pb)) = current.lock().expect("bar").take() {

@@ -1,7 +1,7 @@
 //! `sidefx demo` and `sidefx report`: the main job on built-in defaults, and
 //! the report of a demo folder or of one critic run.
 
-use crate::args::device;
+use crate::args::DeviceArg;
 use crate::progress::Bars;
 use anyhow::{Result, bail};
 use clap::Args;
@@ -30,6 +30,8 @@ pub struct DemoArgs {
     pub fresh: bool,
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub device: DeviceArg,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -48,6 +50,8 @@ pub struct ReportArgs {
     /// A run: frames between judged chunk starts.
     #[arg(long, default_value_t = 5)]
     pub stride: usize,
+    #[command(flatten)]
+    pub device: DeviceArg,
 }
 
 /// Progress bars per stage, and a line when a stage is reused or done.
@@ -108,7 +112,7 @@ pub fn run(a: DemoArgs) -> Result<ExitCode> {
     }
     let started = std::time::Instant::now();
     let p = StageBars(Bars::new());
-    let s = demo::run(&a.out, &cfg, a.fresh, &device(), &p)?;
+    let s = demo::run(&a.out, &cfg, a.fresh, &a.device.open()?, &p)?;
     p.0.finish();
     if a.json {
         println!("{}", serde_json::to_string_pretty(&s)?);
@@ -131,7 +135,14 @@ pub fn run(a: DemoArgs) -> Result<ExitCode> {
 pub fn run_report(a: ReportArgs) -> Result<ExitCode> {
     let p = StageBars(Bars::new());
     let cfg = ReportConfig::default();
-    let files = write_report(&a.dir, a.data.as_deref(), a.stride, &cfg, &device(), &p)?;
+    let files = write_report(
+        &a.dir,
+        a.data.as_deref(),
+        a.stride,
+        &cfg,
+        &a.device.open()?,
+        &p,
+    )?;
     p.0.finish();
     println!("wrote {}", files.html.display());
     println!(

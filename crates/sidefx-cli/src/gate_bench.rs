@@ -1,6 +1,6 @@
 //! `sidefx gate-bench`: the gates closed loop in the simulator.
 
-use crate::args::{device, tasks};
+use crate::args::{DeviceArg, tasks};
 use crate::progress::Bars;
 use anyhow::Result;
 use clap::Args;
@@ -53,6 +53,8 @@ pub struct GateBenchArgs {
     /// Print the report as JSON instead of Markdown.
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub device: DeviceArg,
 }
 
 pub fn run(a: GateBenchArgs) -> Result<ExitCode> {
@@ -75,7 +77,7 @@ pub fn run(a: GateBenchArgs) -> Result<ExitCode> {
         policy: a.policy,
     };
     let bars = Bars::new();
-    let report = gate_bench(&plan, &device(), &bars)?;
+    let report = gate_bench(&plan, &a.device.open()?, &bars)?;
     bars.finish();
     let files = write(&report, &a.out)?;
     if a.json {

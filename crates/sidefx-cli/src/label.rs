@@ -1,6 +1,7 @@
 //! `sidefx label apply | export`: side-effect labels between a dataset and
 //! a label file.
 
+use crate::args::DeviceArg;
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use sidefx_dataset::Dataset;
@@ -45,6 +46,8 @@ pub struct ServeArgs {
     /// Who is labeling (recorded with every edit; default: $USER).
     #[arg(long, env = "USER")]
     pub user: Option<String>,
+    #[command(flatten)]
+    pub device: DeviceArg,
 }
 
 #[derive(Args)]
@@ -132,7 +135,7 @@ fn serve(a: ServeArgs) -> Result<()> {
         stride: a.stride,
         addr: std::net::SocketAddr::new(a.host, a.port),
         user: a.user,
-        device: crate::args::device(),
+        device: a.device.open()?,
     };
     let server = sidefx_label::LabelServer::bind(&cfg)
         .with_context(|| format!("cannot serve {}", a.dataset.display()))?;

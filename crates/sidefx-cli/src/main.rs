@@ -108,5 +108,6 @@ fn table_args(a: critic::EvalArgs) -> crate::baselines::TableArgs {
             .out
             .unwrap_or_else(|| std::path::PathBuf::from("sidefx-table")),
         json: a.json,
+        device: a.device,
     }
 }

@@ -1,7 +1,7 @@
 //! `sidefx serve`: a critic, a policy or a gate behind openpi's websocket
 //! policy-server wire format.
 
-use crate::args::device;
+use crate::args::DeviceArg;
 use anyhow::Result;
 use clap::Args;
 use sidefx_serve::gate::GateConfig;
@@ -64,6 +64,8 @@ pub struct ServeArgs {
     /// Policy: the seed of each connection's flow noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    #[command(flatten)]
+    pub device: DeviceArg,
 }
 
 pub fn run_serve(a: ServeArgs) -> Result<ExitCode> {
@@ -92,7 +94,7 @@ pub fn run_serve(a: ServeArgs) -> Result<ExitCode> {
         },
     };
     let log = Arc::new(|line: &str| eprintln!("{line}"));
-    run(launch, &device(), log, |addr, service| {
+    run(launch, &a.device.open()?, log, |addr, service| {
         // the line scripts wait for: the port is open
         println!(
             "serving {} on ws://{addr} (health: http://{addr}/healthz)",

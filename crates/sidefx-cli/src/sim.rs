@@ -1,6 +1,6 @@
 //! `sidefx sim generate | show`.
 
-use crate::args::device;
+use crate::args::DeviceArg;
 use crate::progress::bar;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
@@ -128,6 +128,8 @@ pub struct GenerateArgs {
     pub overwrite: bool,
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub device: DeviceArg,
 }
 
 #[derive(Args)]
@@ -287,7 +289,7 @@ fn run_generate(a: GenerateArgs) -> Result<ExitCode> {
     let summary = match &a.policy {
         Some(policy) => {
             let file = sidefx_critic::checkpoint::run_file(policy, POLICY_FILE);
-            generate_with_policy(&a.out, &cfg, &file, &device(), progress)?
+            generate_with_policy(&a.out, &cfg, &file, &a.device.open()?, progress)?
         }
         None => generate(&a.out, &cfg, progress)
             .with_context(|| format!("generating {}", a.out.display()))?,

@@ -244,6 +244,80 @@ fn bench_prints_every_row() {
 }
 
 #[test]
+fn bench_prints_a_markdown_table() {
+    let o = ok(&[
+        "bench",
+        "--suite",
+        "dataset",
+        "--frames",
+        "600",
+        "--repeat",
+        "1",
+        "--markdown",
+    ]);
+    let lines: Vec<&str> = o.lines().collect();
+    assert!(lines[0].starts_with("# sidefx bench: "), "{o}");
+    assert_eq!(lines[2], "| benchmark | median | min | max | unit |");
+    let rows: Vec<&&str> = lines[4..].iter().filter(|l| l.starts_with("| ")).collect();
+    assert_eq!(rows.len(), 7, "{o}");
+    assert!(rows.iter().all(|r| r.matches('|').count() == 6), "{o}");
+}
+
+/// Every command that runs a model takes `--device`; a backend this
+/// binary lacks, or a name that is none, is refused saying which.
+#[test]
+fn every_model_command_takes_one_device_switch() {
+    for cmd in [
+        &["train"][..],
+        &["eval"],
+        &["policy", "train"],
+        &["policy", "rollout"],
+        &["fail-detect"],
+        &["serve"],
+        &["bench"],
+        &["demo"],
+        &["report"],
+        &["gate-bench"],
+        &["sim", "generate"],
+        &["label", "serve"],
+    ] {
+        let mut args = cmd.to_vec();
+        args.push("--help");
+        let help = ok(&args);
+        assert!(help.contains("--device <SPEC>"), "{cmd:?}: {help}");
+        assert!(help.contains("cpu, cuda[:N] or vulkan[:N]"), "{cmd:?}");
+    }
+    let bench = [
+        "bench", "--suite", "critic", "--critic", "tiny", "--repeat", "1",
+    ];
+    let refused = |extra: &[&str], env: Option<&str>| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_sidefx"));
+        c.args(bench).args(extra);
+        if let Some(v) = env {
+            c.env("SIDEFX_DEVICE", v);
+        }
+        let o = c.output().unwrap();
+        assert!(!o.status.success(), "{extra:?} {env:?}");
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    let e = refused(&["--device", "gpu"], None);
+    assert!(e.contains("unknown device \"gpu\""), "{e}");
+    #[cfg(not(feature = "cuda"))]
+    {
+        let e = refused(&["--device", "cuda:1"], None);
+        assert!(e.contains("built without the cuda backend"), "{e}");
+        assert!(e.contains("--device cuda:1"), "{e}");
+        let e = refused(&[], Some("cuda"));
+        assert!(e.contains("built without the cuda backend"), "{e}");
+    }
+    #[cfg(not(feature = "vulkan"))]
+    {
+        let e = refused(&["--device", "vulkan"], None);
+        assert!(e.contains("built without the vulkan backend"), "{e}");
+    }
+}
+
+#[test]
 fn sim_generate_validate_and_show() {
     let dir = tempfile::tempdir().unwrap();
     let ds = dir.path().join("sim");

@@ -90,6 +90,11 @@ pub struct CriticBench {
     /// above.
     pub cpu_two_thread_scaling: f64,
     pub peak_rss_mib: Option<f64>,
+    /// The device timed, as it names itself.
+    pub device: String,
+    /// What the device's allocator holds after the runs (GPU backends;
+    /// its pools keep what they reserved, so this is their high-water mark).
+    pub device_reserved_mib: Option<f64>,
 }
 
 fn input(cfg: &CriticConfig, b: usize, rng: &mut ChaCha8Rng, device: &Device) -> ModelInput {
@@ -333,5 +338,7 @@ pub fn run(
         train_samples_per_s,
         train_samples_per_s_two_threads,
         peak_rss_mib: sidefx_dataset::bench::peak_rss_mib(),
+        device: crate::device::name(device),
+        device_reserved_mib: crate::device::reserved_bytes(device).map(|b| b as f64 / 1048576.0),
     }
 }

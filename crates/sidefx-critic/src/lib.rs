@@ -16,6 +16,7 @@ pub mod block;
 pub mod checkpoint;
 pub mod curve;
 pub mod data;
+pub mod device;
 pub mod draws;
 pub mod encoder;
 pub mod episode_scores;
@@ -40,6 +41,8 @@ pub mod train_config;
 
 #[cfg(test)]
 mod candidate_tests;
+#[cfg(all(test, any(feature = "vulkan", feature = "cuda")))]
+mod gpu_tests;
 #[cfg(test)]
 mod model_tests;
 #[cfg(test)]

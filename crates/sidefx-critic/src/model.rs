@@ -162,6 +162,13 @@ impl CriticConfig {
         Self::preset(head, 64, 4, 1, 4, 64, 16, (48, 4))
     }
 
+    /// For GPUs: 128×128 cameras in 16×16 patches, 8 layers of width 256
+    /// with 8 heads (2 key/value heads) and a 128-wide action expert
+    /// (≈8 M parameters). Slow on a CPU; `scripts/gpu-check` times it.
+    pub fn wide(head: HeadKind) -> Self {
+        Self::preset(head, 256, 8, 2, 8, 128, 16, (48, 4))
+    }
+
     /// The privileged critic: the same model reading the scene's true state
     /// (`environment` numbers in `token`-wide slots) instead of cameras.
     pub fn privileged(self, environment: usize, token: usize) -> Self {
