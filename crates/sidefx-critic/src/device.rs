@@ -65,18 +65,6 @@ impl fmt::Display for DeviceSpec {
     }
 }
 
-/// The backends this binary was built with, for `--help` and errors.
-pub fn built_backends() -> Vec<&'static str> {
-    let mut v = vec!["cpu"];
-    if cfg!(feature = "cuda") {
-        v.push("cuda");
-    }
-    if cfg!(feature = "vulkan") {
-        v.push("vulkan");
-    }
-    v
-}
-
 impl DeviceSpec {
     /// The burn device, after checking the backend is built and the device
     /// exists (listing what does when it does not).
