@@ -3,8 +3,9 @@
 //! prefix cache. CI runs these on lavapipe (Mesa's Vulkan on the CPU), which
 //! runs the real GPU path: cubecl's kernels compiled to SPIR-V, fusion,
 //! autotuning and device buffers. `SIDEFX_TEST_DEVICE` picks another device
-//! (`scripts/gpu-check` runs them on `cuda`, the ignored ones included: a
-//! training step and `judge`, which take minutes on lavapipe).
+//! (`scripts/gpu-check` runs them on `cuda`). On lavapipe nearly all of
+//! their time is compiling kernels (a training step compiles about 250), so
+//! `scripts/test` runs them with the minimal autotune level.
 //!
 //! Tolerances. Both backends compute in f32; they differ in the order of
 //! every reduction (matmul tiles, softmax and norm sums, fused kernels) and
@@ -29,8 +30,12 @@ use rand_chacha::ChaCha8Rng;
 
 /// Scores, velocities and backbone outputs: absolute, on values of order 1.
 const OUTPUT_TOL: f32 = 1e-4;
-/// Parameters after one AdamW step (lr 1e-3, so an update is ≤ 1e-3).
-const PARAM_TOL: f32 = 1e-5;
+/// Gradients, relative to the largest: the sums of a backward pass (over
+/// the batch, the sequence, the heads) differ by their order.
+const GRAD_TOL: f32 = 1e-4;
+/// Parameters after one AdamW step, on top of what the gradients'
+/// difference moves them (see the test): a few ulps of values of order 1.
+const PARAM_TOL: f32 = 1e-6;
 
 fn gpu() -> Device {
     let default = if cfg!(feature = "vulkan") {
@@ -131,6 +136,23 @@ fn params<M: Module>(m: &M) -> Vec<Vec<f32>> {
     c.0
 }
 
+/// Every float parameter's gradient, in the same order (zeros where the
+/// backward pass did not reach it).
+fn gradients<M: Module>(m: &M, grads: &burn::tensor::Gradients) -> Vec<Vec<f32>> {
+    struct Collect<'a>(&'a burn::tensor::Gradients, Vec<Vec<f32>>);
+    impl ModuleVisitor for Collect<'_> {
+        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+            let v = p.val();
+            let n = v.shape().num_elements();
+            self.1
+                .push(v.grad(self.0).map(values).unwrap_or_else(|| vec![0.0; n]));
+        }
+    }
+    let mut c = Collect(grads, Vec::new());
+    m.visit(&mut c);
+    c.1
+}
+
 #[test]
 fn the_prefix_cache_equals_the_joint_pass_on_the_gpu() {
     let gpu = gpu();
@@ -214,7 +236,6 @@ fn the_critic_forward_pass_matches_flex() {
 }
 
 #[test]
-#[ignore = "minutes on lavapipe; scripts/gpu-check runs it on a GPU"]
 fn one_flow_training_step_matches_flex() {
     let gpu = gpu().autodiff();
     let flex = Device::flex().autodiff();
@@ -239,6 +260,7 @@ fn one_flow_training_step_matches_flex() {
     let t: Vec<f32> = (0..b)
         .map(|_| crate::draws::flow_time(rng.random_range(0.0..1.0)) as f32)
         .collect();
+    let optim = OptimConfig::new().with_lr(1e-3).with_warmup_steps(0);
     let run = |d: &Device| {
         let batch = TrainBatch {
             input: host.on(&cfg, d),
@@ -248,35 +270,79 @@ fn one_flow_training_step_matches_flex() {
             t: Tensor::from_data(TensorData::new(t.clone(), [b]), d),
             pos_weight: 1.0,
         };
-        let mut trainer = Trainer::new(OptimConfig::new().with_lr(1e-3).with_warmup_steps(0));
-        let start = crate::checkpoint::load_weights(here, cfg.init(d), &weights).unwrap();
-        let (critic, first) = trainer.step(start, &batch);
-        let (critic, second) = trainer.step(critic, &batch);
-        (first, second, params(&critic))
+        let loss_of = |c: &crate::model::Critic| {
+            let x = &batch;
+            c.loss(
+                &x.input,
+                x.labels.clone(),
+                x.mask.clone(),
+                x.noise.clone(),
+                x.t.clone(),
+                1.0,
+            )
+        };
+        let critic = crate::checkpoint::load_weights(here, cfg.init(d), &weights).unwrap();
+        let loss = loss_of(&critic);
+        let first = loss.clone().into_scalar::<f32>();
+        let grads = loss.backward();
+        let g = gradients(&critic, &grads);
+        let grads = burn::optim::GradientsParams::from_grads(grads, &critic);
+        let critic = Trainer::new(optim.clone()).apply(critic, grads);
+        let after = loss_of(&critic).into_scalar::<f32>();
+        (first, after, g, params(&critic))
     };
-    let (flex_first, flex_second, flex_params) = run(&flex);
-    let (gpu_first, gpu_second, gpu_params) = run(&gpu);
-    eprintln!("loss: Flex {flex_first} then {flex_second}; GPU {gpu_first} then {gpu_second}");
+    let (flex_first, flex_after, flex_grads, flex_params) = run(&flex);
+    let (gpu_first, gpu_after, gpu_grads, gpu_params) = run(&gpu);
+    eprintln!("loss: Flex {flex_first} then {flex_after}; GPU {gpu_first} then {gpu_after}");
     assert!(flex_first.is_finite() && flex_first > 0.0);
-    assert!(flex_second < flex_first, "the step lowers the batch's loss");
+    assert!(flex_after < flex_first, "the step lowers the batch's loss");
     let rel = |a: f32, b: f32| (a - b).abs() / a.abs().max(1e-6);
     assert!(rel(flex_first, gpu_first) < OUTPUT_TOL, "first loss");
     assert!(
-        rel(flex_second, gpu_second) < OUTPUT_TOL,
-        "loss after a step"
+        rel(flex_after, gpu_after) < OUTPUT_TOL,
+        "loss after the step"
     );
+    assert_eq!(flex_grads.len(), gpu_grads.len());
     assert_eq!(flex_params.len(), gpu_params.len());
-    let d = flex_params
+    // Gradients against the largest anywhere: a parameter's gradient is a
+    // sum over the batch and the sequence whose terms may cancel, leaving
+    // it small while its rounding is that of the terms.
+    let scale = flex_grads
         .iter()
-        .zip(&gpu_params)
-        .map(|(a, b)| worst(a, b))
-        .fold(0.0, f32::max);
-    eprintln!("parameters after two AdamW steps, GPU vs Flex: {d:.2e}");
-    assert!(d < PARAM_TOL, "{d}");
+        .flatten()
+        .fold(0.0f32, |m, v| m.max(v.abs()));
+    let (mut grad_worst, mut param_worst) = (0.0f32, 0.0f32);
+    for (i, (fg, gg)) in flex_grads.iter().zip(&gpu_grads).enumerate() {
+        let d = worst(fg, gg);
+        grad_worst = grad_worst.max(d / scale);
+        assert!(
+            d <= GRAD_TOL * scale,
+            "parameter {i}: gradient off by {d:.2e}, the largest is {scale:.2e}"
+        );
+        // AdamW's first update is lr·ĝ/(|ĝ| + ε) for the clipped gradient
+        // ĝ: its slope in ĝ is at most lr/ε (100 here), so a gradient
+        // that differs by δ near zero moves the update by up to 100·δ.
+        // Clipping scales ĝ by a factor computed from a norm, equal to a
+        // few ulps on both devices (the 1e-5 term).
+        let slope = (optim.lr / 1e-5) as f32;
+        let pairs = flex_params[i].iter().zip(&gpu_params[i]);
+        for (j, ((pf, pg), (a, b))) in pairs.zip(fg.iter().zip(gg)).enumerate() {
+            let allowed = PARAM_TOL + slope * ((a - b).abs() + 1e-5 * a.abs());
+            let d = (pf - pg).abs();
+            param_worst = param_worst.max(d / allowed);
+            assert!(
+                d <= allowed,
+                "parameter {i}[{j}]: {pf} vs {pg}, gradient {a:e} vs {b:e}"
+            );
+        }
+    }
+    eprintln!(
+        "gradients, GPU vs Flex: {grad_worst:.2e} of the largest; \
+         parameters after the step: {param_worst:.2} of what the gradients' difference allows"
+    );
 }
 
 #[test]
-#[ignore = "minutes on lavapipe; scripts/gpu-check runs it on a GPU"]
 fn judge_on_the_gpu_matches_flex() {
     use crate::judge::TrainedCritic;
     use crate::processor::Observation;

@@ -31,6 +31,7 @@ pub mod model;
 pub mod normalize;
 pub mod optim;
 pub mod parallel;
+pub mod pi;
 pub mod processor;
 pub mod scoring;
 pub mod seeding;

@@ -1,0 +1,18 @@
+//! The π0 / π0.5 backbone: PaliGemma (SigLIP and Gemma) in the hub's
+//! naming, so the published weights load by name (see `load`).
+
+pub mod gemma;
+pub mod joint;
+pub mod layout;
+pub mod load;
+pub mod model;
+pub mod paligemma;
+pub mod prompt;
+pub mod siglip;
+
+#[cfg(test)]
+mod model_tests;
+#[cfg(test)]
+mod prompt_tests;
+#[cfg(test)]
+mod tests;
