@@ -4,7 +4,7 @@
 //! against a configuration without reading its data (`check_header`).
 
 use super::gemma::GemmaConfig;
-use super::load::{LoadError, LoadReport, Names, read_header};
+use super::load::{LoadError, LoadReport, Names, check_dtype, read_header};
 use super::model::{PiConfig, PiVariant};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -152,21 +152,13 @@ pub fn check_header(path: &Path, cfg: &PiConfig, names: &Names) -> Result<LoadRe
         .into_iter()
         .filter_map(|t| Some((names.module_path(&t.name, false)?, t.shape)))
         .collect();
-    let has_embedding = header
-        .keys()
-        .any(|k| k.ends_with("language_model.embed_tokens.weight"));
+    let has_embedding = names.has_embedding(header.keys());
     let mut report = LoadReport::default();
     let mut seen = std::collections::BTreeSet::new();
     for (name, entry) in &header {
         match names.module_path(name, has_embedding) {
             Some(p) if expected.contains_key(&p) => {
-                if !["F32", "BF16", "F16", "F64"].contains(&entry.dtype.as_str()) {
-                    return Err(LoadError::DType {
-                        path: path.to_path_buf(),
-                        tensor: name.clone(),
-                        dtype: entry.dtype.clone(),
-                    });
-                }
+                check_dtype(path, name, entry)?;
                 if entry.shape != expected[&p] {
                     return Err(LoadError::Shape {
                         path: path.to_path_buf(),

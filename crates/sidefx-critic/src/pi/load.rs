@@ -121,7 +121,7 @@ impl Names {
         })
     }
 
-    fn has_embedding<'a>(&self, mut names: impl Iterator<Item = &'a String>) -> bool {
+    pub(crate) fn has_embedding<'a>(&self, mut names: impl Iterator<Item = &'a String>) -> bool {
         names.any(|k| {
             k == &self.embedding
                 || (self.strip_model && k.strip_prefix("model.") == Some(&self.embedding))
@@ -140,6 +140,18 @@ pub struct HeaderEntry {
 
 /// The dtypes a weight may have.
 const FLOAT_DTYPES: [&str; 4] = ["F32", "BF16", "F16", "F64"];
+
+/// An error naming `name` unless its dtype is one a weight may have.
+pub(crate) fn check_dtype(path: &Path, name: &str, entry: &HeaderEntry) -> Result<(), LoadError> {
+    if FLOAT_DTYPES.contains(&entry.dtype.as_str()) {
+        return Ok(());
+    }
+    Err(LoadError::DType {
+        path: path.to_path_buf(),
+        tensor: name.to_string(),
+        dtype: entry.dtype.clone(),
+    })
+}
 
 #[derive(Debug, thiserror::Error)]
 pub enum LoadError {
@@ -274,13 +286,7 @@ pub fn load<M: ModuleSnapshot>(
     for (name, entry) in &header {
         match names.module_path(name, has_embedding) {
             Some(p) => {
-                if !FLOAT_DTYPES.contains(&entry.dtype.as_str()) {
-                    return Err(LoadError::DType {
-                        path: path.to_path_buf(),
-                        tensor: name.clone(),
-                        dtype: entry.dtype.clone(),
-                    });
-                }
+                check_dtype(path, name, entry)?;
                 hub_of.insert(p, name.clone());
             }
             None => ignored.push(name.clone()),

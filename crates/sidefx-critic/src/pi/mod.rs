@@ -15,4 +15,6 @@ mod model_tests;
 #[cfg(test)]
 mod prompt_tests;
 #[cfg(test)]
+mod test_files;
+#[cfg(test)]
 mod tests;

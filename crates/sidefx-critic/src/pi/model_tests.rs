@@ -57,22 +57,7 @@ fn the_file_layout_is_the_module() {
 /// A safetensors header (no data) listing `tensors`; returns the bytes
 /// their data would take.
 fn write_header(path: &Path, tensors: &[(String, &str, Vec<usize>)]) -> usize {
-    let mut header = serde_json::Map::new();
-    let mut offset = 0usize;
-    for (name, dtype, shape) in tensors {
-        let size = if *dtype == "F32" { 4 } else { 2 };
-        let n = shape.iter().product::<usize>() * size;
-        header.insert(
-            name.clone(),
-            serde_json::json!({"dtype": dtype, "shape": shape, "data_offsets": [offset, offset + n]}),
-        );
-        offset += n;
-    }
-    let json = serde_json::to_vec(&header).unwrap();
-    let mut bytes = (json.len() as u64).to_le_bytes().to_vec();
-    bytes.extend(json);
-    std::fs::write(path, bytes).unwrap();
-    offset
+    super::test_files::write_safetensors(path, tensors, false)
 }
 
 #[test]

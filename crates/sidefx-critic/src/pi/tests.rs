@@ -14,11 +14,21 @@ fn golden() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/pi/golden.safetensors")
 }
 
-/// One tensor of a safetensors file, as f32 (F32) or i64 (I64) values.
-fn read<T: le::FromLe>(path: &Path, name: &str) -> (Vec<T>, Vec<usize>) {
-    let header = read_header(path).unwrap();
+/// One tensor of the golden file, as f32 (F32) or i64 (I64) values; the
+/// file is read once.
+fn read<T: le::FromLe>(name: &str) -> (Vec<T>, Vec<usize>) {
+    type Golden = (
+        std::collections::BTreeMap<String, super::load::HeaderEntry>,
+        Vec<u8>,
+    );
+    static GOLDEN: std::sync::OnceLock<Golden> = std::sync::OnceLock::new();
+    let (header, bytes) = GOLDEN.get_or_init(|| {
+        (
+            read_header(&golden()).unwrap(),
+            std::fs::read(golden()).unwrap(),
+        )
+    });
     let e = &header[name];
-    let bytes = std::fs::read(path).unwrap();
     let start = 8 + u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
     let data = &bytes[start + e.offsets.0..start + e.offsets.1];
     (T::from_le(data), e.shape.clone())
@@ -45,12 +55,12 @@ mod le {
 }
 
 fn float<const D: usize>(name: &str, device: &Device) -> Tensor<D> {
-    let (v, shape) = read::<f32>(&golden(), name);
+    let (v, shape) = read::<f32>(name);
     Tensor::from_data(TensorData::new(v, shape), device)
 }
 
 fn int<const D: usize>(name: &str, device: &Device) -> Tensor<D, Int> {
-    let (v, shape) = read::<i64>(&golden(), name);
+    let (v, shape) = read::<i64>(name);
     Tensor::from_data(TensorData::new(v, shape), device)
 }
 
@@ -140,30 +150,8 @@ fn gemma_matches_transformers_at_any_positions() {
     assert!(d < PARITY_TOL, "shifted positions: {d}");
 }
 
-/// A safetensors file of `tensors` (name, dtype, shape), zero data.
 fn write_file(path: &Path, tensors: &[(String, &str, Vec<usize>)]) {
-    let mut header = serde_json::Map::new();
-    let mut offset = 0usize;
-    for (name, dtype, shape) in tensors {
-        let size = match *dtype {
-            "F64" | "I64" => 8,
-            "F32" | "I32" => 4,
-            "BF16" | "F16" => 2,
-            _ => 1,
-        };
-        let n = shape.iter().product::<usize>() * size;
-        header.insert(
-            name.clone(),
-            serde_json::json!({"dtype": dtype, "shape": shape, "data_offsets": [offset, offset + n]}),
-        );
-        offset += n;
-    }
-    let mut json = serde_json::to_vec(&header).unwrap();
-    json.resize(json.len().div_ceil(8) * 8, b' ');
-    let mut bytes = (json.len() as u64).to_le_bytes().to_vec();
-    bytes.extend(json);
-    bytes.resize(bytes.len() + offset, 0);
-    std::fs::write(path, bytes).unwrap();
+    super::test_files::write_safetensors(path, tensors, true);
 }
 
 /// The fixture's weights with one change.
