@@ -589,32 +589,59 @@ impl Critic {
         t: Tensor<1>,
         pos_weight: f64,
     ) -> Tensor<1> {
-        let count = mask.clone().sum().clamp_min(1.0);
         match self.head {
             HeadKind::Flow => {
-                let tt = t.clone().unsqueeze_dim::<2>(1);
-                let x_t = tt.clone() * noise.clone() + (tt.clone().neg() + 1.0) * y.clone();
-                let v = self.velocity(prefix, x_t, t);
-                let mut err = (v - (noise - y)).powf_scalar(2.0) * mask;
-                if self.flow_predicts_score {
-                    // The velocity error is (ŷ − y)/t: weighting by t² gives
-                    // the plain score error, instead of letting near-clean
-                    // samples (where x_t already shows y) dominate.
-                    err = err * tt.clamp_min(0.05).powf_scalar(2.0);
-                }
-                err.sum() / count
+                let x_t = noised(&y, &noise, &t);
+                let v = self.velocity(prefix, x_t, t.clone());
+                // The velocity error is (ŷ − y)/t when the output is the
+                // score: weighting by t² gives the plain score error, instead
+                // of letting near-clean samples (where x_t already shows y)
+                // dominate.
+                let weight = self.flow_predicts_score.then_some(&t);
+                flow_loss(v, noise, y, mask, weight)
             }
             HeadKind::Bce => {
                 let [b, _] = y.dims();
-                let z = self.logits(prefix, b);
-                // −[w·y·log σ(z) + (1−y)·log(1−σ(z))], with log σ(z) = −softplus(−z)
-                let softplus = |v: Tensor<2>| burn::tensor::activation::softplus(v, 1.0);
-                let pos = softplus(z.clone().neg()) * y.clone() * pos_weight;
-                let neg = softplus(z) * (y.neg() + 1.0);
-                ((pos + neg) * mask).sum() / count
+                bce_loss(self.logits(prefix, b), y, mask, pos_weight)
             }
         }
     }
+}
+
+/// π0.5's flow convention: `x_t = t·noise + (1 − t)·y`, `t` `[batch]`.
+pub fn noised(y: &Tensor<2>, noise: &Tensor<2>, t: &Tensor<1>) -> Tensor<2> {
+    let tt = t.clone().unsqueeze_dim::<2>(1);
+    tt.clone() * noise.clone() + (tt.neg() + 1.0) * y.clone()
+}
+
+/// The flow head's loss: the squared error of velocity `v` against the
+/// target `noise − y`, summed where `mask` is 1 and divided by its count;
+/// each sample's error times `max(t, 0.05)²` when `t_weight` is given.
+pub fn flow_loss(
+    v: Tensor<2>,
+    noise: Tensor<2>,
+    y: Tensor<2>,
+    mask: Tensor<2>,
+    t_weight: Option<&Tensor<1>>,
+) -> Tensor<1> {
+    let count = mask.clone().sum().clamp_min(1.0);
+    let mut err = (v - (noise - y)).powf_scalar(2.0) * mask;
+    if let Some(t) = t_weight {
+        let tt = t.clone().unsqueeze_dim::<2>(1);
+        err = err * tt.clamp_min(0.05).powf_scalar(2.0);
+    }
+    err.sum() / count
+}
+
+/// The BCE head's loss: stable BCE of logits `z` against `y` where `mask`
+/// is 1, positives weighted by `pos_weight`, divided by the mask's count.
+pub fn bce_loss(z: Tensor<2>, y: Tensor<2>, mask: Tensor<2>, pos_weight: f64) -> Tensor<1> {
+    let count = mask.clone().sum().clamp_min(1.0);
+    // −[w·y·log σ(z) + (1−y)·log(1−σ(z))], with log σ(z) = −softplus(−z)
+    let softplus = |v: Tensor<2>| burn::tensor::activation::softplus(v, 1.0);
+    let pos = softplus(z.clone().neg()) * y.clone() * pos_weight;
+    let neg = softplus(z) * (y.neg() + 1.0);
+    ((pos + neg) * mask).sum() / count
 }
 
 /// `[batch, H, D]` actions as `[batch, H/p, p·D]`: token j holds actions

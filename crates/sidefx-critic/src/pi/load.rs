@@ -27,6 +27,9 @@ pub struct Names {
 
 const PI: &str = "paligemma_with_expert.paligemma.";
 
+/// Where a saved critic keeps the layers it adds to its backbone.
+const CRITIC: &str = "side_effect_critic.";
+
 impl Names {
     fn paligemma_parts(hub: &str, module: &str, strip_model: bool) -> Names {
         let rules = vec![
@@ -94,6 +97,37 @@ impl Names {
     /// pretraining (the expert and projections keep theirs).
     pub fn pi_from_paligemma() -> Names {
         Names::paligemma_parts("", "paligemma.", false)
+    }
+
+    /// The same names for a module that holds this one as its field
+    /// `field` (module paths gain `field.`).
+    pub fn under(mut self, field: &str) -> Names {
+        for (_, module) in self.rules.iter_mut() {
+            *module = format!("{field}.{module}");
+        }
+        self.tied.1 = format!("{field}.{}", self.tied.1);
+        self
+    }
+
+    /// A [`super::critic::PiCritic`] from a LeRobot π0/π0.5 file (its new
+    /// layers are reported as initialised) or from a critic this project
+    /// saved, whose new layers are stored under `side_effect_critic.`.
+    pub fn pi_critic() -> Names {
+        Names::pi().under("pi").with_critic_layers()
+    }
+
+    /// A [`super::critic::PiCritic`] whose PaliGemma comes from a
+    /// `transformers` PaliGemma checkpoint.
+    pub fn pi_critic_from_paligemma() -> Names {
+        Names::pi_from_paligemma().under("pi").with_critic_layers()
+    }
+
+    fn with_critic_layers(mut self) -> Names {
+        for layer in ["chunk_in.", "score_in.", "score_out."] {
+            self.rules
+                .push((format!("{CRITIC}{layer}"), layer.to_string()));
+        }
+        self
     }
 
     /// Hub name → module path, for a tensor the model reads.

@@ -1,6 +1,8 @@
 //! The π0 / π0.5 backbone: PaliGemma (SigLIP and Gemma) in the hub's
 //! naming, so the published weights load by name (see `load`).
 
+pub mod cache;
+pub mod critic;
 pub mod gemma;
 pub mod joint;
 pub mod layout;
@@ -10,6 +12,8 @@ pub mod paligemma;
 pub mod prompt;
 pub mod siglip;
 
+#[cfg(test)]
+mod critic_tests;
 #[cfg(test)]
 mod model_tests;
 #[cfg(test)]

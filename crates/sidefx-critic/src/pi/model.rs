@@ -200,6 +200,28 @@ pub fn blocked(valid: &[Vec<bool>], ar: &[bool], device: &Device) -> Tensor<3, B
     Tensor::from_data(TensorData::new(out, [valid.len(), n, n]), device)
 }
 
+/// Positions `[b, p + s]` and blocked pairs `[b, p + s, p + s]` of a
+/// prefix of these valid tokens, bidirectional, followed by a suffix of
+/// real tokens with these ar flags: the joint pass's mask.
+pub fn joint_mask(
+    prefix_valid: &[Vec<bool>],
+    suffix_ar: &[bool],
+    device: &Device,
+) -> (Tensor<2, Int>, Tensor<3, Bool>) {
+    let p = prefix_valid.first().map_or(0, Vec::len);
+    let valid: Vec<Vec<bool>> = prefix_valid
+        .iter()
+        .map(|v| {
+            let mut v = v.clone();
+            v.extend(std::iter::repeat_n(true, suffix_ar.len()));
+            v
+        })
+        .collect();
+    let mut ar = vec![false; p];
+    ar.extend_from_slice(suffix_ar);
+    (positions(&valid, device), blocked(&valid, &ar, device))
+}
+
 /// Positions: the count of valid tokens before each one.
 pub fn positions(valid: &[Vec<bool>], device: &Device) -> Tensor<2, Int> {
     let n = valid.first().map_or(0, Vec::len);
@@ -257,16 +279,27 @@ impl PiModel {
         t: Tensor<1>,
         state: Option<Tensor<2>>,
     ) -> (Tensor<3>, Option<Tensor<2>>, Vec<bool>) {
-        let [b, h, _] = x_t.dims();
-        let w = self.action_in_proj.weight.val().dims()[1];
-        let actions = self.action_in_proj.forward(x_t);
+        self.condition_suffix(self.action_in_proj.forward(x_t), t, state)
+    }
+
+    /// [`PiModel::embed_suffix`] from suffix tokens already in the expert's
+    /// width (`[b, H, w]`): π0.5 turns the time into the adaRMS
+    /// conditioning, π0 mixes it into each token and puts the state first.
+    /// The critic enters its own tokens here.
+    pub fn condition_suffix(
+        &self,
+        tokens: Tensor<3>,
+        t: Tensor<1>,
+        state: Option<Tensor<2>>,
+    ) -> (Tensor<3>, Option<Tensor<2>>, Vec<bool>) {
+        let [b, h, w] = tokens.dims();
         let time = time_embedding(t, w);
         let mut ar = vec![false; h];
         ar[0] = true;
         match (&self.time_mlp_in, &self.time_mlp_out) {
             (Some(a), Some(o)) => {
                 let cond = silu(o.forward(silu(a.forward(time))));
-                (actions, Some(cond), ar)
+                (tokens, Some(cond), ar)
             }
             _ => {
                 let (mi, mo) = (
@@ -278,7 +311,7 @@ impl PiModel {
                         .expect("π0's action-time MLP"),
                 );
                 let time = time.unsqueeze_dim::<3>(1).expand([b, h, w]);
-                let mixed = mo.forward(silu(mi.forward(Tensor::cat(vec![actions, time], 2))));
+                let mixed = mo.forward(silu(mi.forward(Tensor::cat(vec![tokens, time], 2))));
                 let state = state.expect("π0 takes the state as a suffix token");
                 let s = self
                     .state_proj
@@ -306,26 +339,14 @@ impl PiModel {
         let h = x_t.dims()[1];
         let (suffix, cond, suffix_ar) = self.embed_suffix(x_t, t, state);
         let s = suffix_ar.len();
-        let p = prefix.valid[0].len();
-        let mut ar = vec![false; p];
-        ar.extend(&suffix_ar);
-        let valid: Vec<Vec<bool>> = prefix
-            .valid
-            .iter()
-            .map(|v| {
-                v.iter()
-                    .copied()
-                    .chain(std::iter::repeat_n(true, s))
-                    .collect()
-            })
-            .collect();
+        let (pos, mask) = joint_mask(&prefix.valid, &suffix_ar, &device);
         let (_, out) = joint(
             &self.paligemma.language,
             &self.expert,
             prefix.tokens.clone(),
             suffix,
-            positions(&valid, &device),
-            Some(blocked(&valid, &ar, &device)),
+            pos,
+            Some(mask),
             cond.as_ref(),
         );
         let [b, _, w] = out.dims();

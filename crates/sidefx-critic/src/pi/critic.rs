@@ -1,0 +1,354 @@
+//! The side effect critic on the π0/π0.5 backbone (the paper's §III): the
+//! candidate chunk enters the prefix through a new linear layer, one token
+//! per action beside the camera and prompt tokens, all attending to each
+//! other; the noised per-action score vector enters the expert's H suffix
+//! slots through a new input projection (one score per slot), and a new
+//! output projection reads each slot's velocity. π0.5's own time MLP and
+//! adaRMS carry the flow time, π0's its action-time MLP and state token;
+//! everything else is the pretrained model. The flow head integrates
+//! `flow_steps` Euler steps against a prefix encoded once; the BCE head
+//! reads logits from the same suffix at x = 0, t = 1.
+
+use super::cache::{PrefixKv, encode_prefix, suffix};
+use super::joint::joint;
+use super::model::{PiConfig, PiModel, joint_mask};
+use crate::model::{HeadKind, bce_loss, euler, flow_loss, noised};
+use burn::config::Config;
+use burn::module::Module;
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::activation::sigmoid;
+use burn::tensor::{Device, Int, Tensor, TensorData};
+
+#[derive(Config, Debug)]
+pub struct PiCriticConfig {
+    pub pi: PiConfig,
+    pub head: HeadKind,
+    /// Off = the scene-only critic: no chunk tokens in the prefix (with a
+    /// PaliGemma initialisation, the stand-in for the paper's fine-tuned
+    /// VLM baseline).
+    #[config(default = true)]
+    pub action_conditioning: bool,
+    /// Euler steps of the flow sampler (the paper's default is 10).
+    #[config(default = 10)]
+    pub flow_steps: usize,
+    /// With action conditioning: each suffix slot also carries its own
+    /// candidate action through the pretrained `action_in_proj` (which maps
+    /// actions into the expert's width already). Off is the paper's.
+    #[config(default = false)]
+    pub suffix_actions: bool,
+}
+
+impl PiCriticConfig {
+    /// The critic with freshly initialised weights everywhere.
+    pub fn init(&self, device: &Device) -> PiCritic {
+        self.wrap(self.pi.init(device), device)
+    }
+
+    /// The critic's new layers around `pi` (a loaded backbone).
+    pub fn wrap(&self, pi: PiModel, device: &Device) -> PiCritic {
+        let (lw, w, a) = self.widths();
+        let lin = |i, o| LinearConfig::new(i, o).init(device);
+        PiCritic {
+            pi,
+            chunk_in: self.action_conditioning.then(|| lin(a, lw)),
+            score_in: lin(1, w),
+            score_out: lin(w, 1),
+            head: self.head,
+            action_conditioning: self.action_conditioning,
+            flow_steps: self.flow_steps,
+            suffix_actions: self.action_conditioning && self.suffix_actions,
+        }
+    }
+
+    /// Language model width, expert width, action dims.
+    fn widths(&self) -> (usize, usize, usize) {
+        (
+            self.pi.paligemma.language.width,
+            self.pi.expert.width,
+            self.pi.action_dim,
+        )
+    }
+
+    /// Parameters the critic adds to its backbone: the chunk projection
+    /// (action dims → the language model's width) and the score's input and
+    /// output projections (1 → the expert's width → 1), with biases.
+    pub fn new_params(&self) -> usize {
+        let (lw, w, a) = self.widths();
+        let chunk = if self.action_conditioning {
+            a * lw + lw
+        } else {
+            0
+        };
+        chunk + (w + w) + (w + 1)
+    }
+
+    /// Parameters of the whole critic.
+    pub fn num_params(&self) -> usize {
+        self.pi.num_params() + self.new_params()
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct PiCritic {
+    pub pi: PiModel,
+    /// The candidate chunk into the prefix, one token per action.
+    pub chunk_in: Option<Linear>,
+    /// Each slot's noised score into the expert's width.
+    pub score_in: Linear,
+    /// Each slot's velocity (flow) or logit (BCE).
+    pub score_out: Linear,
+    #[module(skip)]
+    head: HeadKind,
+    action_conditioning: bool,
+    flow_steps: usize,
+    suffix_actions: bool,
+}
+
+/// A batch as the π critic takes it, already normalised and padded.
+#[derive(Debug, Clone)]
+pub struct PiInput {
+    /// Per camera: images `[b, 3, s, s]` in [-1, 1] and which rows have it.
+    pub cameras: Vec<(Tensor<4>, Vec<bool>)>,
+    /// The prompt's token ids `[b, len]` and which are real.
+    pub ids: Tensor<2, Int>,
+    pub id_valid: Vec<Vec<bool>>,
+    /// `[b, action_dim]` (π0's state token; π0.5 reads the state in the
+    /// prompt).
+    pub state: Tensor<2>,
+    /// `[b, H, action_dim]`.
+    pub actions: Tensor<3>,
+}
+
+impl PiInput {
+    pub fn batch(&self) -> usize {
+        self.id_valid.len()
+    }
+
+    /// Every row repeated `times` times, consecutively.
+    pub fn repeat_rows(&self, times: usize) -> PiInput {
+        let b = self.batch();
+        let idx: Vec<i64> = (0..b as i64)
+            .flat_map(|i| std::iter::repeat_n(i, times))
+            .collect();
+        let idx =
+            Tensor::<1, Int>::from_data(TensorData::new(idx, [b * times]), &self.ids.device());
+        let rows = |v: &[bool]| -> Vec<bool> {
+            v.iter()
+                .flat_map(|&x| std::iter::repeat_n(x, times))
+                .collect()
+        };
+        PiInput {
+            cameras: self
+                .cameras
+                .iter()
+                .map(|(im, present)| (im.clone().select(0, idx.clone()), rows(present)))
+                .collect(),
+            ids: self.ids.clone().select(0, idx.clone()),
+            id_valid: self
+                .id_valid
+                .iter()
+                .flat_map(|v| std::iter::repeat_n(v.clone(), times))
+                .collect(),
+            state: self.state.clone().select(0, idx.clone()),
+            actions: self.actions.clone().select(0, idx),
+        }
+    }
+}
+
+/// An encoded prefix and what the suffix takes from the input with it.
+#[derive(Debug, Clone)]
+pub struct PiPrefix {
+    pub kv: PrefixKv,
+    /// π0's state token input `[b, action_dim]`.
+    state: Option<Tensor<2>>,
+    /// The candidate actions in the expert's width `[b, H, w]` (see
+    /// [`PiCriticConfig::suffix_actions`]).
+    actions: Option<Tensor<3>>,
+}
+
+impl PiCritic {
+    pub fn head(&self) -> HeadKind {
+        self.head
+    }
+
+    /// This critic on another backbone of the same shape.
+    pub fn with_backbone(self, pi: PiModel) -> PiCritic {
+        PiCritic { pi, ..self }
+    }
+
+    pub fn horizon(&self) -> usize {
+        self.pi.horizon()
+    }
+
+    /// The prefix tokens `[b, p, lw]` (cameras, prompt, then the chunk) and
+    /// which are real.
+    pub fn prefix_tokens(&self, x: &PiInput) -> (Tensor<3>, Vec<Vec<bool>>) {
+        let pre = self.pi.embed_prefix(&x.cameras, x.ids.clone(), &x.id_valid);
+        match &self.chunk_in {
+            Some(chunk) => {
+                let tokens = chunk.forward(x.actions.clone());
+                let h = tokens.dims()[1];
+                let valid = pre
+                    .valid
+                    .into_iter()
+                    .map(|mut v| {
+                        v.extend(std::iter::repeat_n(true, h));
+                        v
+                    })
+                    .collect();
+                (Tensor::cat(vec![pre.tokens, tokens], 1), valid)
+            }
+            None => (pre.tokens, pre.valid),
+        }
+    }
+
+    /// Encodes the prefix once.
+    pub fn encode(&self, x: &PiInput) -> PiPrefix {
+        let (tokens, valid) = self.prefix_tokens(x);
+        PiPrefix {
+            kv: encode_prefix(&self.pi.paligemma.language, tokens, &valid),
+            state: self.state(x),
+            actions: self.slot_actions(x),
+        }
+    }
+
+    fn state(&self, x: &PiInput) -> Option<Tensor<2>> {
+        (self.pi.state_proj.is_some()).then(|| x.state.clone())
+    }
+
+    fn slot_actions(&self, x: &PiInput) -> Option<Tensor<3>> {
+        self.suffix_actions
+            .then(|| self.pi.action_in_proj.forward(x.actions.clone()))
+    }
+
+    /// The suffix (tokens, adaRMS conditioning, ar flags) for noised scores
+    /// `x_t` `[b, H]` at flow times `t` `[b]`.
+    fn suffix_input(
+        &self,
+        x_t: Tensor<2>,
+        t: Tensor<1>,
+        state: Option<Tensor<2>>,
+        actions: Option<Tensor<3>>,
+    ) -> (Tensor<3>, Option<Tensor<2>>, Vec<bool>) {
+        let mut tokens = self.score_in.forward(x_t.unsqueeze_dim::<3>(2));
+        if let Some(a) = actions {
+            tokens = tokens + a;
+        }
+        self.pi.condition_suffix(tokens, t, state)
+    }
+
+    /// The H slots' outputs `[b, H]` from the expert's suffix output.
+    fn read_out(&self, out: Tensor<3>) -> Tensor<2> {
+        let [b, s, w] = out.dims();
+        let h = self.horizon();
+        self.score_out
+            .forward(out.slice([0..b, s - h..s, 0..w]))
+            .reshape([b, h])
+    }
+
+    /// The velocity of every action's score at `x_t` `[b, H]`, `t` `[b]`.
+    pub fn velocity(&self, prefix: &PiPrefix, x_t: Tensor<2>, t: Tensor<1>) -> Tensor<2> {
+        let (tokens, cond, ar) =
+            self.suffix_input(x_t, t, prefix.state.clone(), prefix.actions.clone());
+        self.read_out(suffix(
+            &self.pi.expert,
+            &prefix.kv,
+            tokens,
+            &ar,
+            cond.as_ref(),
+        ))
+    }
+
+    /// [`PiCritic::velocity`] without the cache: one joint pass of prefix
+    /// and suffix, as π0 trains. The reference the cached path is tested
+    /// against.
+    pub fn velocity_uncached(&self, x: &PiInput, x_t: Tensor<2>, t: Tensor<1>) -> Tensor<2> {
+        let device = x_t.device();
+        let (prefix, valid) = self.prefix_tokens(x);
+        let (tokens, cond, suffix_ar) =
+            self.suffix_input(x_t, t, self.state(x), self.slot_actions(x));
+        let (pos, mask) = joint_mask(&valid, &suffix_ar, &device);
+        let (_, out) = joint(
+            &self.pi.paligemma.language,
+            &self.pi.expert,
+            prefix,
+            tokens,
+            pos,
+            Some(mask),
+            cond.as_ref(),
+        );
+        self.read_out(out)
+    }
+
+    /// BCE head: per-action logits `[b, H]`.
+    pub fn logits(&self, prefix: &PiPrefix) -> Tensor<2> {
+        let b = prefix.kv.valid.len();
+        let device = self.score_in.weight.device();
+        let x = Tensor::zeros([b, self.horizon()], &device);
+        self.velocity(prefix, x, Tensor::ones([b], &device))
+    }
+
+    /// Per-action scores in [0, 1] from an encoded prefix; `noise` `[b, H]`.
+    pub fn scores_from(&self, prefix: &PiPrefix, noise: Tensor<2>) -> Tensor<2> {
+        match self.head {
+            HeadKind::Bce => sigmoid(self.logits(prefix)),
+            HeadKind::Flow => euler(noise, self.flow_steps, |x_t, t| {
+                self.velocity(prefix, x_t, t)
+            })
+            .clamp(0.0, 1.0),
+        }
+    }
+
+    pub fn scores(&self, x: &PiInput, noise: Tensor<2>) -> Tensor<2> {
+        self.scores_from(&self.encode(x), noise)
+    }
+
+    /// Scores K candidate chunks (`[K, H, action_dim]`) for one observation
+    /// (`obs` with batch 1; its actions are ignored), `noise` `[K, H]`. With
+    /// action conditioning each chunk is part of its own prefix, so the K
+    /// prefixes are encoded as one batch; without, one prefix serves all K.
+    pub fn score_candidates(
+        &self,
+        obs: &PiInput,
+        candidates: Tensor<3>,
+        noise: Tensor<2>,
+    ) -> Tensor<2> {
+        let k = candidates.dims()[0];
+        let prefix = if self.action_conditioning {
+            let x = PiInput {
+                actions: candidates,
+                ..obs.repeat_rows(k)
+            };
+            self.encode(&x)
+        } else {
+            let p = self.encode(obs);
+            PiPrefix {
+                kv: p.kv.repeat_rows(k),
+                state: p.state.map(|s| s.repeat_dim(0, k)),
+                actions: None,
+            }
+        };
+        self.scores_from(&prefix, noise)
+    }
+
+    /// Training loss on labels `y` (`[b, H]`, 0/1) where `mask` is 1, the
+    /// small critic's heads and conventions (see [`crate::model::Critic::loss`]).
+    pub fn loss(
+        &self,
+        x: &PiInput,
+        y: Tensor<2>,
+        mask: Tensor<2>,
+        noise: Tensor<2>,
+        t: Tensor<1>,
+        pos_weight: f64,
+    ) -> Tensor<1> {
+        let prefix = self.encode(x);
+        match self.head {
+            HeadKind::Flow => {
+                let x_t = noised(&y, &noise, &t);
+                flow_loss(self.velocity(&prefix, x_t, t), noise, y, mask, None)
+            }
+            HeadKind::Bce => bce_loss(self.logits(&prefix), y, mask, pos_weight),
+        }
+    }
+}

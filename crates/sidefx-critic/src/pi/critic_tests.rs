@@ -1,0 +1,331 @@
+//! The critic on the π backbone at test sizes: the cached prefix against
+//! the joint pass, its parameter count, training steps, action
+//! conditioning, the candidates' batch, loading a published-layout file
+//! into it and saving and reloading it.
+
+use super::critic::{PiCritic, PiCriticConfig, PiInput};
+use super::load::{Names, load, save};
+use super::model::{PiConfig, PiModel, PiVariant};
+use crate::model::HeadKind;
+use crate::optim::{OptimConfig, Trainer};
+use burn::module::Module;
+use burn::nn::LinearConfig;
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use rand::{RngExt, SeedableRng};
+
+const VARIANTS: [PiVariant; 2] = [PiVariant::Pi05, PiVariant::Pi0];
+
+fn config(v: PiVariant, head: HeadKind) -> PiCriticConfig {
+    PiCriticConfig::new(PiConfig::test_sizes(v), head)
+}
+
+/// π0.5's adaRMS modulations start at zero, which shuts every residual
+/// branch of the expert; random ones open them, as training does.
+fn open_gates(mut m: PiModel, device: &Device) -> PiModel {
+    let w = m.expert.layers[0].self_attn.o_proj.weight.val().dims()[1];
+    let dense = || Some(LinearConfig::new(w, 3 * w).init(device));
+    for l in m.expert.layers.iter_mut() {
+        if l.input_layernorm.dense.is_some() {
+            l.input_layernorm.dense = dense();
+            l.post_attention_layernorm.dense = dense();
+        }
+    }
+    if m.expert.norm.dense.is_some() {
+        m.expert.norm.dense = dense();
+    }
+    m
+}
+
+fn critic(cfg: &PiCriticConfig, seed: u64, device: &Device) -> PiCritic {
+    crate::seeding::seeded(device, seed, || {
+        cfg.wrap(open_gates(cfg.pi.init(device), device), device)
+    })
+}
+
+/// Two rows: the second misses its second camera and has a shorter prompt.
+fn input(cfg: &PiCriticConfig, seed: u64, device: &Device) -> PiInput {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut u = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-1.0..1.0)).collect() };
+    let s = cfg.pi.paligemma.vision.image_size;
+    let (b, h, a) = (2, cfg.pi.horizon, cfg.pi.action_dim);
+    let image = |v: Vec<f32>| Tensor::from_data(TensorData::new(v, [b, 3, s, s]), device);
+    let cameras = vec![
+        (image(u(b * 3 * s * s)), vec![true, true]),
+        (image(u(b * 3 * s * s)), vec![true, false]),
+    ];
+    let ids = Tensor::<2, Int>::from_data(
+        TensorData::new(vec![2i64, 5, 9, 14, 3, 0, 2, 7, 7, 1, 0, 0], [b, 6]),
+        device,
+    );
+    let id_valid = vec![
+        vec![true, true, true, true, true, false],
+        vec![true, true, true, true, false, false],
+    ];
+    PiInput {
+        cameras,
+        ids,
+        id_valid,
+        state: Tensor::from_data(TensorData::new(u(b * a), [b, a]), device),
+        actions: Tensor::from_data(TensorData::new(u(b * h * a), [b, h, a]), device),
+    }
+}
+
+fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().try_to_vec::<f32>().unwrap()
+}
+
+fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+}
+
+fn flow_point(b: usize, h: usize, device: &Device) -> (Tensor<2>, Tensor<1>) {
+    let x: Vec<f32> = (0..b * h)
+        .map(|i| ((i * 7) % 11) as f32 / 5.0 - 1.0)
+        .collect();
+    (
+        Tensor::from_data(TensorData::new(x, [b, h]), device),
+        Tensor::from_data(TensorData::new(vec![0.8f32, 0.35], [b]), device),
+    )
+}
+
+#[test]
+fn the_cached_prefix_gives_the_joint_pass() {
+    let device = Device::flex();
+    for v in VARIANTS {
+        for suffix_actions in [false, true] {
+            let cfg = config(v, HeadKind::Flow).with_suffix_actions(suffix_actions);
+            let c = critic(&cfg, 3, &device);
+            let x = input(&cfg, 5, &device);
+            let (x_t, t) = flow_point(2, cfg.pi.horizon, &device);
+            let cached = values(c.velocity(&c.encode(&x), x_t.clone(), t.clone()));
+            let joint = values(c.velocity_uncached(&x, x_t, t));
+            assert!(cached.iter().any(|x| x.abs() > 1e-3), "{v:?}: ~0");
+            let d = max_diff(&cached, &joint);
+            assert!(d < 1e-5, "{v:?} suffix actions {suffix_actions}: {d}");
+        }
+    }
+}
+
+#[test]
+fn the_critic_adds_few_parameters() {
+    let device = Device::flex();
+    for v in VARIANTS {
+        for conditioned in [true, false] {
+            let cfg = config(v, HeadKind::Flow).with_action_conditioning(conditioned);
+            let c = cfg.init(&device);
+            assert_eq!(cfg.num_params(), c.num_params(), "{v:?} {conditioned}");
+            assert_eq!(
+                cfg.new_params(),
+                c.num_params() - cfg.pi.init(&device).num_params()
+            );
+        }
+    }
+    // Full size: the chunk projection into Gemma's 2048 wide prefix,
+    // the score's projections into and out of the 1024 wide expert.
+    let full = PiCriticConfig::new(PiConfig::pi05(), HeadKind::Flow);
+    assert_eq!(
+        full.new_params(),
+        (32 * 2048 + 2048) + (1024 + 1024) + (1024 + 1)
+    );
+    let total = full.num_params() as f64;
+    eprintln!("π0.5 critic: {total:.4e}, {} new", full.new_params());
+    assert!((3.35e9..3.36e9).contains(&total), "{total}");
+}
+
+#[test]
+fn the_chunk_reaches_the_scores_only_when_conditioned() {
+    let device = Device::flex();
+    for conditioned in [true, false] {
+        let cfg = config(PiVariant::Pi05, HeadKind::Flow).with_action_conditioning(conditioned);
+        let c = critic(&cfg, 3, &device);
+        let x = input(&cfg, 5, &device);
+        let y = PiInput {
+            actions: x.actions.clone().neg(),
+            ..x.clone()
+        };
+        let noise = flow_point(2, cfg.pi.horizon, &device).0;
+        let (a, b) = (
+            values(c.scores(&x, noise.clone())),
+            values(c.scores(&y, noise)),
+        );
+        let d = max_diff(&a, &b);
+        if conditioned {
+            assert!(d > 1e-4, "the chunk must change the scores: {d}");
+        } else {
+            assert_eq!(d, 0.0, "a scene-only critic never sees the chunk");
+        }
+    }
+}
+
+#[test]
+fn candidates_score_as_their_own_batch() {
+    let device = Device::flex();
+    for (v, head) in [
+        (PiVariant::Pi05, HeadKind::Flow),
+        (PiVariant::Pi0, HeadKind::Bce),
+    ] {
+        for conditioned in [true, false] {
+            let cfg = config(v, head).with_action_conditioning(conditioned);
+            let c = critic(&cfg, 3, &device);
+            let x = input(&cfg, 5, &device);
+            // The first row as the observation, three chunks as candidates.
+            let obs = PiInput {
+                cameras: x
+                    .cameras
+                    .iter()
+                    .map(|(im, p)| (im.clone().narrow(0, 0, 1), vec![p[0]]))
+                    .collect(),
+                ids: x.ids.clone().narrow(0, 0, 1),
+                id_valid: vec![x.id_valid[0].clone()],
+                state: x.state.clone().narrow(0, 0, 1),
+                actions: x.actions.clone().narrow(0, 0, 1),
+            };
+            let k = 3;
+            let cands = Tensor::cat(
+                vec![
+                    x.actions.clone().narrow(0, 0, 1),
+                    x.actions.clone().narrow(0, 1, 1),
+                    x.actions.clone().narrow(0, 0, 1) * 0.5,
+                ],
+                0,
+            );
+            let h = cfg.pi.horizon;
+            let noise: Vec<f32> = (0..k * h).map(|i| ((i % 5) as f32 - 2.0) / 2.0).collect();
+            let noise = Tensor::<2>::from_data(TensorData::new(noise, [k, h]), &device);
+            let got = values(c.score_candidates(&obs, cands.clone(), noise.clone()));
+            let batch = PiInput {
+                actions: cands,
+                ..obs.repeat_rows(k)
+            };
+            let want = values(c.scores(&batch, noise));
+            assert!(max_diff(&got, &want) < 1e-5, "{v:?} {head:?} {conditioned}");
+            assert!(got.iter().all(|s| (0.0..=1.0).contains(s)));
+        }
+    }
+}
+
+#[test]
+fn training_steps_lower_the_loss() {
+    let ad = Device::flex().autodiff();
+    for (v, head) in [
+        (PiVariant::Pi05, HeadKind::Flow),
+        (PiVariant::Pi0, HeadKind::Bce),
+    ] {
+        let cfg = config(v, head);
+        let mut c = critic(&cfg, 3, &ad);
+        let x = input(&cfg, 5, &ad);
+        let h = cfg.pi.horizon;
+        let y: Vec<f32> = (0..2 * h).map(|i| (i % 3 == 0) as u8 as f32).collect();
+        let y = Tensor::<2>::from_data(TensorData::new(y, [2, h]), &ad);
+        let mask = Tensor::<2>::ones([2, h], &ad);
+        let (noise, t) = flow_point(2, h, &ad);
+        let loss_of =
+            |c: &PiCritic| c.loss(&x, y.clone(), mask.clone(), noise.clone(), t.clone(), 1.0);
+        let mut trainer = Trainer::new(OptimConfig::new().with_lr(3e-3).with_warmup_steps(0));
+        let first = loss_of(&c).into_scalar::<f32>();
+        for _ in 0..30 {
+            let loss = loss_of(&c);
+            c = trainer.step_module(c, loss).0;
+        }
+        let last = loss_of(&c).into_scalar::<f32>();
+        eprintln!("{v:?} {head:?}: loss {first} → {last}");
+        assert!(first.is_finite() && last < 0.8 * first, "{first} → {last}");
+        if head == HeadKind::Bce {
+            // Below the labels' entropy (a third positive: 0.637 nats),
+            // which is the best one score for every action can do: the
+            // slots are told apart by their positions alone.
+            assert!(last < 0.63, "{last}");
+        }
+    }
+}
+
+#[test]
+fn a_pi_file_loads_into_the_critic_and_a_saved_critic_reloads() {
+    let device = Device::flex();
+    let dir = tempfile::tempdir().unwrap();
+    for v in VARIANTS {
+        let cfg = config(v, HeadKind::Flow);
+        let pretrained =
+            crate::seeding::seeded(&device, 1, || open_gates(cfg.pi.init(&device), &device));
+        let base = dir.path().join(format!("{v:?}-base.safetensors"));
+        save(&pretrained, &base, &Names::pi()).unwrap();
+        let (c, report) = load(critic(&cfg, 2, &device), &base, &Names::pi_critic()).unwrap();
+        let mut new: Vec<String> = report.initialised.clone();
+        new.sort();
+        let mut want: Vec<String> = ["chunk_in", "score_in", "score_out"]
+            .iter()
+            .flat_map(|l| [format!("{l}.bias"), format!("{l}.weight")])
+            .collect();
+        want.sort();
+        assert_eq!(new, want, "{v:?}: {}", report.summary());
+        assert!(report.ignored.is_empty(), "{}", report.summary());
+        let x = input(&cfg, 5, &device);
+        let (x_t, t) = flow_point(2, cfg.pi.horizon, &device);
+        // The backbone is the file's: the same suffix as the pretrained
+        // model's under the critic's new layers.
+        let same = c.clone().with_backbone(pretrained);
+        let (a, b) = (
+            values(c.velocity(&c.encode(&x), x_t.clone(), t.clone())),
+            values(same.velocity(&same.encode(&x), x_t.clone(), t.clone())),
+        );
+        assert_eq!(a, b, "{v:?}");
+        // The whole critic saves under the hub's names and reloads.
+        let tuned = dir.path().join(format!("{v:?}-critic.safetensors"));
+        save(&c, &tuned, &Names::pi_critic()).unwrap();
+        let header = super::load::read_header(&tuned).unwrap();
+        assert!(header.contains_key("side_effect_critic.chunk_in.weight"));
+        assert!(header.contains_key("paligemma_with_expert.paligemma.lm_head.weight"));
+        let (r, report) = load(critic(&cfg, 9, &device), &tuned, &Names::pi_critic()).unwrap();
+        assert!(report.initialised.is_empty(), "{}", report.summary());
+        let reloaded = values(r.velocity(&r.encode(&x), x_t, t));
+        assert_eq!(a, reloaded, "{v:?}");
+    }
+}
+
+#[test]
+fn a_paligemma_checkpoint_initialises_the_no_robot_critic() {
+    let device = Device::flex();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(PiVariant::Pi05, HeadKind::Flow).with_action_conditioning(false);
+    let pg = crate::seeding::seeded(&device, 4, || cfg.pi.paligemma.init(&device));
+    let path = dir.path().join("paligemma.safetensors");
+    save(&pg, &path, &Names::paligemma()).unwrap();
+    let (c, report) = load(
+        critic(&cfg, 2, &device),
+        &path,
+        &Names::pi_critic_from_paligemma(),
+    )
+    .unwrap();
+    assert!(report.ignored.is_empty(), "{}", report.summary());
+    // The vision tower, projector and language model come from the file;
+    // the expert, the time MLP and the critic's layers are new.
+    assert!(
+        report
+            .loaded
+            .iter()
+            .any(|n| n.starts_with("model.vision_tower."))
+    );
+    assert!(
+        report
+            .initialised
+            .iter()
+            .any(|p| p.starts_with("pi.expert."))
+    );
+    assert!(
+        report
+            .initialised
+            .iter()
+            .any(|p| p.starts_with("score_in."))
+    );
+    assert!(
+        report
+            .initialised
+            .iter()
+            .all(|p| !p.starts_with("pi.paligemma."))
+    );
+    assert!(c.chunk_in.is_none());
+}
