@@ -20,6 +20,8 @@ pub use error::BaselineError;
 pub use sidefx_critic::burn;
 
 #[cfg(test)]
+mod backbone_tests;
+#[cfg(test)]
 mod pipeline_tests;
 #[cfg(test)]
 mod tests;

@@ -13,7 +13,6 @@ use sidefx_critic::split::SplitConfig;
 use sidefx_critic::train::TrainConfig;
 use sidefx_dataset::reader::Dataset;
 use sidefx_dataset::synthetic::SyntheticConfig;
-use sidefx_dataset::writer::WriterConfig;
 use std::path::Path;
 
 fn synthetic(dir: &Path, episodes: usize) -> Dataset {
@@ -27,10 +26,7 @@ fn synthetic(dir: &Path, episodes: usize) -> Dataset {
         seed: 9,
         ..SyntheticConfig::default()
     };
-    let root = dir.join("data");
-    cfg.write(&root, WriterConfig::default(), &mut |_| {})
-        .unwrap();
-    Dataset::open(&root).unwrap()
+    cfg.write_and_open(&dir.join("data")).unwrap()
 }
 
 fn split() -> SplitConfig {
@@ -206,12 +202,14 @@ fn policy_and_fail_detect_train_calibrate_and_score_held_out_windows() {
         bce: Some(critic_run("bce", HeadKind::Bce, false)),
         scene_only: Some(critic_run("scene", HeadKind::Flow, true)),
         fail_detect: Some(run.clone()),
+        vlm: None,
     };
     let t = table::build(std::slice::from_ref(&inputs), 6, &device, &Quiet).unwrap();
     let sec = &t.sections[0];
     assert_eq!(sec.held_out_episodes, split.test.len());
     let methods: Vec<&str> = sec.rows.iter().map(|r| r.method()).collect();
-    assert_eq!(methods, table::METHODS);
+    // Every row but the fine-tuned VLM's, which needs a π backbone.
+    assert_eq!(methods, table::METHODS[..7]);
     for r in &sec.rows {
         assert_eq!(r.confusion.total() as usize, expected, "{}", r.method());
     }
@@ -219,7 +217,7 @@ fn policy_and_fail_detect_train_calibrate_and_score_held_out_windows() {
     let json = serde_json::to_value(&t).unwrap();
     assert_eq!(
         json["sections"][0]["rows"].as_array().unwrap().len(),
-        table::METHODS.len()
+        table::METHODS.len() - 1
     );
     let back: table::Table = serde_json::from_value(json).unwrap();
     assert_eq!(back.sections[0].rows[0].record.chunks.len(), expected);

@@ -14,8 +14,9 @@ use sidefx_core::Progress;
 use sidefx_core::metrics::{
     Bootstrap, ChunkEvaluation, ConfusionMatrix, DEFAULT_THRESHOLD, Interval, ScoredChunk,
 };
-use sidefx_critic::checkpoint;
+use sidefx_critic::checkpoint::{self, CheckpointMeta};
 use sidefx_critic::eval::{EvalConfig, EvalEpisodes, evaluate};
+use sidefx_critic::pi::critic::PiInit;
 use sidefx_critic::train::BEST;
 use sidefx_dataset::reader::Dataset;
 use std::path::{Path, PathBuf};
@@ -31,6 +32,45 @@ pub struct TableInputs {
     pub scene_only: Option<PathBuf>,
     /// A FAIL-Detect file (`fail_detect.sfxf`) or the folder holding it.
     pub fail_detect: Option<PathBuf>,
+    /// The fine-tuned VLM: a critic on PaliGemma (no robot pretraining)
+    /// without action conditioning, the stand-in for the paper's
+    /// fine-tuned Qwen3-VL.
+    #[serde(default)]
+    pub vlm: Option<PathBuf>,
+}
+
+/// Table II's runs on one dataset: critics that differ only in what
+/// initialised their backbone; any may be missing.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct BackboneInputs {
+    pub name: String,
+    pub data: PathBuf,
+    pub pi05: Option<PathBuf>,
+    pub pi0: Option<PathBuf>,
+    pub paligemma: Option<PathBuf>,
+}
+
+/// Which table: the methods (Table I) or the backbones (Table II).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TableKind {
+    #[default]
+    Methods,
+    Backbones,
+}
+
+impl TableKind {
+    pub fn is_methods(&self) -> bool {
+        *self == TableKind::Methods
+    }
+
+    /// Its rows' names, in order.
+    pub fn rows(self) -> &'static [&'static str] {
+        match self {
+            TableKind::Methods => &METHODS,
+            TableKind::Backbones => &BACKBONES,
+        }
+    }
 }
 
 /// One method's row: its metrics and the evaluation record they come from
@@ -69,6 +109,8 @@ pub struct TableSection {
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Table {
+    #[serde(default, skip_serializing_if = "TableKind::is_methods")]
+    pub kind: TableKind,
     pub sections: Vec<TableSection>,
 }
 
@@ -86,7 +128,9 @@ impl Table {
     }
 }
 
-pub const METHODS: [&str; 7] = [
+/// Table I's rows (the fine-tuned VLM last, so that the others keep the
+/// places, and colours, they had before it joined).
+pub const METHODS: [&str; 8] = [
     "side effect critic (flow)",
     "side effect critic (BCE head)",
     "scene-only critic",
@@ -94,7 +138,11 @@ pub const METHODS: [&str; 7] = [
     "FAIL-Detect RND",
     "FAIL-Detect logpZO (latched)",
     "FAIL-Detect RND (latched)",
+    "fine-tuned VLM (PaliGemma, scene only)",
 ];
+
+/// Table II's rows: the backbone's initialisation.
+pub const BACKBONES: [&str; 3] = ["π0.5", "π0", "PaliGemma (no robot pretraining)"];
 
 fn row(e: &ChunkEvaluation, record: EvaluationRecord) -> TableRow {
     TableRow {
@@ -155,11 +203,18 @@ pub fn section(
             }
         }
     };
-    let critics = [&inputs.flow, &inputs.bce, &inputs.scene_only];
-    for (method, run) in METHODS.iter().zip(critics) {
-        let Some(run) = run else { continue };
+    let critics = [
+        (METHODS[0], &inputs.flow),
+        (METHODS[1], &inputs.bce),
+        (METHODS[2], &inputs.scene_only),
+    ];
+    let mut judge = |method: &str,
+                     run: &Path,
+                     check: &dyn Fn(&CheckpointMeta) -> Result<(), String>|
+     -> Result<(), BaselineError> {
         let file = checkpoint::run_file(run, BEST);
         let meta = checkpoint::read_meta(&file)?;
+        check(&meta).map_err(|e| BaselineError::Config(format!("{}: {e}", file.display())))?;
         same_split(&meta.split.test, &file)?;
         same_horizon(meta.config.horizon, &file)?;
         // `flow_start: None`: a flow critic is read the way its training validated it
@@ -171,6 +226,21 @@ pub fn section(
         let mut record = r.record;
         record.method = method.to_string();
         rows.push(row(&r.evaluation, record));
+        Ok(())
+    };
+    for (method, run) in critics {
+        if let Some(run) = run {
+            judge(method, run, &|_| Ok(()))?;
+        }
+    }
+    if let Some(run) = &inputs.vlm {
+        judge(METHODS[7], run, &|m| {
+            let c = &m.config;
+            match &c.pi {
+                Some(pi) if pi.init == PiInit::PaliGemma && !c.action_conditioning => Ok(()),
+                _ => Err("the fine-tuned VLM is a critic on PaliGemma without action conditioning (train --backbone paligemma --init … --scene-only)".into()),
+            }
+        })?;
     }
     if let Some(run) = &inputs.fail_detect {
         let file = checkpoint::run_file(run, crate::faildetect::FAIL_DETECT_FILE);
@@ -193,7 +263,7 @@ pub fn section(
         same_horizon(h, &file)?;
         let (lz, rnd) = score_episodes(&fd, &ds, &test, Mode::Band, device, obs)?;
         let (lz_l, rnd_l) = score_episodes(&fd, &ds, &test, Mode::Latched, device, obs)?;
-        for (method, s) in METHODS[3..].iter().zip([lz, rnd, lz_l, rnd_l]) {
+        for (method, s) in METHODS[3..7].iter().zip([lz, rnd, lz_l, rnd_l]) {
             let e = ChunkEvaluation::compute(&s.outcomes, DEFAULT_THRESHOLD)
                 .map_err(|e| BaselineError::Config(format!("{}: {e}", inputs.data.display())))?;
             chunks = e.chunks;
@@ -240,9 +310,96 @@ pub fn build(
     obs: &dyn Progress,
 ) -> Result<Table, BaselineError> {
     Ok(Table {
+        kind: TableKind::Methods,
         sections: inputs
             .iter()
             .map(|i| section(i, stride, device, obs))
+            .collect::<Result<_, _>>()?,
+    })
+}
+
+/// Table II on one dataset: each critic judged on the same held-out
+/// episodes. The runs must differ only in their backbone's initialisation:
+/// the same head, action conditioning, flow steps and training settings.
+pub fn backbone_section(
+    inputs: &BackboneInputs,
+    stride: usize,
+    device: &Device,
+    obs: &dyn Progress,
+) -> Result<TableSection, BaselineError> {
+    let runs = [
+        (BACKBONES[0], PiInit::Pi05, &inputs.pi05),
+        (BACKBONES[1], PiInit::Pi0, &inputs.pi0),
+        (BACKBONES[2], PiInit::PaliGemma, &inputs.paligemma),
+    ];
+    let mut first: Option<(PathBuf, String)> = None;
+    let mut critics = TableInputs {
+        name: inputs.name.clone(),
+        data: inputs.data.clone(),
+        ..TableInputs::default()
+    };
+    let mut rows = Vec::new();
+    let mut section_of = None;
+    for (label, init, run) in runs {
+        let Some(run) = run else { continue };
+        let file = checkpoint::run_file(run, BEST);
+        let meta = checkpoint::read_meta(&file)?;
+        let bad = |e: String| BaselineError::Config(format!("{}: {e}", file.display()));
+        match &meta.config.pi {
+            Some(pi) if pi.init == init => {}
+            Some(pi) => {
+                return Err(bad(format!(
+                    "its backbone started from {}, not {label}",
+                    pi.init.label()
+                )));
+            }
+            None => return Err(bad("not a critic on a π backbone".into())),
+        }
+        let c = &meta.config;
+        let settings = serde_json::json!({
+            "head": format!("{:?}", c.head),
+            "action_conditioning": c.action_conditioning,
+            "flow_steps": c.flow_steps,
+            "train": meta.train,
+        })
+        .to_string();
+        match &first {
+            Some((f, s)) if *s != settings => {
+                return Err(bad(format!(
+                    "it was trained with other settings than {} (head, action conditioning, flow steps or training); Table II compares initialisations alone",
+                    f.display()
+                )));
+            }
+            Some(_) => {}
+            None => first = Some((file.clone(), settings)),
+        }
+        critics.flow = Some(run.clone());
+        let mut s = section(&critics, stride, device, obs)?;
+        for mut r in s.rows.drain(..) {
+            r.record.method = label.to_string();
+            rows.push(r);
+        }
+        section_of = Some(s);
+    }
+    let mut s = section_of.ok_or_else(|| {
+        BaselineError::Config(format!("no runs given for {}", inputs.data.display()))
+    })?;
+    s.rows = rows;
+    Ok(s)
+}
+
+/// Table II over the runs of each dataset.
+pub fn build_backbones(
+    inputs: &[BackboneInputs],
+    stride: usize,
+    device: &Device,
+    obs: &dyn Progress,
+) -> Result<Table, BaselineError> {
+    Ok(Table {
+        kind: TableKind::Backbones,
+        sections: inputs
+            .iter()
+            .map(|i| backbone_section(i, stride, device, obs))
             .collect::<Result<_, _>>()?,
     })
 }

@@ -8,7 +8,7 @@ use clap::{Args, Subcommand};
 use sidefx_baselines::faildetect::{FAIL_DETECT_FILE, FailDetectConfig, train_fail_detect};
 use sidefx_baselines::policy::PolicyConfig;
 use sidefx_baselines::policy_train::{POLICY_FILE, PolicyTrainConfig, train_policy};
-use sidefx_baselines::table::{self, TableInputs};
+use sidefx_baselines::table::{self, BackboneInputs, TableInputs};
 use sidefx_core::conformal::{BandConfig, QuantileRule};
 use sidefx_critic::checkpoint::run_file;
 use sidefx_critic::data::DataSpec;
@@ -18,7 +18,7 @@ use sidefx_critic::split::SplitConfig;
 use sidefx_dataset::Dataset;
 use sidefx_pipeline::rollout::{RolloutPlan, rollouts};
 use sidefx_sim::closed_loop::RolloutConfig;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 #[derive(Subcommand)]
@@ -156,6 +156,12 @@ pub struct TableArgs {
     pub bce: Option<PathBuf>,
     pub scene_only: Option<PathBuf>,
     pub fail_detect: Option<PathBuf>,
+    pub vlm: Option<PathBuf>,
+    /// Table II (the backbones) instead of Table I.
+    pub backbones: bool,
+    pub pi05: Option<PathBuf>,
+    pub pi0: Option<PathBuf>,
+    pub paligemma: Option<PathBuf>,
     pub sections: Option<PathBuf>,
     pub stride: usize,
     pub out: PathBuf,
@@ -297,23 +303,43 @@ pub fn run_fail_detect(a: FailDetectArgs) -> Result<ExitCode> {
 }
 
 pub fn run_table(a: TableArgs) -> Result<ExitCode> {
-    let inputs: Vec<TableInputs> = match (&a.sections, &a.data) {
-        (Some(f), None) => serde_json::from_slice(
+    fn sections<T: serde::de::DeserializeOwned>(f: &Path) -> Result<Vec<T>> {
+        serde_json::from_slice(
             &std::fs::read(f).with_context(|| format!("reading {}", f.display()))?,
         )
-        .with_context(|| format!("{}: a JSON list of table sections", f.display()))?,
-        (None, Some(d)) => vec![TableInputs {
-            name: a.name.clone(),
-            data: d.clone(),
-            flow: a.flow.clone(),
-            bce: a.bce.clone(),
-            scene_only: a.scene_only.clone(),
-            fail_detect: a.fail_detect.clone(),
-        }],
-        _ => bail!("give either --data (with the runs) or --sections FILE"),
-    };
+        .with_context(|| format!("{}: a JSON list of table sections", f.display()))
+    }
     let bars = Bars::new();
-    let t = table::build(&inputs, a.stride, &a.device.open()?, &bars)?;
+    let device = a.device.open()?;
+    let t = if a.backbones {
+        let inputs: Vec<BackboneInputs> = match (&a.sections, &a.data) {
+            (Some(f), None) => sections(f)?,
+            (None, Some(d)) => vec![BackboneInputs {
+                name: a.name.clone(),
+                data: d.clone(),
+                pi05: a.pi05.clone(),
+                pi0: a.pi0.clone(),
+                paligemma: a.paligemma.clone(),
+            }],
+            _ => bail!("give either --data (with --pi05, --pi0, --paligemma) or --sections FILE"),
+        };
+        table::build_backbones(&inputs, a.stride, &device, &bars)?
+    } else {
+        let inputs: Vec<TableInputs> = match (&a.sections, &a.data) {
+            (Some(f), None) => sections(f)?,
+            (None, Some(d)) => vec![TableInputs {
+                name: a.name.clone(),
+                data: d.clone(),
+                flow: a.flow.clone(),
+                bce: a.bce.clone(),
+                scene_only: a.scene_only.clone(),
+                fail_detect: a.fail_detect.clone(),
+                vlm: a.vlm.clone(),
+            }],
+            _ => bail!("give either --data (with the runs) or --sections FILE"),
+        };
+        table::build(&inputs, a.stride, &device, &bars)?
+    };
     bars.finish();
     let files = sidefx_draw::table::write_all(&t, &a.out)
         .with_context(|| format!("writing the table into {}", a.out.display()))?;

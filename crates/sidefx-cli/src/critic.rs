@@ -27,6 +27,36 @@ pub enum Head {
     Bce,
 }
 
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum BackboneArg {
+    /// The small transformer of `--config`, trained from scratch.
+    Small,
+    /// π0.5 (LeRobot's `pi05_base`), fine-tuned.
+    Pi05,
+    /// π0 (LeRobot's `pi0_base`), fine-tuned.
+    Pi0,
+    /// π0.5's architecture on a PaliGemma checkpoint: no robot pretraining.
+    Paligemma,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum PiSizeArg {
+    /// The published sizes (3.35 B parameters; for a GPU).
+    Full,
+    /// `transformers`' test sizes: seconds on a CPU, for smoke runs.
+    Test,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum FreezeArg {
+    None,
+    /// The SigLIP tower and projector.
+    Vision,
+    /// PaliGemma's language model.
+    Language,
+    Both,
+}
+
 #[derive(Args)]
 pub struct TrainArgs {
     /// A labeled LeRobot dataset (v2.1 or v3.0).
@@ -34,6 +64,26 @@ pub struct TrainArgs {
     pub data: PathBuf,
     #[arg(long, value_enum, default_value = "small")]
     pub config: Preset,
+    /// The backbone: the small one of `--config`, or a π backbone
+    /// (`--init`, `--tokenizer`).
+    #[arg(long, value_enum, default_value = "small")]
+    pub backbone: BackboneArg,
+    /// The π backbone's weights: LeRobot's `model.safetensors` (π0.5, π0)
+    /// or a `transformers` PaliGemma checkpoint. Without it the weights
+    /// are random.
+    #[arg(long)]
+    pub init: Option<PathBuf>,
+    /// PaliGemma's `tokenizer.json` (required with a π backbone).
+    #[arg(long)]
+    pub tokenizer: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "full")]
+    pub pi_size: PiSizeArg,
+    /// Prompt length in tokens on a π backbone.
+    #[arg(long, default_value_t = 200)]
+    pub prompt_len: usize,
+    /// Parts of a π backbone that do not train.
+    #[arg(long, value_enum, default_value = "none")]
+    pub freeze: FreezeArg,
     #[arg(long, value_enum, default_value = "flow")]
     pub head: Head,
     /// Scene-only ablation: the critic never sees the candidate actions.
@@ -172,6 +222,14 @@ impl From<Start> for FlowStart {
     }
 }
 
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum TableChoice {
+    /// Table I: the critic against its baselines.
+    Methods,
+    /// Table II: the critic on backbones that differ in initialisation.
+    Backbone,
+}
+
 #[derive(Clone, Copy, ValueEnum)]
 pub enum Which {
     /// The run's held-out episodes.
@@ -187,12 +245,14 @@ pub struct EvalArgs {
     pub run: Option<PathBuf>,
     #[arg(long, required_unless_present = "sections")]
     pub data: Option<PathBuf>,
-    /// Table I: judge the runs given by --flow, --bce, --scene-only and
-    /// --fail-detect (or a --sections file) side by side on their
-    /// held-out episodes; writes table.md, table.json and a confusion
+    /// A table instead of one run: `methods` (Table I, the default) judges
+    /// the runs given by --flow, --bce, --scene-only, --fail-detect and
+    /// --vlm, `backbone` (Table II) those given by --pi05, --pi0 and
+    /// --paligemma (or either from a --sections file), side by side on
+    /// their held-out episodes; writes table.md, table.json and a confusion
     /// matrix PNG per row into --out (default ./sidefx-table).
-    #[arg(long, conflicts_with = "run")]
-    pub table: bool,
+    #[arg(long, value_enum, num_args = 0..=1, default_missing_value = "methods", conflicts_with = "run")]
+    pub table: Option<TableChoice>,
     /// Table: the flow critic's run.
     #[arg(long, requires = "table")]
     pub flow: Option<PathBuf>,
@@ -205,6 +265,19 @@ pub struct EvalArgs {
     /// Table: a FAIL-Detect run (folder or fail_detect.sfxf).
     #[arg(long, requires = "table")]
     pub fail_detect: Option<PathBuf>,
+    /// Table I: the fine-tuned VLM's run (`train --backbone paligemma
+    /// --scene-only`).
+    #[arg(long, requires = "table")]
+    pub vlm: Option<PathBuf>,
+    /// Table II: the run on the π0.5 backbone.
+    #[arg(long, requires = "table")]
+    pub pi05: Option<PathBuf>,
+    /// Table II: the run on the π0 backbone.
+    #[arg(long, requires = "table")]
+    pub pi0: Option<PathBuf>,
+    /// Table II: the run on PaliGemma (no robot pretraining).
+    #[arg(long, requires = "table")]
+    pub paligemma: Option<PathBuf>,
     /// Table: the dataset's column heading.
     #[arg(long, requires = "table", default_value = "sim")]
     pub name: String,
@@ -246,7 +319,43 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
         Head::Flow => HeadKind::Flow,
         Head::Bce => HeadKind::Bce,
     };
-    let preset = a.config.config(head);
+    let preset = match a.backbone {
+        BackboneArg::Small => a.config.config(head),
+        kind => {
+            use sidefx_critic::pi::setup::{self, Freeze, PiKind, PiSize};
+            let Some(tokenizer) = &a.tokenizer else {
+                bail!("a π backbone needs --tokenizer (PaliGemma's tokenizer.json)");
+            };
+            let kind = match kind {
+                BackboneArg::Pi0 => PiKind::Pi0,
+                BackboneArg::Paligemma => PiKind::PaliGemma,
+                _ => PiKind::Pi05,
+            };
+            let size = match a.pi_size {
+                PiSizeArg::Full => PiSize::Full,
+                PiSizeArg::Test => PiSize::Test,
+            };
+            let freeze = Freeze {
+                vision: matches!(a.freeze, FreezeArg::Vision | FreezeArg::Both),
+                language: matches!(a.freeze, FreezeArg::Language | FreezeArg::Both),
+            };
+            let pi = setup::backbone(
+                kind,
+                size,
+                a.init.as_deref(),
+                tokenizer,
+                a.prompt_len,
+                freeze,
+            )?;
+            let cameras = a.config.config(head).cameras;
+            sidefx_critic::model::CriticConfig::on_pi(pi, head, cameras)
+        }
+    };
+    if a.backbone != BackboneArg::Small && (a.privileged || a.image_size.is_some() || a.conv_stem) {
+        bail!(
+            "a π backbone reads SigLIP-sized cameras: --privileged, --image-size and --conv-stem are for the small one"
+        );
+    }
     let mut spec = DataSpec::standard(&ds, if a.privileged { 0 } else { preset.cameras })?;
     if a.privileged {
         spec = spec.privileged();
@@ -273,7 +382,9 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
     let mut cfg = spec.size(&ds, preset)?;
     cfg.aux_weight = a.aux_environment;
     cfg.action_conditioning = !a.scene_only;
-    cfg.suffix_actions = !a.no_suffix_actions;
+    if a.backbone == BackboneArg::Small {
+        cfg.suffix_actions = !a.no_suffix_actions;
+    }
     if let Some(p) = a.action_patch {
         cfg.action_patch = p as usize;
     }
@@ -358,6 +469,12 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
             summary.val_stride,
             summary.held_out_episodes
         );
+        if let Some(r) = &summary.init_report {
+            println!(
+                "  backbone from {}: {r}",
+                a.init.as_deref().unwrap_or(Path::new("?")).display()
+            );
+        }
         println!("  best critic: {}", a.out.join(BEST).display());
         println!(
             "  evaluate: sidefx eval --run {} --data {}",

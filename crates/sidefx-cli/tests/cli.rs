@@ -894,3 +894,90 @@ fn a_labeled_video_recording_trains_reports_and_is_the_real_column_of_table_one(
     let md = std::fs::read_to_string(out.join("table.md")).unwrap();
     assert!(md.contains("real") && md.contains("sim"), "{md}");
 }
+
+#[test]
+fn a_pi05_file_fine_tunes_and_is_the_row_of_table_two() {
+    use sidefx_critic::pi::load::{Names, save};
+    use sidefx_critic::pi::setup::{self, Freeze, PiKind, PiSize};
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dir.path().join("ds");
+    ok(&synth_args(&ds, &["--episodes", "6", "--resolution", "20"]));
+    let tokenizer =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../sidefx-critic/fixtures/pi/tokenizer.json");
+    // Weights in the published π0.5 layout, at the test size.
+    let model = setup::backbone(
+        PiKind::Pi05,
+        PiSize::Test,
+        None,
+        &tokenizer,
+        32,
+        Freeze::default(),
+    )
+    .unwrap()
+    .model;
+    let device = sidefx_critic::burn::tensor::Device::flex();
+    let base = dir.path().join("model.safetensors");
+    save(&model.init(&device), &base, &Names::pi()).unwrap();
+    let run = dir.path().join("run");
+    let train = |extra: &[&str]| {
+        let mut args = vec![
+            "train",
+            "--data",
+            p(&ds),
+            "--out",
+            p(&run),
+            "--backbone",
+            "pi05",
+            "--pi-size",
+            "test",
+            "--prompt-len",
+            "32",
+            "--freeze",
+            "vision",
+            "--held-out",
+            "2",
+            "--steps",
+            "2",
+            "--eval-every",
+            "2",
+            "--batch",
+            "2",
+            "--min-val-chunks",
+            "0",
+        ];
+        args.extend_from_slice(extra);
+        sidefx(&args)
+    };
+    // A π backbone needs the tokenizer, named.
+    let out = train(&["--init", p(&base)]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--tokenizer"));
+    let out = train(&["--init", p(&base), "--tokenizer", p(&tokenizer)]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        text.contains("backbone from") && text.contains("newly initialised"),
+        "{text}"
+    );
+
+    let table = dir.path().join("table");
+    let o = ok(&[
+        "eval",
+        "--table",
+        "backbone",
+        "--data",
+        p(&ds),
+        "--pi05",
+        p(&run),
+        "--stride",
+        "5",
+        "--out",
+        p(&table),
+    ]);
+    assert!(o.contains("# Table II") && o.contains("| π0.5 |"), "{o}");
+    assert!(table.join("table.json").exists());
+}

@@ -396,6 +396,13 @@ pub fn read_container<'a>(
 pub fn load(path: &Path, device: &Device) -> Result<Loaded, CheckpointError> {
     let bytes = std::fs::read(path).map_err(io(path))?;
     let (meta, weights, optimizer) = sections(path, &bytes)?;
+    if let Some(pi) = &meta.config.pi {
+        crate::pi::prompt::PromptTokenizer::from_json(&pi.tokenizer, meta.config.text_len, path)
+            .map_err(|e| CheckpointError::Corrupt {
+                path: path.to_path_buf(),
+                detail: format!("the π critic's tokenizer: {e}"),
+            })?;
+    }
     let critic = load_weights(path, meta.config.init(device), weights)?;
     Ok(Loaded {
         meta,

@@ -771,7 +771,11 @@ impl ChunkSet {
                     None => push_chw(cam, &mut images),
                 }
             }
-            p.push_text(self.instruction_at(episode, start), &mut text);
+            p.push_text(
+                self.instruction_at(episode, start),
+                &e.state[start * sd..(start + 1) * sd],
+                &mut text,
+            );
             p.push_state(&e.state[start * sd..(start + 1) * sd], &mut state);
             if ed > 0 {
                 p.push_environment(

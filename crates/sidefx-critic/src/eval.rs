@@ -139,6 +139,16 @@ pub fn method_name(action_conditioning: bool, head: crate::model::HeadKind) -> S
     format!("{who} ({})", format!("{head:?}").to_lowercase())
 }
 
+/// A critic's name in tables: [`method_name`], and on the π backbone what
+/// initialised it.
+pub fn critic_name(config: &crate::model::CriticConfig) -> String {
+    let name = method_name(config.action_conditioning, config.head);
+    match &config.pi {
+        Some(pi) => format!("{name}, {}", pi.init.label()),
+        None => name,
+    }
+}
+
 fn onset(set: &ChunkSet, indices: &[usize], scores: &[Vec<f32>]) -> OnsetError {
     let mut errs: Vec<f64> = Vec::new();
     for (&i, s) in indices.iter().zip(scores) {
@@ -307,7 +317,7 @@ pub fn evaluate(
     let mut order: Vec<usize> = (0..set.episodes.len()).collect();
     order.sort_by_key(|&e| !set.episodes[e].labels.iter().any(|l| l.is_positive()));
     let record = EvaluationRecord {
-        method: method_name(config.action_conditioning, config.head),
+        method: critic_name(&config),
         run: run_file.to_path_buf(),
         dataset: ds.root().to_path_buf(),
         horizon: config.horizon,

@@ -6,12 +6,15 @@
 
 use crate::backbone::{Backbone, BackboneConfig, PrefixCache};
 use crate::encoder::{ObservationConfig, ObservationEncoder, table};
+use crate::pi::critic::{PiBackboneConfig, PiCritic, PiCriticConfig, PiInput};
+use crate::pi::load::{LoadError, LoadReport};
 use crate::stem::CameraStem;
 use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Int, Tensor};
+use std::path::Path;
 
 /// Which head scores the actions.
 #[derive(Config, Debug, Copy, PartialEq, Eq)]
@@ -104,6 +107,12 @@ pub struct CriticConfig {
     /// Weight of that target's mean squared error beside the head's loss.
     #[config(default = 1.0)]
     pub aux_weight: f64,
+    /// The π0/π0.5 backbone instead of the small one: then `backbone`,
+    /// the patches, layouts, stems and environment inputs above are unused;
+    /// the cameras are SigLIP's size, the text is the prompt's tokens, and
+    /// the head, action conditioning and flow steps are this config's.
+    #[config(default = "None")]
+    pub pi: Option<PiBackboneConfig>,
 }
 
 /// Bound of the auxiliary target's normalised values (see
@@ -146,6 +155,53 @@ impl CriticConfig {
             head,
         )
         .with_text_patch(text_patch)
+    }
+
+    /// The critic on the π backbone `pi`, for `cameras` cameras of a
+    /// dataset with these state and action sizes (at most the backbone's
+    /// action dims; zero-padded). The small backbone's fields keep the tiny
+    /// preset's values and are unused.
+    pub fn on_pi(pi: PiBackboneConfig, head: HeadKind, cameras: usize) -> Self {
+        let v = &pi.model.paligemma.vision;
+        let mut cfg = Self::tiny(head);
+        cfg.cameras = cameras;
+        cfg.image_size = v.image_size;
+        cfg.patch = v.patch;
+        cfg.text_len = pi.prompt_len;
+        cfg.text_patch = 1;
+        cfg.horizon = pi.model.horizon;
+        cfg.suffix_actions = pi.suffix_actions;
+        cfg.pi = Some(pi);
+        cfg
+    }
+
+    /// The π critic module's configuration, on the π backbone.
+    pub fn pi_critic(&self) -> Option<PiCriticConfig> {
+        self.pi
+            .as_ref()
+            .map(|p| p.critic(self.head, self.action_conditioning, self.flow_steps))
+    }
+
+    /// That the dataset's sizes fit the π backbone, or why not.
+    pub fn check_pi(&self) -> Result<(), String> {
+        let Some(p) = &self.pi else { return Ok(()) };
+        let a = p.model.action_dim;
+        if self.action_dim > a || self.state_dim > a {
+            return Err(format!(
+                "state ({}) and action ({}) dimensions must be at most the π backbone's {a}",
+                self.state_dim, self.action_dim
+            ));
+        }
+        if self.horizon != p.model.horizon {
+            return Err(format!(
+                "the horizon {} is not the π backbone's {}",
+                self.horizon, p.model.horizon
+            ));
+        }
+        if self.environment > 0 || self.cameras == 0 {
+            return Err("the π backbone reads cameras, not the scene's state".into());
+        }
+        Ok(())
     }
 
     /// For tests: trains in seconds.
@@ -276,22 +332,47 @@ impl CriticConfig {
     }
 
     fn init_lazy(&self, device: &Device) -> Critic {
-        if let Err(e) = self.check_patches() {
+        if let Err(e) = self.check_patches().and_then(|_| self.check_pi()) {
             panic!("{e}");
+        }
+        if let Some(pi) = self.pi_critic() {
+            return Critic {
+                obs: None,
+                action: None,
+                action_pos: None,
+                suffix_pos: None,
+                suffix_action: None,
+                score_in: None,
+                time_in: None,
+                out: None,
+                aux: None,
+                aux_weight: 0.0,
+                backbone: None,
+                pi: Some(pi.init(device)),
+                prefix_layout: PrefixLayout::Joint,
+                horizon: self.horizon,
+                action_patch: 1,
+                suffix_patch: 1,
+                head: self.head,
+                action_conditioning: self.action_conditioning,
+                flow_steps: self.flow_steps,
+                flow_predicts_score: false,
+                pi_action_dim: pi.pi.action_dim,
+            };
         }
         let (p, q) = (self.action_patch, self.suffix_patch);
         let (d, ds) = (self.d_model(), self.backbone.suffix_width());
         let lin = |i, o| LinearConfig::new(i, o).init(device);
         Critic {
-            obs: self.observation().init(device),
-            action: lin(p * self.action_dim, d),
-            action_pos: table(self.action_tokens(), d, device),
-            suffix_pos: table(self.suffix_tokens(), ds, device),
+            obs: Some(self.observation().init(device)),
+            action: Some(lin(p * self.action_dim, d)),
+            action_pos: Some(table(self.action_tokens(), d, device)),
+            suffix_pos: Some(table(self.suffix_tokens(), ds, device)),
             suffix_action: (self.action_conditioning && self.suffix_actions)
                 .then(|| lin(q * self.action_dim, ds)),
-            score_in: lin(q, ds),
-            time_in: lin(ds, ds),
-            out: lin(ds, q),
+            score_in: Some(lin(q, ds)),
+            time_in: Some(lin(ds, ds)),
+            out: Some(lin(ds, q)),
             aux: (self.aux_environment > 0 && self.cameras > 0).then(|| {
                 lin(
                     self.cameras * self.patches_per_camera() * d,
@@ -299,7 +380,8 @@ impl CriticConfig {
                 )
             }),
             aux_weight: self.aux_weight,
-            backbone: self.backbone.init(device),
+            backbone: Some(self.backbone.init(device)),
+            pi: None,
             prefix_layout: self.prefix_layout,
             horizon: self.horizon,
             action_patch: p,
@@ -308,31 +390,36 @@ impl CriticConfig {
             action_conditioning: self.action_conditioning,
             flow_steps: self.flow_steps,
             flow_predicts_score: self.flow_predicts_score,
+            pi_action_dim: 0,
         }
     }
 }
 
 #[derive(Module, Debug)]
 pub struct Critic {
-    pub obs: ObservationEncoder,
-    pub action: Linear,
-    pub action_pos: Param<Tensor<2>>,
-    pub suffix_pos: Param<Tensor<2>>,
+    /// The small critic's parts are `None` on the π backbone, whose own
+    /// layers are in `pi`.
+    pub obs: Option<ObservationEncoder>,
+    pub action: Option<Linear>,
+    pub action_pos: Option<Param<Tensor<2>>>,
+    pub suffix_pos: Option<Param<Tensor<2>>>,
     /// Each suffix token's own candidate action (see
     /// [`CriticConfig::suffix_actions`]).
     pub suffix_action: Option<Linear>,
     /// Flow head: projects the noised score of each action into the model.
-    pub score_in: Linear,
+    pub score_in: Option<Linear>,
     /// Flow head: projects the sinusoidal flow-time features.
-    pub time_in: Linear,
+    pub time_in: Option<Linear>,
     /// Velocity (flow) or logit (BCE) per action.
-    pub out: Linear,
+    pub out: Option<Linear>,
     /// The auxiliary read-out of the environment state from the camera
     /// tokens (see [`CriticConfig::aux_environment`]); training only.
     pub aux: Option<Linear>,
     #[module(skip)]
     aux_weight: f64,
-    pub backbone: Backbone,
+    pub backbone: Option<Backbone>,
+    /// The critic on the π0/π0.5 backbone (see [`CriticConfig::pi`]).
+    pub pi: Option<PiCritic>,
     #[module(skip)]
     prefix_layout: PrefixLayout,
     horizon: usize,
@@ -343,6 +430,8 @@ pub struct Critic {
     action_conditioning: bool,
     flow_steps: usize,
     flow_predicts_score: bool,
+    /// The π backbone's padded action dims (0 without one).
+    pi_action_dim: usize,
 }
 
 /// An encoded prefix and what the suffix takes from the input with it.
@@ -394,11 +483,55 @@ impl Critic {
         self.head
     }
 
+    /// A part only the small critic has.
+    fn small<'a, T>(&self, part: &'a Option<T>) -> &'a T {
+        part.as_ref()
+            .expect("a part of the small critic, which a π critic does not have")
+    }
+
+    /// On the π backbone with a file to start from (see
+    /// [`PiBackboneConfig::init_file`]): the backbone's weights read from
+    /// it, and what was loaded, newly initialised and left unused.
+    pub fn with_initial_weights(
+        self,
+        cfg: &CriticConfig,
+    ) -> Result<(Critic, Option<LoadReport>), LoadError> {
+        match cfg
+            .pi
+            .as_ref()
+            .and_then(|p| Some((p, p.init_file.as_ref()?)))
+        {
+            Some((pi, file)) => {
+                let (c, report) = crate::pi::load::load(self, Path::new(file), &pi.init.names())?;
+                Ok((c, Some(report)))
+            }
+            None => Ok((self, None)),
+        }
+    }
+
+    /// The π backbone's frozen parts (see [`PiBackboneConfig`]) kept from
+    /// training; every other critic as it is.
+    pub fn with_frozen_parts(mut self, cfg: &CriticConfig) -> Critic {
+        if let (Some(pi), Some(p)) = (self.pi.take(), &cfg.pi) {
+            self.pi = Some(pi.frozen(p.freeze_vision, p.freeze_language));
+        }
+        self
+    }
+
+    /// A batch as the π backbone takes it.
+    fn pi_input(&self, x: &ModelInput) -> PiInput {
+        PiInput::from_model_input(x, self.pi_action_dim)
+    }
+
+    fn small_backbone(&self) -> &Backbone {
+        self.small(&self.backbone)
+    }
+
     /// Prefix token embeddings `[batch, prefix_len, d]`.
     pub fn prefix_tokens(&self, x: &ModelInput) -> Tensor<3> {
-        let obs = self
-            .obs
-            .tokens(&x.images, &x.text, &x.state, x.environment.as_ref());
+        let obs =
+            self.small(&self.obs)
+                .tokens(&x.images, &x.text, &x.state, x.environment.as_ref());
         if !self.action_conditioning {
             return obs;
         }
@@ -416,14 +549,17 @@ impl Critic {
     fn encode_with_hidden(&self, x: &ModelInput) -> (Prefix, Tensor<3>) {
         let (cache, hidden) = match (self.prefix_layout, self.action_conditioning) {
             (PrefixLayout::Staged, true) => {
-                let (obs, hidden) = self.backbone.encode_prefix_with_hidden(self.obs_tokens(x));
+                let (obs, hidden) = self
+                    .small_backbone()
+                    .encode_prefix_with_hidden(self.obs_tokens(x));
                 (
-                    self.backbone.extend_prefix(self.action_tokens(x), &obs),
+                    self.small_backbone()
+                        .extend_prefix(self.action_tokens(x), &obs),
                     hidden,
                 )
             }
             _ => self
-                .backbone
+                .small_backbone()
                 .encode_prefix_with_hidden(self.prefix_tokens(x)),
         };
         let prefix = Prefix {
@@ -434,13 +570,13 @@ impl Critic {
     }
 
     fn obs_tokens(&self, x: &ModelInput) -> Tensor<3> {
-        self.obs
+        self.small(&self.obs)
             .tokens(&x.images, &x.text, &x.state, x.environment.as_ref())
     }
 
     /// The observation's tokens encoded alone (the staged layout's first stage).
     fn observation_cache(&self, x: &ModelInput) -> PrefixCache {
-        self.backbone.encode_prefix(self.obs_tokens(x))
+        self.small_backbone().encode_prefix(self.obs_tokens(x))
     }
 
     /// The auxiliary target's error: the environment state read from the
@@ -458,9 +594,9 @@ impl Critic {
 
     /// One token per `action_patch` candidate actions `[batch, H/p, d]`.
     pub(crate) fn action_tokens(&self, x: &ModelInput) -> Tensor<3> {
-        self.action
+        self.small(&self.action)
             .forward(patched(x.actions.clone(), self.action_patch))
-            + self.action_pos.val().unsqueeze_dim::<3>(0)
+            + self.small(&self.action_pos).val().unsqueeze_dim::<3>(0)
     }
 
     fn suffix_actions(&self, x: &ModelInput) -> Option<Tensor<3>> {
@@ -474,8 +610,8 @@ impl Critic {
     pub fn velocity(&self, prefix: &Prefix, x_t: Tensor<2>, t: Tensor<1>) -> Tensor<2> {
         let [b, h] = x_t.dims();
         let tokens = self.flow_tokens(x_t.clone(), t.clone(), prefix.actions.clone());
-        let y = self.backbone.suffix(tokens, &prefix.cache);
-        self.flow_velocity(self.out.forward(y).reshape([b, h]), x_t, t)
+        let y = self.small_backbone().suffix(tokens, &prefix.cache);
+        self.flow_velocity(self.small(&self.out).forward(y).reshape([b, h]), x_t, t)
     }
 
     /// The velocity from the output projection (see
@@ -492,16 +628,18 @@ impl Critic {
     /// Suffix tokens of the flow head: noised score, flow time, position
     /// (and the action, see [`CriticConfig::suffix_actions`]).
     fn flow_tokens(&self, x_t: Tensor<2>, t: Tensor<1>, actions: Option<Tensor<3>>) -> Tensor<3> {
-        let d = self.suffix_pos.val().dims()[1];
+        let d = self.small(&self.suffix_pos).val().dims()[1];
         let time = self
-            .time_in
+            .small(&self.time_in)
             .forward(time_features(t, d))
             .unsqueeze_dim::<3>(1);
         let [b, h] = x_t.dims();
         let q = self.suffix_patch;
-        let tokens = self.score_in.forward(x_t.reshape([b, h / q, q]))
+        let tokens = self
+            .small(&self.score_in)
+            .forward(x_t.reshape([b, h / q, q]))
             + time
-            + self.suffix_pos.val().unsqueeze_dim::<3>(0);
+            + self.small(&self.suffix_pos).val().unsqueeze_dim::<3>(0);
         match actions {
             Some(a) => tokens + a,
             None => tokens,
@@ -513,6 +651,9 @@ impl Critic {
     /// the prefix/suffix mask. Same result as [`Critic::scores`]; kept to
     /// measure what the cache saves and to test that it saves nothing else.
     pub fn scores_uncached(&self, x: &ModelInput, noise: Tensor<2>) -> Tensor<2> {
+        if let Some(pi) = &self.pi {
+            return pi.scores_uncached(&self.pi_input(x), noise);
+        }
         let [b, h] = noise.dims();
         let device = noise.device();
         let prefix = self.prefix_tokens(x);
@@ -522,9 +663,9 @@ impl Critic {
         euler(noise, self.flow_steps, |x_t, t| {
             let suffix = self.flow_tokens(x_t.clone(), t.clone(), actions.clone());
             let y = self
-                .backbone
+                .small_backbone()
                 .joint(prefix.clone(), suffix, Some(mask.clone()));
-            self.flow_velocity(self.out.forward(y).reshape([b, h]), x_t, t)
+            self.flow_velocity(self.small(&self.out).forward(y).reshape([b, h]), x_t, t)
         })
         .clamp(0.0, 1.0)
     }
@@ -532,21 +673,26 @@ impl Critic {
     /// BCE head: per-action logits `[batch, H]`.
     pub fn logits(&self, prefix: &Prefix, batch: usize) -> Tensor<2> {
         let mut q = self
-            .suffix_pos
+            .small(&self.suffix_pos)
             .val()
             .unsqueeze_dim::<3>(0)
             .repeat_dim(0, batch);
         if let Some(a) = &prefix.actions {
             q = q + a.clone();
         }
-        let y = self.backbone.suffix(q, &prefix.cache);
-        self.out.forward(y).reshape([batch, self.horizon])
+        let y = self.small_backbone().suffix(q, &prefix.cache);
+        self.small(&self.out)
+            .forward(y)
+            .reshape([batch, self.horizon])
     }
 
     /// Per-action scores in [0, 1]. The flow head integrates
     /// `flow_steps` Euler steps from `noise` (`[batch, H]`, standard normal)
     /// at t = 1 down to t = 0, reusing the prefix at every step.
     pub fn scores(&self, x: &ModelInput, noise: Tensor<2>) -> Tensor<2> {
+        if let Some(pi) = &self.pi {
+            return pi.scores(&self.pi_input(x), noise);
+        }
         self.scores_from(&self.encode(x), noise)
     }
 
@@ -565,6 +711,9 @@ impl Critic {
         t: Tensor<1>,
         pos_weight: f64,
     ) -> Tensor<1> {
+        if let Some(pi) = &self.pi {
+            return pi.loss(&self.pi_input(x), y, mask, noise, t, pos_weight);
+        }
         let (prefix, aux) = match (&self.aux, &x.environment) {
             (Some(lin), Some(target)) => {
                 let (prefix, hidden) = self.encode_with_hidden(x);
@@ -703,6 +852,10 @@ impl Critic {
         noise: Tensor<2>,
     ) -> Tensor<2> {
         let [k, _, _] = candidates.dims();
+        if let Some(pi) = &self.pi {
+            let candidates = crate::pi::critic::pad_last(candidates, self.pi_action_dim);
+            return pi.score_candidates(&self.pi_input(obs), candidates, noise);
+        }
         let staged = self.prefix_layout == PrefixLayout::Staged;
         let prefix = if self.action_conditioning && staged {
             // One observation encoding for all K; the K chunks extend it.
@@ -713,7 +866,7 @@ impl Critic {
             };
             Prefix {
                 cache: self
-                    .backbone
+                    .small_backbone()
                     .extend_prefix(self.action_tokens(&x), &obs_cache),
                 actions: self.suffix_actions(&x),
             }

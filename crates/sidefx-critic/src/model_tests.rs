@@ -161,7 +161,8 @@ fn a_conv_stem_critic_reads_its_cameras() {
     let device = Device::flex();
     let cfg = CriticConfig::tiny(HeadKind::Bce).with_camera_stem(CameraStem::Conv);
     let critic = cfg.init(&device);
-    assert!(critic.obs.patch.is_none() && critic.obs.conv.is_some());
+    let obs = critic.obs.as_ref().unwrap();
+    assert!(obs.patch.is_none() && obs.conv.is_some());
     let x = batch(&cfg, 2, 3, &device);
     let mut y = x.clone();
     y.images = y.images.clone().flip([4]);
@@ -342,10 +343,11 @@ fn the_cached_flow_sampler_equals_recomputing_the_prefix_at_every_step() {
         let mut critic = cfg.init(&device);
         // A small output layer and noise inside (0, 1) keep the result off
         // the clamp, so the comparison sees the integrated values themselves.
-        critic.out.weight = burn::module::Param::from_tensor(critic.out.weight.val() * 0.05);
+        let out = critic.out.as_mut().unwrap();
+        out.weight = burn::module::Param::from_tensor(out.weight.val() * 0.05);
         if predicts_score {
             // ŷ near 0.5: the last Euler step lands on it
-            critic.out.bias = Some(burn::module::Param::from_tensor(Tensor::full(
+            out.bias = Some(burn::module::Param::from_tensor(Tensor::full(
                 [1],
                 0.5,
                 &device,
@@ -487,8 +489,10 @@ fn an_environment_target_reaches_the_camera_encoder_and_never_the_scores() {
             })
         };
         assert!(reached(&critic.aux.as_ref().unwrap().weight));
-        assert!(reached(critic.obs.patch_pos.as_ref().unwrap()));
-        assert!(!reached(&critic.out.weight));
+        assert!(reached(
+            critic.obs.as_ref().unwrap().patch_pos.as_ref().unwrap()
+        ));
+        assert!(!reached(&critic.out.as_ref().unwrap().weight));
     }
 }
 

@@ -29,10 +29,7 @@ fn synthetic(dir: &Path, episodes: usize, image: usize) -> Dataset {
         seed: 5,
         ..SyntheticConfig::default()
     };
-    let root = dir.join("data");
-    cfg.write(&root, WriterConfig::default(), &mut |_| {})
-        .unwrap();
-    Dataset::open(&root).unwrap()
+    cfg.write_and_open(&dir.join("data")).unwrap()
 }
 
 fn tiny() -> CriticConfig {
@@ -251,16 +248,16 @@ fn training_writes_checkpoints_and_a_resumed_run_matches_an_uninterrupted_one() 
     let a = checkpoint::load(&straight.join(LAST), &device).unwrap();
     let b = checkpoint::load(&resumed.join(LAST), &device).unwrap();
     assert_eq!(a.meta.progress, b.meta.progress);
-    let weights = |c: &crate::model::Critic| c.out.weight.val().into_data();
+    let weights = |c: &crate::model::Critic| c.out.as_ref().unwrap().weight.val().into_data();
     assert_eq!(weights(&a.critic), weights(&b.critic));
     assert_eq!(
-        a.critic.backbone.blocks[0]
+        a.critic.backbone.as_ref().unwrap().blocks[0]
             .attention
             .q
             .weight
             .val()
             .into_data(),
-        b.critic.backbone.blocks[0]
+        b.critic.backbone.as_ref().unwrap().blocks[0]
             .attention
             .q
             .weight

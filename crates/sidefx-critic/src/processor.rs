@@ -11,6 +11,8 @@
 
 use crate::model::{CriticConfig, ModelInput, text_ids};
 use crate::normalize::QuantileNorm;
+use crate::pi::model::PiVariant;
+use crate::pi::prompt::Prompter;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 use sidefx_dataset::RgbImage;
@@ -97,6 +99,8 @@ pub struct Processor {
     /// Numbers of environment state (0 = none).
     pub environment_dim: usize,
     pub norm: Normalizer,
+    /// On the π backbone: the text is its tokenised prompt, not bytes.
+    pub prompt: Option<Prompter>,
 }
 
 /// Nearest-texel resize is not good enough for shrinking camera images
@@ -161,6 +165,17 @@ impl Processor {
             horizon: cfg.horizon,
             environment_dim: cfg.environment,
             norm,
+            prompt: cfg.pi.as_ref().map(|pi| {
+                Prompter::new(
+                    &pi.tokenizer,
+                    cfg.text_len,
+                    pi.model.variant == PiVariant::Pi05,
+                    std::path::Path::new("the critic's configuration"),
+                )
+                .expect(
+                    "a π critic's tokenizer is checked when its run begins or its checkpoint loads",
+                )
+            }),
         }
     }
 
@@ -169,9 +184,17 @@ impl Processor {
         resize(rgb, self.image_size)
     }
 
-    /// Appends the instruction's byte ids.
-    pub fn push_text(&self, instruction: &str, out: &mut Vec<i64>) {
-        out.extend(text_ids(instruction, self.text_len));
+    /// Appends the instruction's byte ids, or on the π backbone its
+    /// prompt's token ids (π0.5's holds the state, `raw_state` normalised).
+    pub fn push_text(&self, instruction: &str, raw_state: &[f32], out: &mut Vec<i64>) {
+        match &self.prompt {
+            Some(p) => {
+                let mut st = raw_state.to_vec();
+                self.norm.state.apply(&mut st);
+                out.extend(p.ids(instruction, &st));
+            }
+            None => out.extend(text_ids(instruction, self.text_len)),
+        }
     }
 
     /// Appends one state row, normalised.
@@ -244,7 +267,7 @@ impl Processor {
         }
         finite_row(&obs.state, self.state_dim).map_err(ProcessError::State)?;
         let mut text = Vec::with_capacity(self.text_len);
-        self.push_text(&obs.instruction, &mut text);
+        self.push_text(&obs.instruction, &obs.state, &mut text);
         let mut state = Vec::with_capacity(self.state_dim);
         self.push_state(&obs.state, &mut state);
         let environment = match (self.environment_dim, &obs.environment) {

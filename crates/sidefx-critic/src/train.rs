@@ -52,6 +52,8 @@ pub enum TrainError {
     Split(#[from] SplitError),
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
+    #[error(transparent)]
+    Init(#[from] crate::pi::load::LoadError),
     #[error("{0}")]
     Config(String),
     #[error("{path}: {source}")]
@@ -79,6 +81,9 @@ pub struct TrainSummary {
     pub val_episodes: usize,
     pub held_out_episodes: usize,
     pub early_stopped: bool,
+    /// On the π backbone started from a file: what was loaded, newly
+    /// initialised and left unused.
+    pub init_report: Option<String>,
     pub seconds: f64,
     pub samples_per_second: f64,
 }
@@ -384,7 +389,9 @@ pub fn train_on(
         ));
     }
     let h = cfg.horizon;
-    cfg.check_patches().map_err(TrainError::Config)?;
+    cfg.check_patches()
+        .and_then(|_| cfg.check_pi())
+        .map_err(TrainError::Config)?;
     let load = |part: &str, eps: &[u64], stride| -> Result<ChunkSet, TrainError> {
         obs.loading(part, eps.len());
         Ok(ChunkSet::load(
@@ -413,6 +420,7 @@ pub fn train_on(
     let candidates = Pools::of(train_set.candidates.iter().map(|c| c.label.positive));
 
     let ad = device.clone().autodiff();
+    let mut init_report = None;
     let (critic, mut trainer, state) = match resumed {
         Some(l) => {
             let step = l.meta.progress.step;
@@ -424,10 +432,13 @@ pub fn train_on(
             let critic = crate::seeding::seeded(&ad, tc.seed, || {
                 crate::checkpoint::number_params(cfg.init(&ad))
             });
+            let (critic, report) = critic.with_initial_weights(&cfg)?;
+            init_report = report.map(|r| r.summary());
             let state = RunState::new(Goal::Maximise);
             (critic, Trainer::new(tc.optim.clone()), state)
         }
     };
+    let critic = critic.with_frozen_parts(&cfg);
     let objective = CriticObjective {
         train: &train_set,
         val: &val_set,
@@ -489,6 +500,7 @@ pub fn train_on(
         val_episodes: split.val.len(),
         held_out_episodes: split.test.len(),
         early_stopped: progress.finished && progress.step < tc.max_steps,
+        init_report,
         seconds,
         samples_per_second: trained as f64 / fitted.step_seconds.max(1e-9),
     })

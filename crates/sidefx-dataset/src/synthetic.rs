@@ -200,6 +200,13 @@ impl SyntheticConfig {
         img
     }
 
+    /// Writes the dataset to `root` with the default writer, quietly, and
+    /// opens it (what tests and smoke runs want).
+    pub fn write_and_open(&self, root: &Path) -> Result<crate::reader::Dataset> {
+        self.write(root, WriterConfig::default(), &mut |_| {})?;
+        crate::reader::Dataset::open(root)
+    }
+
     /// Writes the whole dataset to `root`; `progress` is told after each episode.
     pub fn write(
         &self,

@@ -3,15 +3,22 @@
 //! picture per row.
 
 use crate::confusion::confusion_png;
-use sidefx_baselines::table::{METHODS, Table};
+use sidefx_baselines::table::{Table, TableKind};
 use sidefx_core::FlowStart;
 use sidefx_core::metrics::Bootstrap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-/// Table I as Markdown: one row per method, three columns per dataset.
+/// Table I as Markdown: one row per method, three columns per dataset;
+/// Table II (the backbones) in the paper's layout, one MCC column per
+/// dataset.
 pub fn markdown(t: &Table) -> String {
-    let mut m = String::from("# Table I: chunk-level side-effect prediction\n\n");
+    let backbones = t.kind == TableKind::Backbones;
+    let mut m = String::from(if backbones {
+        "# Table II: the critic's backbone initialisation (the same critic, head and training; only the initial weights differ)\n\n"
+    } else {
+        "# Table I: chunk-level side-effect prediction\n\n"
+    });
     for s in &t.sections {
         let _ = writeln!(
             m,
@@ -24,16 +31,28 @@ pub fn markdown(t: &Table) -> String {
             s.stride
         );
     }
-    let _ = write!(m, "\n| Method |");
+    let _ = write!(
+        m,
+        "\n| {} |",
+        if backbones {
+            "Backbone initialisation"
+        } else {
+            "Method"
+        }
+    );
     for s in &t.sections {
-        let _ = write!(m, " {0} Recall | {0} Bal. acc. | {0} MCC |", s.name);
+        if backbones {
+            let _ = write!(m, " {} MCC |", s.name);
+        } else {
+            let _ = write!(m, " {0} Recall | {0} Bal. acc. | {0} MCC |", s.name);
+        }
     }
     let _ = write!(m, "\n|---|");
     for _ in &t.sections {
-        m.push_str("---|---|---|");
+        m.push_str(if backbones { "---|" } else { "---|---|---|" });
     }
     m.push('\n');
-    for method in METHODS {
+    for &method in t.kind.rows() {
         if !t
             .sections
             .iter()
@@ -44,6 +63,10 @@ pub fn markdown(t: &Table) -> String {
         let _ = write!(m, "| {method} |");
         for s in &t.sections {
             match s.rows.iter().find(|r| r.method() == method) {
+                Some(r) if backbones => {
+                    let _ = write!(m, " {:.3} |", r.mcc);
+                }
+                None if backbones => m.push_str(" – |"),
                 Some(r) => {
                     let _ = write!(
                         m,
@@ -140,4 +163,75 @@ pub fn write_all(t: &Table, dir: &Path) -> std::io::Result<Vec<PathBuf>> {
         out.push(path);
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sidefx_baselines::table::{BACKBONES, TableRow, TableSection};
+    use sidefx_core::metrics::ConfusionMatrix;
+    use sidefx_core::{EvalEpisodes, EvaluationRecord};
+
+    fn row(method: &str, mcc: f64) -> TableRow {
+        TableRow {
+            recall: 0.5,
+            balanced_accuracy: 0.6,
+            mcc,
+            confusion: ConfusionMatrix::default(),
+            roc_auc: None,
+            mcc_interval: None,
+            record: EvaluationRecord {
+                method: method.into(),
+                run: "run".into(),
+                dataset: "data".into(),
+                horizon: 50,
+                stride: 5,
+                threshold: 0.5,
+                flow_start: None,
+                split: EvalEpisodes::HeldOut,
+                episodes: vec![1],
+                chunks: Vec::new(),
+            },
+        }
+    }
+
+    #[test]
+    fn table_ii_has_one_mcc_column_per_dataset_and_the_backbones_in_order() {
+        let section = |name: &str, rows| TableSection {
+            name: name.into(),
+            data: "data".into(),
+            held_out_episodes: 1,
+            chunks: 10,
+            horizon: 50,
+            stride: 5,
+            rows,
+        };
+        let t = Table {
+            kind: TableKind::Backbones,
+            sections: vec![
+                section(
+                    "real",
+                    vec![row(BACKBONES[2], 0.25), row(BACKBONES[0], 0.75)],
+                ),
+                section("sim", vec![row(BACKBONES[0], 0.5)]),
+            ],
+        };
+        let md = markdown(&t);
+        assert!(md.starts_with("# Table II"), "{md}");
+        assert!(
+            md.contains("| Backbone initialisation | real MCC | sim MCC |"),
+            "{md}"
+        );
+        assert!(md.contains("| π0.5 | 0.750 | 0.500 |"), "{md}");
+        assert!(
+            md.contains("| PaliGemma (no robot pretraining) | 0.250 | – |"),
+            "{md}"
+        );
+        assert!(
+            !md.contains("| π0 |"),
+            "a backbone without runs has no row: {md}"
+        );
+        let first = md.find("| π0.5 |").unwrap();
+        assert!(first < md.find("| PaliGemma").unwrap(), "the paper's order");
+    }
 }

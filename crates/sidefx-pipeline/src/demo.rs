@@ -318,6 +318,7 @@ pub fn run(
             bce: None,
             scene_only: Some(scene.clone()),
             fail_detect: Some(fd.join(FAIL_DETECT_FILE)),
+            vlm: None,
         };
         let t =
             table::build(&[inputs], cfg.eval_stride, device, obs).map_err(failed(EVALUATION))?;

@@ -11,13 +11,91 @@
 
 use super::cache::{PrefixKv, encode_prefix, suffix};
 use super::joint::joint;
+use super::load::Names;
 use super::model::{PiConfig, PiModel, joint_mask};
-use crate::model::{HeadKind, bce_loss, euler, flow_loss, noised};
+use crate::model::{HeadKind, ModelInput, bce_loss, euler, flow_loss, noised};
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Int, Tensor, TensorData};
+
+/// What a π critic's backbone starts from.
+#[derive(Config, Debug, Copy, PartialEq, Eq)]
+pub enum PiInit {
+    /// LeRobot's `pi05_base`: robot pretraining, π0.5's architecture.
+    Pi05,
+    /// LeRobot's `pi0_base`: robot pretraining, π0's architecture.
+    Pi0,
+    /// A `transformers` PaliGemma checkpoint: no robot pretraining; π0.5's
+    /// architecture, its expert and time MLP newly initialised.
+    PaliGemma,
+    /// Random weights everywhere (tests, timing).
+    Random,
+}
+
+impl PiInit {
+    /// How the file's tensor names map onto a [`crate::model::Critic`]'s.
+    pub fn names(self) -> Names {
+        match self {
+            PiInit::PaliGemma => Names::pi_critic_from_paligemma(),
+            _ => Names::pi_critic(),
+        }
+        .under("pi")
+    }
+
+    /// The name of its row in the backbone table.
+    pub fn label(self) -> &'static str {
+        match self {
+            PiInit::Pi05 => "π0.5",
+            PiInit::Pi0 => "π0",
+            PiInit::PaliGemma => "PaliGemma (no robot pretraining)",
+            PiInit::Random => "random initialisation",
+        }
+    }
+}
+
+/// The π backbone of a [`crate::model::CriticConfig`]: the model, what
+/// initialises it, the tokenizer and which parts train.
+#[derive(Config, Debug)]
+pub struct PiBackboneConfig {
+    pub model: PiConfig,
+    pub init: PiInit,
+    /// The safetensors file the backbone is loaded from when training
+    /// starts (none: random weights).
+    #[config(default = "None")]
+    pub init_file: Option<String>,
+    /// PaliGemma's `tokenizer.json`, whole, so that a checkpoint carries
+    /// the tokenizer it was trained with.
+    pub tokenizer: String,
+    /// Prompt length in tokens (π0.5's is 200).
+    #[config(default = 200)]
+    pub prompt_len: usize,
+    /// See [`PiCriticConfig::suffix_actions`].
+    #[config(default = false)]
+    pub suffix_actions: bool,
+    /// The SigLIP tower and projector do not train.
+    #[config(default = false)]
+    pub freeze_vision: bool,
+    /// PaliGemma's language model (and the token table) does not train.
+    #[config(default = false)]
+    pub freeze_language: bool,
+}
+
+impl PiBackboneConfig {
+    /// The critic module's configuration with the critic's head settings.
+    pub fn critic(
+        &self,
+        head: HeadKind,
+        action_conditioning: bool,
+        flow_steps: usize,
+    ) -> PiCriticConfig {
+        PiCriticConfig::new(self.model.clone(), head)
+            .with_action_conditioning(action_conditioning)
+            .with_flow_steps(flow_steps)
+            .with_suffix_actions(self.suffix_actions)
+    }
+}
 
 #[derive(Config, Debug)]
 pub struct PiCriticConfig {
@@ -155,6 +233,56 @@ impl PiInput {
     }
 }
 
+impl PiInput {
+    /// The small critic's batch as this backbone takes it: each camera's
+    /// values from [0, 1] to [-1, 1]; the text is already the prompt's ids
+    /// (the processor's, 0 = padding); state and actions zero-padded to
+    /// `action_dim`.
+    pub fn from_model_input(x: &ModelInput, action_dim: usize) -> PiInput {
+        let [b, c, ch, s, _] = x.images.dims();
+        let cameras = (0..c)
+            .map(|i| {
+                let im = x.images.clone().narrow(1, i, 1).reshape([b, ch, s, s]);
+                (im * 2.0 - 1.0, vec![true; b])
+            })
+            .collect();
+        let ids = x.text.clone();
+        let flat: Vec<i64> = ids
+            .to_data()
+            .convert::<i64>()
+            .try_to_vec::<i64>()
+            .expect("integer ids");
+        let len = ids.dims()[1];
+        let id_valid = flat
+            .chunks(len.max(1))
+            .map(|r| r.iter().map(|&i| i != 0).collect())
+            .collect();
+        PiInput {
+            cameras,
+            ids,
+            id_valid,
+            state: pad_last(x.state.clone(), action_dim),
+            actions: pad_last(x.actions.clone(), action_dim),
+        }
+    }
+}
+
+/// Zeros appended along the last dimension up to `dim`.
+pub fn pad_last<const D: usize>(x: Tensor<D>, dim: usize) -> Tensor<D> {
+    let mut shape = x.dims();
+    let have = shape[D - 1];
+    assert!(
+        have <= dim,
+        "{have} dimensions; the π backbone takes at most {dim}"
+    );
+    if have == dim {
+        return x;
+    }
+    shape[D - 1] = dim - have;
+    let zeros = Tensor::zeros(shape, &x.device());
+    Tensor::cat(vec![x, zeros], D - 1)
+}
+
 /// An encoded prefix and what the suffix takes from the input with it.
 #[derive(Debug, Clone)]
 pub struct PiPrefix {
@@ -169,6 +297,39 @@ pub struct PiPrefix {
 impl PiCritic {
     pub fn head(&self) -> HeadKind {
         self.head
+    }
+
+    /// Stops the vision tower (with the projector) and/or the language
+    /// model from training.
+    pub fn frozen(mut self, vision: bool, language: bool) -> PiCritic {
+        if vision {
+            self.pi.paligemma.vision = self.pi.paligemma.vision.no_grad();
+            self.pi.paligemma.projector = self.pi.paligemma.projector.no_grad();
+        }
+        if language {
+            self.pi.paligemma.language = self.pi.paligemma.language.no_grad();
+        }
+        self
+    }
+
+    /// [`PiCritic::scores`] without the prefix cache (one joint pass per
+    /// Euler step), for timing what the cache saves.
+    pub fn scores_uncached(&self, x: &PiInput, noise: Tensor<2>) -> Tensor<2> {
+        match self.head {
+            HeadKind::Bce => {
+                let [b, h] = noise.dims();
+                let device = noise.device();
+                sigmoid(self.velocity_uncached(
+                    x,
+                    Tensor::zeros([b, h], &device),
+                    Tensor::ones([b], &device),
+                ))
+            }
+            HeadKind::Flow => euler(noise, self.flow_steps, |x_t, t| {
+                self.velocity_uncached(x, x_t, t)
+            })
+            .clamp(0.0, 1.0),
+        }
     }
 
     /// This critic on another backbone of the same shape.

@@ -10,12 +10,15 @@ pub mod load;
 pub mod model;
 pub mod paligemma;
 pub mod prompt;
+pub mod setup;
 pub mod siglip;
 
 #[cfg(test)]
 mod critic_tests;
 #[cfg(test)]
 mod model_tests;
+#[cfg(test)]
+mod pipeline_tests;
 #[cfg(test)]
 mod prompt_tests;
 #[cfg(test)]

@@ -129,6 +129,21 @@ pub struct Tokens {
 }
 
 impl PromptTokenizer {
+    /// From the text of a `tokenizer.json`; `origin` names it in errors.
+    pub fn from_json(
+        json: &str,
+        max_len: usize,
+        origin: &Path,
+    ) -> Result<PromptTokenizer, PromptError> {
+        let inner: tokenizers::Tokenizer =
+            json.parse()
+                .map_err(|e: tokenizers::Error| PromptError::Tokenizer {
+                    path: origin.to_path_buf(),
+                    message: e.to_string(),
+                })?;
+        Ok(PromptTokenizer { inner, max_len })
+    }
+
     pub fn from_file(path: &Path, max_len: usize) -> Result<PromptTokenizer, PromptError> {
         let inner = tokenizers::Tokenizer::from_file(path).map_err(|e| PromptError::Tokenizer {
             path: path.to_path_buf(),
@@ -154,5 +169,69 @@ impl PromptTokenizer {
         ids.resize(self.max_len, 0);
         let valid = (0..self.max_len).map(|i| i < n).collect();
         Tokens { ids, valid }
+    }
+}
+
+/// π0's prompt: the cleaned instruction and a newline; the state goes to
+/// the suffix instead.
+pub fn prompt_pi0(instruction: &str) -> String {
+    let text: String = instruction
+        .trim()
+        .chars()
+        .map(|c| if c == '_' || c == '\n' { ' ' } else { c })
+        .collect();
+    format!("{text}\n")
+}
+
+/// The prompt a π critic's processor writes: π0.5's (with the state) or
+/// π0's, tokenised. Cheap to clone; equal when built from the same
+/// tokenizer text and form.
+#[derive(Clone)]
+pub struct Prompter {
+    tokenizer: std::sync::Arc<PromptTokenizer>,
+    json: std::sync::Arc<str>,
+    state_in_prompt: bool,
+}
+
+impl std::fmt::Debug for Prompter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Prompter")
+            .field("tokenizer_bytes", &self.json.len())
+            .field("max_len", &self.tokenizer.max_len)
+            .field("state_in_prompt", &self.state_in_prompt)
+            .finish()
+    }
+}
+
+impl PartialEq for Prompter {
+    fn eq(&self, o: &Prompter) -> bool {
+        self.state_in_prompt == o.state_in_prompt
+            && self.tokenizer.max_len == o.tokenizer.max_len
+            && self.json == o.json
+    }
+}
+
+impl Prompter {
+    pub fn new(
+        json: &str,
+        max_len: usize,
+        state_in_prompt: bool,
+        origin: &Path,
+    ) -> Result<Prompter, PromptError> {
+        Ok(Prompter {
+            tokenizer: std::sync::Arc::new(PromptTokenizer::from_json(json, max_len, origin)?),
+            json: json.into(),
+            state_in_prompt,
+        })
+    }
+
+    /// The prompt's ids, `max_len` of them, 0 = padding.
+    pub fn ids(&self, instruction: &str, normalised_state: &[f32]) -> Vec<i64> {
+        let text = if self.state_in_prompt {
+            prompt(instruction, normalised_state)
+        } else {
+            prompt_pi0(instruction)
+        };
+        self.tokenizer.encode(&text).ids
     }
 }

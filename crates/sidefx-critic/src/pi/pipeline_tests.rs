@@ -1,0 +1,153 @@
+//! The π critic through the critic's own pipeline at test sizes: a
+//! published-layout file and the tokenizer fixture in, the training loop
+//! with a frozen vision tower, a checkpoint, evaluation on held-out
+//! episodes.
+
+use super::critic::PiInit;
+use super::load::{Names, save};
+use super::model::{PiConfig, PiVariant};
+use super::setup::{self, Freeze, PiKind, PiSize};
+use crate::checkpoint;
+use crate::data::DataSpec;
+use crate::eval::{EvalConfig, evaluate};
+use crate::model::{CriticConfig, HeadKind};
+use crate::optim::OptimConfig;
+use crate::split::SplitConfig;
+use crate::train::{BEST, TrainConfig, train_on};
+use burn::tensor::Device;
+use sidefx_core::Quiet;
+use sidefx_dataset::Dataset;
+use sidefx_dataset::synthetic::SyntheticConfig;
+use std::path::Path;
+
+fn synthetic(dir: &Path) -> Dataset {
+    let cfg = SyntheticConfig {
+        episodes: 8,
+        min_len: 20,
+        max_len: 30,
+        image_height: 24,
+        image_width: 24,
+        seed: 5,
+        ..SyntheticConfig::default()
+    };
+    cfg.write_and_open(&dir.join("data")).unwrap()
+}
+
+/// π0.5 at test sizes with a token table the fixture tokenizer's ids fit
+/// (what `setup` makes of the test size).
+fn model() -> PiConfig {
+    let mut m = PiConfig::test_sizes(PiVariant::Pi05);
+    m.paligemma.language.vocab = 512;
+    m
+}
+
+fn quick(steps: usize) -> TrainConfig {
+    TrainConfig {
+        split: SplitConfig {
+            held_out: 2,
+            val_fraction: 0.2,
+            seed: 1,
+        },
+        stride: 3,
+        val_stride: 6,
+        min_val_chunks: 0,
+        batch_size: 4,
+        max_steps: steps,
+        eval_every: 3,
+        patience: 100,
+        min_steps: 0,
+        optim: OptimConfig::new()
+            .with_lr(3e-3)
+            .with_warmup_steps(0)
+            .with_total_steps(steps),
+        seed: 3,
+        threads: 1,
+        ..TrainConfig::default()
+    }
+}
+
+#[test]
+fn a_pi05_file_trains_into_a_critic_that_evaluates() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = synthetic(dir.path());
+    let device = Device::flex();
+    let base = dir.path().join("pi05_base.safetensors");
+    let pretrained = crate::seeding::seeded(&device, 8, || model().init(&device));
+    save(&pretrained, &base, &Names::pi()).unwrap();
+
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/pi/tokenizer.json");
+    let freeze = Freeze {
+        vision: true,
+        language: false,
+    };
+    let backbone = setup::backbone(
+        PiKind::Pi05,
+        PiSize::Test,
+        Some(&base),
+        &fixture,
+        40,
+        freeze,
+    )
+    .unwrap();
+    assert_eq!(backbone.init, PiInit::Pi05);
+    let spec = DataSpec::standard(&ds, 2).unwrap();
+    let cfg = spec
+        .size(&ds, CriticConfig::on_pi(backbone, HeadKind::Flow, 2))
+        .unwrap();
+    let run = dir.path().join("run");
+    let s = train_on(
+        &ds,
+        Some(&spec),
+        cfg,
+        quick(6),
+        &run,
+        false,
+        &device,
+        &Quiet,
+    )
+    .unwrap();
+    assert_eq!(s.steps, 6);
+    // The critic's new layers are all that the file lacks.
+    let report = s.init_report.expect("started from a file");
+    assert!(
+        report.contains("parameters newly initialised")
+            && report.contains("initialised: pi.chunk_in.weight")
+            && report.contains("initialised: pi.score_out.bias")
+            && !report.contains("initialised: pi.pi."),
+        "{report}"
+    );
+
+    let loaded = checkpoint::load(&run.join(BEST), &device).unwrap();
+    let pi = &loaded.critic.pi.as_ref().expect("a π critic").pi;
+    let vals = |t: burn::tensor::Tensor<4>| t.into_data().try_to_vec::<f32>().unwrap();
+    // The frozen tower is the file's; the language model trained.
+    let patch = |m: &super::model::PiModel| {
+        vals(m.paligemma.vision.embeddings.patch_embedding.weight.val())
+    };
+    assert_eq!(patch(pi), patch(&pretrained), "the vision tower was frozen");
+    let q = |m: &super::model::PiModel| {
+        m.paligemma.language.layers[0]
+            .self_attn
+            .q_proj
+            .weight
+            .val()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap()
+    };
+    assert_ne!(q(pi), q(&pretrained), "the language model trains");
+
+    let ec = EvalConfig {
+        stride: 4,
+        threads: 1,
+        ..EvalConfig::default()
+    };
+    let r = evaluate(&ds, &run.join(BEST), &ec, &device, &|_, _, _| {}).unwrap();
+    assert_eq!(r.episode_count, 2);
+    assert!(r.evaluation.chunks > 0);
+    let method = &r.record.method;
+    assert!(
+        method.contains("side effect critic") && method.contains("π0.5"),
+        "{method}"
+    );
+}

@@ -1,0 +1,90 @@
+//! A π backbone as a person asks for it: which model (π0.5, π0, or π0.5's
+//! architecture on a PaliGemma), the file that initialises it, the
+//! tokenizer, which parts train. Checked here, before a run starts.
+
+use super::critic::{PiBackboneConfig, PiInit};
+use super::model::PiConfig;
+use super::prompt::PromptTokenizer;
+use std::path::{Path, PathBuf};
+
+/// Which backbone to fine-tune.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PiKind {
+    Pi05,
+    Pi0,
+    /// π0.5's architecture initialised from a PaliGemma checkpoint.
+    PaliGemma,
+}
+
+/// The published sizes, or `transformers`' test sizes (for smoke runs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PiSize {
+    Full,
+    Test,
+}
+
+/// Which parts of the backbone train.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Freeze {
+    pub vision: bool,
+    pub language: bool,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum SetupError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error(transparent)]
+    Tokenizer(#[from] super::prompt::PromptError),
+    #[error("{path}: not a safetensors file: {message}")]
+    Weights { path: PathBuf, message: String },
+}
+
+/// The backbone's configuration: `tokenizer` read whole and checked,
+/// `init` (when given) checked to be a safetensors file; without one the
+/// weights are random.
+pub fn backbone(
+    kind: PiKind,
+    size: PiSize,
+    init: Option<&Path>,
+    tokenizer: &Path,
+    prompt_len: usize,
+    freeze: Freeze,
+) -> Result<PiBackboneConfig, SetupError> {
+    let json = std::fs::read_to_string(tokenizer).map_err(|source| SetupError::Io {
+        path: tokenizer.to_path_buf(),
+        source,
+    })?;
+    PromptTokenizer::from_json(&json, prompt_len, tokenizer)?;
+    if let Some(path) = init {
+        super::load::read_header(path).map_err(|e| SetupError::Weights {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+    }
+    let model = match (kind, size) {
+        (PiKind::Pi0, PiSize::Full) => PiConfig::pi0(),
+        (_, PiSize::Full) => PiConfig::pi05(),
+        (PiKind::Pi0, PiSize::Test) => PiConfig::test_sizes(super::model::PiVariant::Pi0),
+        (_, PiSize::Test) => PiConfig::test_sizes(super::model::PiVariant::Pi05),
+    };
+    let mut model = model;
+    if size == PiSize::Test {
+        // Room for a real tokenizer's ids at the test width.
+        model.paligemma.language.vocab = model.paligemma.language.vocab.max(512);
+    }
+    let label = match (kind, init) {
+        (_, None) => PiInit::Random,
+        (PiKind::Pi05, Some(_)) => PiInit::Pi05,
+        (PiKind::Pi0, Some(_)) => PiInit::Pi0,
+        (PiKind::PaliGemma, Some(_)) => PiInit::PaliGemma,
+    };
+    Ok(PiBackboneConfig::new(model, label, json)
+        .with_init_file(init.map(|p| p.display().to_string()))
+        .with_prompt_len(prompt_len)
+        .with_freeze_vision(freeze.vision)
+        .with_freeze_language(freeze.language))
+}
