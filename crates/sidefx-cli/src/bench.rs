@@ -42,6 +42,21 @@ pub struct BenchArgs {
     /// the server without it.
     #[arg(long)]
     pub serve_critic: Option<std::path::PathBuf>,
+    /// `--suite pi`: which backbone.
+    #[arg(long, value_enum, default_value = "pi05")]
+    pub pi: crate::critic::BackboneArg,
+    /// `--suite pi`: the published sizes or `transformers`' test sizes.
+    #[arg(long, value_enum, default_value = "full")]
+    pub pi_size: crate::critic::PiSizeArg,
+    /// `--suite pi`: the language model and the expert in bf16.
+    #[arg(long)]
+    pub bf16: bool,
+    /// `--suite pi`: parts that do not train in the timed training step.
+    #[arg(long, value_enum, default_value = "none")]
+    pub freeze: crate::critic::FreezeArg,
+    /// `--suite pi`: the training step's batch (0 = no training step).
+    #[arg(long, default_value_t = 2)]
+    pub train_batch: usize,
     #[arg(long, conflicts_with = "markdown")]
     pub json: bool,
     /// Print a Markdown title and table (as scripts/gpu-check collects).
@@ -60,6 +75,9 @@ pub enum Suite {
     Video,
     /// `sidefx serve` against calling the critic directly.
     Serve,
+    /// The critic on a π backbone with random weights (`--pi`,
+    /// `--pi-size`, `--bf16`, `--freeze`); not part of `all`.
+    Pi,
     All,
 }
 
@@ -354,6 +372,11 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         rows.extend(r);
         detail.insert("critic".into(), serde_json::to_value(&b)?);
     }
+    if a.suite == Suite::Pi {
+        let (r, b) = pi_rows(&a)?;
+        rows.extend(r);
+        detail.insert("pi".into(), serde_json::to_value(&b)?);
+    }
     if on(Suite::Serve) {
         match (&a.serve_critic, a.suite) {
             (Some(run), _) => {
@@ -406,6 +429,76 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The critic on a π backbone, random weights, on the chosen device.
+fn pi_rows(a: &BenchArgs) -> Result<(Vec<Row>, sidefx_critic::pi::bench::PiBench)> {
+    use sidefx_critic::pi::bench::{PiBenchConfig, run};
+    let (kind, size, freeze) = crate::critic::pi_choice(a.pi, a.pi_size, a.freeze)?;
+    let pi = sidefx_critic::pi::setup::random(kind, size)
+        .with_bf16(a.bf16)
+        .with_freeze_vision(freeze.vision)
+        .with_freeze_language(freeze.language);
+    let cfg =
+        sidefx_critic::model::CriticConfig::on_pi(pi, sidefx_critic::model::HeadKind::Flow, 2);
+    let bc = PiBenchConfig {
+        repeat: a.repeat as usize,
+        train_batch: a.train_batch,
+        ..PiBenchConfig::default()
+    };
+    let pb = indicatif::ProgressBar::new_spinner();
+    let b = run(&cfg, &bc, &a.device.open()?, &|stage| {
+        pb.set_message(format!("π critic: {stage}"))
+    });
+    pb.finish_and_clear();
+    let k = b.candidates;
+    let name = |what: &str| {
+        format!(
+            "π critic ({}, {}): {what}",
+            if b.bf16 { "bf16" } else { "f32" },
+            b.device
+        )
+    };
+    let mut rows = vec![
+        row(name("parameters"), "M", vec![b.parameters as f64 / 1e6]),
+        row(name("building it"), "s", vec![b.init_seconds]),
+        spread(
+            &name(&format!(
+                "1 chunk (H={}, {} flow steps)",
+                cfg.horizon, b.flow_steps
+            )),
+            "ms",
+            b.one_chunk,
+        ),
+        spread(&name(&format!("{k} candidate chunks")), "ms", b.k_chunks),
+        spread(
+            &name("1 chunk, no prefix cache"),
+            "ms",
+            b.one_chunk_uncached,
+        ),
+    ];
+    if let Some(t) = b.train_step {
+        rows.push(spread(
+            &name(&format!("training step (batch {})", b.train_batch)),
+            "ms",
+            t,
+        ));
+    }
+    for (what, mib) in [
+        (
+            "device memory reserved after scoring",
+            b.device_reserved_after_scoring_mib,
+        ),
+        (
+            "device memory reserved after training",
+            b.device_reserved_after_training_mib,
+        ),
+    ] {
+        if let Some(mib) = mib {
+            rows.push(row(name(what), "MiB", vec![mib]));
+        }
+    }
+    Ok((rows, b))
 }
 
 fn serve_rows(

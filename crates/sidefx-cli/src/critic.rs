@@ -12,6 +12,7 @@ use sidefx_critic::data::DataSpec;
 use sidefx_critic::eval::{EvalConfig, EvalEpisodes, evaluate};
 use sidefx_critic::model::HeadKind;
 use sidefx_critic::optim::OptimConfig;
+use sidefx_critic::pi::setup::{Freeze, PiKind, PiSize};
 use sidefx_critic::scoring::FlowStart;
 use sidefx_critic::split::SplitConfig;
 use sidefx_critic::train::{BEST, TrainConfig, train_on};
@@ -84,6 +85,10 @@ pub struct TrainArgs {
     /// Parts of a π backbone that do not train.
     #[arg(long, value_enum, default_value = "none")]
     pub freeze: FreezeArg,
+    /// A π backbone's language model and expert in bf16 (the vision tower,
+    /// norms and projections stay f32).
+    #[arg(long)]
+    pub bf16: bool,
     #[arg(long, value_enum, default_value = "flow")]
     pub head: Head,
     /// Scene-only ablation: the critic never sees the candidate actions.
@@ -313,6 +318,29 @@ pub struct EvalArgs {
     pub device: DeviceArg,
 }
 
+/// The π backbone the flags name.
+pub fn pi_choice(
+    backbone: BackboneArg,
+    size: PiSizeArg,
+    freeze: FreezeArg,
+) -> Result<(PiKind, PiSize, Freeze)> {
+    let kind = match backbone {
+        BackboneArg::Small => bail!("not a π backbone: pi05, pi0 or paligemma"),
+        BackboneArg::Pi05 => PiKind::Pi05,
+        BackboneArg::Pi0 => PiKind::Pi0,
+        BackboneArg::Paligemma => PiKind::PaliGemma,
+    };
+    let size = match size {
+        PiSizeArg::Full => PiSize::Full,
+        PiSizeArg::Test => PiSize::Test,
+    };
+    let freeze = Freeze {
+        vision: matches!(freeze, FreezeArg::Vision | FreezeArg::Both),
+        language: matches!(freeze, FreezeArg::Language | FreezeArg::Both),
+    };
+    Ok((kind, size, freeze))
+}
+
 pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
     let ds = Dataset::open(&a.data).with_context(|| format!("opening {}", a.data.display()))?;
     let head = match a.head {
@@ -322,31 +350,19 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
     let preset = match a.backbone {
         BackboneArg::Small => a.config.config(head),
         kind => {
-            use sidefx_critic::pi::setup::{self, Freeze, PiKind, PiSize};
             let Some(tokenizer) = &a.tokenizer else {
                 bail!("a π backbone needs --tokenizer (PaliGemma's tokenizer.json)");
             };
-            let kind = match kind {
-                BackboneArg::Pi0 => PiKind::Pi0,
-                BackboneArg::Paligemma => PiKind::PaliGemma,
-                _ => PiKind::Pi05,
-            };
-            let size = match a.pi_size {
-                PiSizeArg::Full => PiSize::Full,
-                PiSizeArg::Test => PiSize::Test,
-            };
-            let freeze = Freeze {
-                vision: matches!(a.freeze, FreezeArg::Vision | FreezeArg::Both),
-                language: matches!(a.freeze, FreezeArg::Language | FreezeArg::Both),
-            };
-            let pi = setup::backbone(
+            let (kind, size, freeze) = pi_choice(kind, a.pi_size, a.freeze)?;
+            let pi = sidefx_critic::pi::setup::backbone(
                 kind,
                 size,
                 a.init.as_deref(),
                 tokenizer,
                 a.prompt_len,
                 freeze,
-            )?;
+            )?
+            .with_bf16(a.bf16);
             let cameras = a.config.config(head).cameras;
             sidefx_critic::model::CriticConfig::on_pi(pi, head, cameras)
         }

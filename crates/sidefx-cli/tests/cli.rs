@@ -980,4 +980,41 @@ fn a_pi05_file_fine_tunes_and_is_the_row_of_table_two() {
     ]);
     assert!(o.contains("# Table II") && o.contains("| π0.5 |"), "{o}");
     assert!(table.join("table.json").exists());
+
+    // The π timing at the test size, in bf16 with the tower frozen.
+    let v: serde_json::Value = serde_json::from_str(&ok(&[
+        "bench",
+        "--suite",
+        "pi",
+        "--pi-size",
+        "test",
+        "--bf16",
+        "--freeze",
+        "vision",
+        "--repeat",
+        "1",
+        "--train-batch",
+        "1",
+        "--json",
+    ]))
+    .unwrap();
+    let names: Vec<&str> = v["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["name"].as_str().unwrap())
+        .collect();
+    for want in [
+        "1 chunk (H=6, 10 flow steps)",
+        "16 candidate chunks",
+        "training step (batch 1)",
+    ] {
+        assert!(
+            names
+                .iter()
+                .any(|n| n.starts_with("π critic (bf16") && n.ends_with(want)),
+            "{want}: {names:?}"
+        );
+    }
+    assert_eq!(v["detail"]["pi"]["frozen_vision"], true);
 }

@@ -97,7 +97,12 @@ pub struct CriticBench {
     pub device_reserved_mib: Option<f64>,
 }
 
-fn input(cfg: &CriticConfig, b: usize, rng: &mut ChaCha8Rng, device: &Device) -> ModelInput {
+pub(crate) fn input(
+    cfg: &CriticConfig,
+    b: usize,
+    rng: &mut ChaCha8Rng,
+    device: &Device,
+) -> ModelInput {
     let s = cfg.image_size;
     let mut uniform = |n: usize, lo: f32, hi: f32| -> Vec<f32> {
         (0..n).map(|_| rng.random_range(lo..hi)).collect()
@@ -120,7 +125,7 @@ fn input(cfg: &CriticConfig, b: usize, rng: &mut ChaCha8Rng, device: &Device) ->
     }
 }
 
-fn time(repeat: usize, mut f: impl FnMut()) -> Timing {
+pub(crate) fn time(repeat: usize, mut f: impl FnMut()) -> Timing {
     f(); // warm-up
     Timing::of(
         (0..repeat.max(1))

@@ -348,7 +348,10 @@ impl CriticConfig {
                 aux: None,
                 aux_weight: 0.0,
                 backbone: None,
-                pi: Some(pi.init(device)),
+                pi: Some(
+                    pi.init(device)
+                        .with_precision(self.pi.as_ref().is_some_and(|p| p.bf16)),
+                ),
                 prefix_layout: PrefixLayout::Joint,
                 horizon: self.horizon,
                 action_patch: 1,
@@ -502,7 +505,9 @@ impl Critic {
             .and_then(|p| Some((p, p.init_file.as_ref()?)))
         {
             Some((pi, file)) => {
-                let (c, report) = crate::pi::load::load(self, Path::new(file), &pi.init.names())?;
+                let (mut c, report) =
+                    crate::pi::load::load(self, Path::new(file), &pi.init.names())?;
+                c.pi = c.pi.map(|p| p.with_precision(pi.bf16));
                 Ok((c, Some(report)))
             }
             None => Ok((self, None)),

@@ -18,7 +18,7 @@ use burn::config::Config;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::sigmoid;
-use burn::tensor::{Device, Int, Tensor, TensorData};
+use burn::tensor::{DType, Device, Int, Tensor, TensorData};
 
 /// What a π critic's backbone starts from.
 #[derive(Config, Debug, Copy, PartialEq, Eq)]
@@ -80,6 +80,10 @@ pub struct PiBackboneConfig {
     /// PaliGemma's language model (and the token table) does not train.
     #[config(default = false)]
     pub freeze_language: bool,
+    /// The language model and the expert in bf16 (see
+    /// [`super::precision`]): half the memory of their weights.
+    #[config(default = false)]
+    pub bf16: bool,
 }
 
 impl PiBackboneConfig {
@@ -332,6 +336,23 @@ impl PiCritic {
         }
     }
 
+    /// Every weight in f32, then with `bf16` the language model and the
+    /// expert in bf16: the precision the model runs at, whatever dtypes a
+    /// loaded file had.
+    pub fn with_precision(self, bf16: bool) -> PiCritic {
+        let c = super::precision::cast_all(self, DType::F32);
+        if bf16 { c.into_bf16() } else { c }
+    }
+
+    /// The language model and the expert in bf16 (see
+    /// [`super::precision`]); everything else stays f32.
+    pub fn into_bf16(mut self) -> PiCritic {
+        use super::precision::cast_gemma;
+        self.pi.paligemma.language = cast_gemma(self.pi.paligemma.language, DType::BF16);
+        self.pi.expert = cast_gemma(self.pi.expert, DType::BF16);
+        self
+    }
+
     /// This critic on another backbone of the same shape.
     pub fn with_backbone(self, pi: PiModel) -> PiCritic {
         PiCritic { pi, ..self }
@@ -347,7 +368,7 @@ impl PiCritic {
         let pre = self.pi.embed_prefix(&x.cameras, x.ids.clone(), &x.id_valid);
         match &self.chunk_in {
             Some(chunk) => {
-                let tokens = chunk.forward(x.actions.clone());
+                let tokens = chunk.forward(x.actions.clone()).cast(pre.tokens.dtype());
                 let h = tokens.dims()[1];
                 let valid = pre
                     .valid
@@ -403,7 +424,7 @@ impl PiCritic {
         let [b, s, w] = out.dims();
         let h = self.horizon();
         self.score_out
-            .forward(out.slice([0..b, s - h..s, 0..w]))
+            .forward(out.slice([0..b, s - h..s, 0..w]).cast(DType::F32))
             .reshape([b, h])
     }
 

@@ -211,12 +211,16 @@ fn candidates_score_as_their_own_batch() {
 #[test]
 fn training_steps_lower_the_loss() {
     let ad = Device::flex().autodiff();
-    for (v, head) in [
-        (PiVariant::Pi05, HeadKind::Flow),
-        (PiVariant::Pi0, HeadKind::Bce),
+    for (v, head, bf16) in [
+        (PiVariant::Pi05, HeadKind::Flow, false),
+        (PiVariant::Pi0, HeadKind::Bce, false),
+        (PiVariant::Pi05, HeadKind::Flow, true),
     ] {
         let cfg = config(v, head);
         let mut c = critic(&cfg, 3, &ad);
+        if bf16 {
+            c = c.into_bf16();
+        }
         let x = input(&cfg, 5, &ad);
         let h = cfg.pi.horizon;
         let y: Vec<f32> = (0..2 * h).map(|i| (i % 3 == 0) as u8 as f32).collect();
@@ -232,7 +236,7 @@ fn training_steps_lower_the_loss() {
             c = trainer.step_module(c, loss).0;
         }
         let last = loss_of(&c).into_scalar::<f32>();
-        eprintln!("{v:?} {head:?}: loss {first} → {last}");
+        eprintln!("{v:?} {head:?} bf16 {bf16}: loss {first} → {last}");
         assert!(first.is_finite() && last < 0.8 * first, "{first} → {last}");
         if head == HeadKind::Bce {
             // Below the labels' entropy (a third positive: 0.637 nats),
@@ -328,4 +332,85 @@ fn a_paligemma_checkpoint_initialises_the_no_robot_critic() {
             .all(|p| !p.starts_with("pi.paligemma."))
     );
     assert!(c.chunk_in.is_none());
+}
+
+#[test]
+fn bf16_weights_score_as_f32_ones_do_within_bf16_precision() {
+    let device = Device::flex();
+    for v in VARIANTS {
+        let cfg = config(v, HeadKind::Flow);
+        let c = critic(&cfg, 3, &device);
+        let half = c.clone().into_bf16();
+        let dtype = |m: &PiCritic| {
+            m.pi.paligemma.language.layers[0]
+                .mlp
+                .up_proj
+                .weight
+                .val()
+                .dtype()
+        };
+        assert_eq!(dtype(&half), burn::tensor::DType::BF16);
+        // Norms, the vision tower and the new layers stay f32.
+        let norm = half.pi.paligemma.language.layers[0]
+            .input_layernorm
+            .weight
+            .as_ref()
+            .unwrap();
+        assert_eq!(norm.val().dtype(), burn::tensor::DType::F32);
+        assert_eq!(half.score_in.weight.val().dtype(), burn::tensor::DType::F32);
+        let x = input(&cfg, 5, &device);
+        let (x_t, t) = flow_point(2, cfg.pi.horizon, &device);
+        let a = values(c.velocity(&c.encode(&x), x_t.clone(), t.clone()));
+        let b = values(half.velocity(&half.encode(&x), x_t, t));
+        let scale = a.iter().fold(0.0f32, |m, x| m.max(x.abs()));
+        let d = max_diff(&a, &b);
+        eprintln!("{v:?}: bf16 against f32 {d} (velocities up to {scale})");
+        // bf16 keeps 8 bits of mantissa: a few parts in a hundred after
+        // two layers of rounding, far from agreeing by chance.
+        assert!(d > 0.0 && d < 0.05 * scale.max(1.0), "{d}");
+    }
+}
+
+#[test]
+fn a_bf16_file_loads_at_the_precision_the_critic_runs_at() {
+    use super::precision::cast_all;
+    let device = Device::flex();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(PiVariant::Pi05, HeadKind::Flow);
+    let pretrained =
+        crate::seeding::seeded(&device, 1, || open_gates(cfg.pi.init(&device), &device));
+    let file = dir.path().join("bf16.safetensors");
+    save(
+        &cast_all(pretrained.clone(), burn::tensor::DType::BF16),
+        &file,
+        &Names::pi(),
+    )
+    .unwrap();
+    let header = super::load::read_header(&file).unwrap();
+    assert!(header.values().all(|e| e.dtype == "BF16"));
+    let x = input(&cfg, 5, &device);
+    let (x_t, t) = flow_point(2, cfg.pi.horizon, &device);
+    let fresh = critic(&cfg, 2, &device);
+    let reference = fresh.clone().with_backbone(pretrained);
+    let want = values(reference.velocity(&reference.encode(&x), x_t.clone(), t.clone()));
+    for bf16 in [false, true] {
+        let (c, _) = load(fresh.clone(), &file, &Names::pi_critic()).unwrap();
+        let c = c.with_precision(bf16);
+        let vision = &c.pi.paligemma.vision.embeddings.patch_embedding.weight;
+        assert_eq!(
+            vision.val().dtype(),
+            burn::tensor::DType::F32,
+            "the tower runs in f32"
+        );
+        let mlp = c.pi.expert.layers[0].mlp.up_proj.weight.val().dtype();
+        let want_dtype = if bf16 {
+            burn::tensor::DType::BF16
+        } else {
+            burn::tensor::DType::F32
+        };
+        assert_eq!(mlp, want_dtype);
+        let got = values(c.velocity(&c.encode(&x), x_t.clone(), t.clone()));
+        let d = max_diff(&got, &want);
+        assert!(d < 0.05, "bf16 {bf16}: {d}");
+    }
 }

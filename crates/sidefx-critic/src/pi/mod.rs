@@ -1,6 +1,7 @@
 //! The π0 / π0.5 backbone: PaliGemma (SigLIP and Gemma) in the hub's
 //! naming, so the published weights load by name (see `load`).
 
+pub mod bench;
 pub mod cache;
 pub mod critic;
 pub mod gemma;
@@ -9,6 +10,7 @@ pub mod layout;
 pub mod load;
 pub mod model;
 pub mod paligemma;
+pub mod precision;
 pub mod prompt;
 pub mod setup;
 pub mod siglip;

@@ -252,15 +252,20 @@ impl PiModel {
         let mut tokens = Vec::new();
         let b = ids.dims()[0];
         let mut valid = vec![Vec::new(); b];
+        let text = self.paligemma.embed_text(ids);
         for (images, present) in cameras {
-            let t = self.paligemma.embed_images(images.clone());
+            // The tower runs in f32; the language model in its own dtype.
+            let t = self
+                .paligemma
+                .embed_images(images.clone())
+                .cast(text.dtype());
             let n = t.dims()[1];
             for (row, v) in valid.iter_mut().enumerate() {
                 v.extend(std::iter::repeat_n(present[row], n));
             }
             tokens.push(t);
         }
-        tokens.push(self.paligemma.embed_text(ids));
+        tokens.push(text);
         for (v, ids) in valid.iter_mut().zip(id_valid) {
             v.extend_from_slice(ids);
         }
@@ -296,7 +301,7 @@ impl PiModel {
         let time = time_embedding(t, w);
         let mut ar = vec![false; h];
         ar[0] = true;
-        match (&self.time_mlp_in, &self.time_mlp_out) {
+        let (tokens, cond, ar) = match (&self.time_mlp_in, &self.time_mlp_out) {
             (Some(a), Some(o)) => {
                 let cond = silu(o.forward(silu(a.forward(time))));
                 (tokens, Some(cond), ar)
@@ -323,7 +328,14 @@ impl PiModel {
                 flags.extend(ar);
                 (Tensor::cat(vec![s, mixed], 1), None, flags)
             }
-        }
+        };
+        (tokens.cast(self.expert_dtype()), cond, ar)
+    }
+
+    /// The dtype the action expert computes in (its weights', see
+    /// [`super::precision`]).
+    pub fn expert_dtype(&self) -> burn::tensor::DType {
+        self.expert.layers[0].self_attn.q_proj.weight.val().dtype()
     }
 
     /// The velocity `[b, H, action_dim]` at `x_t`, `t`: one joint pass of
@@ -350,7 +362,9 @@ impl PiModel {
             cond.as_ref(),
         );
         let [b, _, w] = out.dims();
-        self.action_out_proj
-            .forward(out.slice([0..b, s - h..s, 0..w]))
+        self.action_out_proj.forward(
+            out.slice([0..b, s - h..s, 0..w])
+                .cast(burn::tensor::DType::F32),
+        )
     }
 }

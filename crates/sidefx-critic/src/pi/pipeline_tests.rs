@@ -151,3 +151,49 @@ fn a_pi05_file_trains_into_a_critic_that_evaluates() {
         "{method}"
     );
 }
+
+#[test]
+fn the_pi_benchmark_measures_every_figure() {
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/pi/tokenizer.json");
+    let pi = setup::backbone(
+        PiKind::Pi05,
+        PiSize::Test,
+        None,
+        &fixture,
+        24,
+        Freeze::default(),
+    )
+    .unwrap()
+    .with_bf16(true)
+    .with_freeze_vision(true);
+    let cfg = CriticConfig::on_pi(pi, HeadKind::Flow, 2);
+    let bc = super::bench::PiBenchConfig {
+        repeat: 2,
+        candidates: 3,
+        train_batch: 2,
+        train_steps: 1,
+    };
+    let b = super::bench::run(&cfg, &bc, &Device::flex(), &|_| {});
+    let model = cfg.init(&Device::flex());
+    assert_eq!(b.parameters, burn::module::Module::num_params(&model));
+    assert_eq!(b.backbone, "random initialisation");
+    assert!(b.bf16 && b.frozen_vision && !b.frozen_language);
+    // Two 20-pixel cameras in 5-pixel patches, the prompt, the chunk.
+    assert_eq!(b.prefix_tokens, 2 * 16 + 24 + 6);
+    for t in [
+        b.one_chunk,
+        b.k_chunks,
+        b.one_chunk_uncached,
+        b.train_step.unwrap(),
+    ] {
+        assert!(
+            t.min > 0.0 && t.min <= t.median && t.median <= t.max,
+            "{t:?}"
+        );
+    }
+    assert_eq!((b.candidates, b.flow_steps), (3, 10));
+    assert!(
+        b.device_reserved_after_scoring_mib.is_none(),
+        "the CPU reports no pool"
+    );
+}

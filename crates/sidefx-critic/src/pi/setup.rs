@@ -43,6 +43,28 @@ pub enum SetupError {
     Weights { path: PathBuf, message: String },
 }
 
+/// The model of `kind` at `size`.
+pub fn model(kind: PiKind, size: PiSize) -> PiConfig {
+    use super::model::PiVariant;
+    let mut model = match (kind, size) {
+        (PiKind::Pi0, PiSize::Full) => PiConfig::pi0(),
+        (_, PiSize::Full) => PiConfig::pi05(),
+        (PiKind::Pi0, PiSize::Test) => PiConfig::test_sizes(PiVariant::Pi0),
+        (_, PiSize::Test) => PiConfig::test_sizes(PiVariant::Pi05),
+    };
+    if size == PiSize::Test {
+        // Room for a real tokenizer's ids at the test width.
+        model.paligemma.language.vocab = model.paligemma.language.vocab.max(512);
+    }
+    model
+}
+
+/// A backbone of random weights and no tokenizer, for timing: what reads
+/// it takes token ids directly, never a prompt.
+pub fn random(kind: PiKind, size: PiSize) -> PiBackboneConfig {
+    PiBackboneConfig::new(model(kind, size), PiInit::Random, String::new())
+}
+
 /// The backbone's configuration: `tokenizer` read whole and checked,
 /// `init` (when given) checked to be a safetensors file; without one the
 /// weights are random.
@@ -65,17 +87,7 @@ pub fn backbone(
             message: e.to_string(),
         })?;
     }
-    let model = match (kind, size) {
-        (PiKind::Pi0, PiSize::Full) => PiConfig::pi0(),
-        (_, PiSize::Full) => PiConfig::pi05(),
-        (PiKind::Pi0, PiSize::Test) => PiConfig::test_sizes(super::model::PiVariant::Pi0),
-        (_, PiSize::Test) => PiConfig::test_sizes(super::model::PiVariant::Pi05),
-    };
-    let mut model = model;
-    if size == PiSize::Test {
-        // Room for a real tokenizer's ids at the test width.
-        model.paligemma.language.vocab = model.paligemma.language.vocab.max(512);
-    }
+    let model = model(kind, size);
     let label = match (kind, init) {
         (_, None) => PiInit::Random,
         (PiKind::Pi05, Some(_)) => PiInit::Pi05,
