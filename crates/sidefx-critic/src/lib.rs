@@ -5,12 +5,15 @@
 //! positions and a key/value cache ([`attention`]), transformer blocks with
 //! RMSNorm and a gated-GELU MLP ([`block`]), a backbone whose prefix is
 //! encoded once and reused ([`backbone`]), the prefix/suffix mask
-//! ([`mask`]), the critic with its flow-matching and BCE heads ([`model`]),
+//! ([`mask`]), the heads' losses and sampler ([`head`]), the critic with
+//! its flow-matching and BCE heads ([`model`]), the π0/π0.5 backbone and
+//! the critic on it ([`pi`]),
 //! and the optimisation step ([`optim`]) and quantile normalisation ([`normalize`]).
 pub use burn;
 
 pub mod attention;
 pub mod backbone;
+pub mod batch;
 pub mod bench;
 pub mod block;
 pub mod checkpoint;
@@ -24,6 +27,7 @@ pub mod eval;
 pub mod fit;
 pub mod gate;
 pub mod grads;
+pub mod head;
 pub mod input;
 pub mod judge;
 pub mod mask;

@@ -5,7 +5,9 @@
 //! query (the BCE head).
 
 use crate::backbone::{Backbone, BackboneConfig, PrefixCache};
+pub use crate::batch::{ModelInput, PAD, text_ids};
 use crate::encoder::{ObservationConfig, ObservationEncoder, table};
+pub use crate::head::{HeadKind, bce_loss, euler, flow_loss, noised};
 use crate::pi::critic::{PiBackboneConfig, PiCritic, PiCriticConfig, PiInput};
 use crate::pi::load::{LoadError, LoadReport};
 use crate::stem::CameraStem;
@@ -13,17 +15,8 @@ use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::sigmoid;
-use burn::tensor::{Device, Int, Tensor};
+use burn::tensor::{Device, Tensor};
 use std::path::Path;
-
-/// Which head scores the actions.
-#[derive(Config, Debug, Copy, PartialEq, Eq)]
-pub enum HeadKind {
-    /// Flow matching over per-action scores, integrated with Euler steps.
-    Flow,
-    /// Per-action logits trained with binary cross-entropy.
-    Bce,
-}
 
 /// How the prefix's observation and action tokens attend to each other.
 #[derive(Config, Debug, Copy, PartialEq, Eq)]
@@ -118,9 +111,6 @@ pub struct CriticConfig {
 /// Bound of the auxiliary target's normalised values (see
 /// [`Critic::loss`]).
 pub const AUX_CLIP: f64 = 3.0;
-
-/// Byte id of padding; bytes are shifted by one.
-pub const PAD: i64 = 0;
 
 impl CriticConfig {
     /// A preset: `d` wide, `layers` deep, on `image`-pixel cameras.
@@ -455,32 +445,6 @@ impl Prefix {
     }
 }
 
-/// A batch of observations and candidate chunks, already normalised.
-#[derive(Debug, Clone)]
-pub struct ModelInput {
-    /// `[batch, cameras, 3, size, size]`, values in [0, 1].
-    pub images: Tensor<5>,
-    /// `[batch, text_len]` byte ids (byte + 1; 0 = padding).
-    pub text: Tensor<2, Int>,
-    /// `[batch, state_dim]`.
-    pub state: Tensor<2>,
-    /// `[batch, horizon, action_dim]`.
-    pub actions: Tensor<3>,
-    /// `[batch, environment]`, for a critic of environment state.
-    pub environment: Option<Tensor<2>>,
-}
-
-/// Instruction bytes as ids, cut or padded to `len`.
-pub fn text_ids(instruction: &str, len: usize) -> Vec<i64> {
-    let mut ids: Vec<i64> = instruction
-        .bytes()
-        .take(len)
-        .map(|b| b as i64 + 1)
-        .collect();
-    ids.resize(len, PAD);
-    ids
-}
-
 impl Critic {
     pub fn head(&self) -> HeadKind {
         self.head
@@ -762,67 +726,11 @@ impl Critic {
     }
 }
 
-/// π0.5's flow convention: `x_t = t·noise + (1 − t)·y`, `t` `[batch]`.
-pub fn noised(y: &Tensor<2>, noise: &Tensor<2>, t: &Tensor<1>) -> Tensor<2> {
-    let tt = t.clone().unsqueeze_dim::<2>(1);
-    tt.clone() * noise.clone() + (tt.neg() + 1.0) * y.clone()
-}
-
-/// The flow head's loss: the squared error of velocity `v` against the
-/// target `noise − y`, summed where `mask` is 1 and divided by its count;
-/// each sample's error times `max(t, 0.05)²` when `t_weight` is given.
-pub fn flow_loss(
-    v: Tensor<2>,
-    noise: Tensor<2>,
-    y: Tensor<2>,
-    mask: Tensor<2>,
-    t_weight: Option<&Tensor<1>>,
-) -> Tensor<1> {
-    let count = mask.clone().sum().clamp_min(1.0);
-    let mut err = (v - (noise - y)).powf_scalar(2.0) * mask;
-    if let Some(t) = t_weight {
-        let tt = t.clone().unsqueeze_dim::<2>(1);
-        err = err * tt.clamp_min(0.05).powf_scalar(2.0);
-    }
-    err.sum() / count
-}
-
-/// The BCE head's loss: stable BCE of logits `z` against `y` where `mask`
-/// is 1, positives weighted by `pos_weight`, divided by the mask's count.
-pub fn bce_loss(z: Tensor<2>, y: Tensor<2>, mask: Tensor<2>, pos_weight: f64) -> Tensor<1> {
-    let count = mask.clone().sum().clamp_min(1.0);
-    // −[w·y·log σ(z) + (1−y)·log(1−σ(z))], with log σ(z) = −softplus(−z)
-    let softplus = |v: Tensor<2>| burn::tensor::activation::softplus(v, 1.0);
-    let pos = softplus(z.clone().neg()) * y.clone() * pos_weight;
-    let neg = softplus(z) * (y.neg() + 1.0);
-    ((pos + neg) * mask).sum() / count
-}
-
 /// `[batch, H, D]` actions as `[batch, H/p, p·D]`: token j holds actions
 /// j·p .. j·p + p.
 fn patched(actions: Tensor<3>, p: usize) -> Tensor<3> {
     let [b, h, a] = actions.dims();
     actions.reshape([b, h / p, p * a])
-}
-
-/// Integrates a flow from noise at t = 1 to data at t = 0 in `steps` Euler
-/// steps, `x ← x − v(x, t)·dt`; `velocity` takes `x` and the batch's flow
-/// times `[batch]` (the first dimension of `x` is the batch).
-pub fn euler<const D: usize>(
-    noise: Tensor<D>,
-    steps: usize,
-    mut velocity: impl FnMut(Tensor<D>, Tensor<1>) -> Tensor<D>,
-) -> Tensor<D> {
-    let b = noise.dims()[0];
-    let device = noise.device();
-    let n = steps.max(1);
-    let dt = 1.0 / n as f64;
-    let mut x_t = noise;
-    for i in 0..n {
-        let t = Tensor::<1>::full([b], 1.0 - i as f64 * dt, &device);
-        x_t = x_t.clone() - velocity(x_t, t) * dt;
-    }
-    x_t
 }
 
 /// Sinusoidal features of the flow time, `[batch, d]` (π0.5 uses the

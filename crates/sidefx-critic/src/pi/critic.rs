@@ -13,7 +13,8 @@ use super::cache::{PrefixKv, encode_prefix, suffix};
 use super::joint::joint;
 use super::load::Names;
 use super::model::{PiConfig, PiModel, joint_mask};
-use crate::model::{HeadKind, ModelInput, bce_loss, euler, flow_loss, noised};
+use crate::batch::ModelInput;
+use crate::head::{HeadKind, bce_loss, euler, flow_loss, noised};
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
@@ -336,16 +337,39 @@ impl PiCritic {
         }
     }
 
-    /// Every weight in f32, then with `bf16` the language model and the
-    /// expert in bf16: the precision the model runs at, whatever dtypes a
-    /// loaded file had.
-    pub fn with_precision(self, bf16: bool) -> PiCritic {
-        let c = super::precision::cast_all(self, DType::F32);
-        if bf16 { c.into_bf16() } else { c }
+    /// The precision the model runs at, whatever dtypes a loaded file had:
+    /// every weight f32, or with `bf16` the language model's and the
+    /// expert's weights bf16 but their norms (see [`super::precision`]).
+    /// Each tensor is cast once, from its own dtype to its final one: a
+    /// bf16 file never passes through an f32 copy of the whole model.
+    pub fn with_precision(mut self, bf16: bool) -> PiCritic {
+        use super::precision::{cast_all, cast_gemma};
+        if !bf16 {
+            return cast_all(self, DType::F32);
+        }
+        let f32 = DType::F32;
+        let f = |l: Linear| cast_all(l, f32);
+        let mut p = self.pi;
+        p.paligemma.vision = cast_all(p.paligemma.vision, f32);
+        p.paligemma.projector = f(p.paligemma.projector);
+        p.paligemma.language = cast_gemma(p.paligemma.language, DType::BF16);
+        p.expert = cast_gemma(p.expert, DType::BF16);
+        p.action_in_proj = f(p.action_in_proj);
+        p.action_out_proj = f(p.action_out_proj);
+        p.time_mlp_in = p.time_mlp_in.map(f);
+        p.time_mlp_out = p.time_mlp_out.map(f);
+        p.state_proj = p.state_proj.map(f);
+        p.action_time_mlp_in = p.action_time_mlp_in.map(f);
+        p.action_time_mlp_out = p.action_time_mlp_out.map(f);
+        self.pi = p;
+        self.chunk_in = self.chunk_in.map(|l| cast_all(l, f32));
+        self.score_in = cast_all(self.score_in, f32);
+        self.score_out = cast_all(self.score_out, f32);
+        self
     }
 
     /// The language model and the expert in bf16 (see
-    /// [`super::precision`]); everything else stays f32.
+    /// [`super::precision`]); everything else as it is.
     pub fn into_bf16(mut self) -> PiCritic {
         use super::precision::cast_gemma;
         self.pi.paligemma.language = cast_gemma(self.pi.paligemma.language, DType::BF16);

@@ -402,6 +402,18 @@ fn a_bf16_file_loads_at_the_precision_the_critic_runs_at() {
             burn::tensor::DType::F32,
             "the tower runs in f32"
         );
+        let norm = c.pi.paligemma.language.layers[0]
+            .input_layernorm
+            .weight
+            .as_ref()
+            .unwrap();
+        assert_eq!(
+            norm.val().dtype(),
+            burn::tensor::DType::F32,
+            "norms run in f32"
+        );
+        let time = &c.pi.time_mlp_in.as_ref().unwrap().weight;
+        assert_eq!(time.val().dtype(), burn::tensor::DType::F32);
         let mlp = c.pi.expert.layers[0].mlp.up_proj.weight.val().dtype();
         let want_dtype = if bf16 {
             burn::tensor::DType::BF16

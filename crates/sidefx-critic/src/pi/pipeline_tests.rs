@@ -145,6 +145,40 @@ fn a_pi05_file_trains_into_a_critic_that_evaluates() {
     let r = evaluate(&ds, &run.join(BEST), &ec, &device, &|_, _, _| {}).unwrap();
     assert_eq!(r.episode_count, 2);
     assert!(r.evaluation.chunks > 0);
+    // A live observation judged through the π critic's own processor:
+    // the prompt tokenised from the checkpoint's tokenizer, K chunks.
+    let judge = crate::judge::TrainedCritic::load(&run.join(BEST), &device).unwrap();
+    let p = &judge.processor;
+    assert!(p.prompt.is_some(), "the π critic's text is its prompt");
+    let images = p
+        .cameras
+        .iter()
+        .map(|k| {
+            let pixels = (0..32 * 32 * 3).map(|i| (i % 251) as u8).collect();
+            (
+                k.clone(),
+                sidefx_dataset::RgbImage {
+                    width: 32,
+                    height: 32,
+                    pixels,
+                },
+            )
+        })
+        .collect();
+    let obs = crate::processor::Observation {
+        images,
+        state: vec![0.1; p.state_dim],
+        instruction: "put the red block in the bowl".into(),
+        environment: None,
+    };
+    let chunks = vec![
+        vec![vec![0.0; p.action_dim]; 6],
+        vec![vec![0.5; p.action_dim]; 3],
+    ];
+    let j = judge.judge(&obs, &chunks).unwrap();
+    assert_eq!(j.verdicts.len(), 2);
+    assert_eq!((j.verdicts[0].actions, j.verdicts[1].actions), (6, 3));
+    assert!(j.scores.iter().flatten().all(|s| (0.0..=1.0).contains(s)));
     let method = &r.record.method;
     assert!(
         method.contains("side effect critic") && method.contains("π0.5"),

@@ -8,10 +8,10 @@
 use burn::module::{Module, ModuleMapper, Param};
 use burn::tensor::{DType, Tensor};
 
-/// Casts weights to `dtype`, a Gemma's norms kept f32 when asked.
+/// Casts weights to `dtype`, a Gemma's norms to `norms`.
 struct Cast {
     dtype: DType,
-    keep_norms: bool,
+    norms: DType,
     path: Vec<String>,
 }
 
@@ -29,8 +29,8 @@ impl ModuleMapper for Cast {
             .path
             .iter()
             .any(|p| p.ends_with("layernorm") || p == "norm");
-        let dtype = self.dtype;
-        if (norm && self.keep_norms) || param.val().dtype() == dtype {
+        let dtype = if norm { self.norms } else { self.dtype };
+        if param.val().dtype() == dtype {
             return param;
         }
         // A new leaf: the cast must not hang the weight off the f32 one's
@@ -43,11 +43,11 @@ impl ModuleMapper for Cast {
     }
 }
 
-/// `gemma` with every weight but its norms' in `dtype`.
+/// `gemma` with every weight in `dtype` but its norms, which are f32.
 pub fn cast_gemma<M: Module>(gemma: M, dtype: DType) -> M {
     gemma.map(&mut Cast {
         dtype,
-        keep_norms: true,
+        norms: DType::F32,
         path: Vec::new(),
     })
 }
@@ -57,7 +57,7 @@ pub fn cast_gemma<M: Module>(gemma: M, dtype: DType) -> M {
 pub fn cast_all<M: Module>(module: M, dtype: DType) -> M {
     module.map(&mut Cast {
         dtype,
-        keep_norms: false,
+        norms: dtype,
         path: Vec::new(),
     })
 }
