@@ -89,6 +89,12 @@ pub struct TrainArgs {
     /// norms and projections stay f32).
     #[arg(long)]
     pub bf16: bool,
+    /// State and action quantiles from openpi's `norm_stats.json`, a
+    /// LeRobot dataset's `meta/stats.json` or LeRobot's normaliser
+    /// `…normalizer_processor.safetensors`, instead of fitted on the
+    /// training episodes.
+    #[arg(long)]
+    pub norm_stats: Option<PathBuf>,
     #[arg(long, value_enum, default_value = "flow")]
     pub head: Head,
     /// Scene-only ablation: the critic never sees the candidate actions.
@@ -440,6 +446,7 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
         candidate_fraction: a.candidate_fraction,
         random_shift: a.random_shift,
         snapshots: a.snapshots,
+        norm_stats: a.norm_stats.clone(),
     };
     if !(0.0..=1.0).contains(&tc.positive_fraction) {
         bail!("--positive-fraction must be in [0, 1]");

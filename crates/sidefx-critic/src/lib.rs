@@ -40,6 +40,7 @@ pub mod processor;
 pub mod scoring;
 pub mod seeding;
 pub mod split;
+pub mod stats_file;
 pub mod stem;
 pub mod train;
 pub mod train_config;

@@ -54,6 +54,8 @@ pub enum TrainError {
     Checkpoint(#[from] CheckpointError),
     #[error(transparent)]
     Init(#[from] crate::pi::load::LoadError),
+    #[error(transparent)]
+    Stats(#[from] crate::stats_file::StatsError),
     #[error("{0}")]
     Config(String),
     #[error("{path}: {source}")]
@@ -409,7 +411,19 @@ pub fn train_on(
     let val_set = load("validation", &split.val, val_stride)?;
     let norm = match &resumed {
         Some(l) => l.meta.norm.clone(),
-        None => train_set.fit_normalizer(&spec)?,
+        None => {
+            let mut norm = train_set.fit_normalizer(&spec)?;
+            if let Some(file) = &tc.norm_stats {
+                let published = crate::stats_file::normalizer(
+                    file,
+                    (&spec.state, cfg.state_dim),
+                    (&spec.action, cfg.action_dim),
+                )?;
+                norm.state = published.state;
+                norm.action = published.action;
+            }
+            norm
+        }
     };
     let processor = Processor::new(&cfg, &spec, norm.clone());
     let mut train_set = train_set;

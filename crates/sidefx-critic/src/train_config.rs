@@ -54,6 +54,11 @@ pub struct TrainConfig {
     /// learning curve on held-out episodes ([`crate::curve`]).
     #[serde(default)]
     pub snapshots: bool,
+    /// State and action quantiles from this file (see
+    /// [`crate::stats_file`]) instead of fitted on the training episodes:
+    /// a fine-tuned backbone keeps the normalisation it was trained with.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub norm_stats: Option<std::path::PathBuf>,
 }
 
 impl Default for TrainConfig {
@@ -77,6 +82,7 @@ impl Default for TrainConfig {
             candidate_fraction: 0.0,
             random_shift: 0,
             snapshots: false,
+            norm_stats: None,
         }
     }
 }

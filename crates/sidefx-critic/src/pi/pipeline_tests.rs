@@ -94,18 +94,21 @@ fn a_pi05_file_trains_into_a_critic_that_evaluates() {
     let cfg = spec
         .size(&ds, CriticConfig::on_pi(backbone, HeadKind::Flow, 2))
         .unwrap();
+    // π0.5's own statistics, padded to 32 as openpi writes them.
+    let q = |x: f32| vec![x; 32];
+    let stats = serde_json::json!({"norm_stats": {
+        "state": {"q01": q(-2.0), "q99": q(2.0)},
+        "actions": {"q01": q(-3.0), "q99": q(3.0)},
+    }});
+    let stats_file = dir.path().join("norm_stats.json");
+    std::fs::write(&stats_file, serde_json::to_vec(&stats).unwrap()).unwrap();
+    let tc = TrainConfig {
+        norm_stats: Some(stats_file),
+        ..quick(6)
+    };
+    let (state_dim, action_dim) = (cfg.state_dim, cfg.action_dim);
     let run = dir.path().join("run");
-    let s = train_on(
-        &ds,
-        Some(&spec),
-        cfg,
-        quick(6),
-        &run,
-        false,
-        &device,
-        &Quiet,
-    )
-    .unwrap();
+    let s = train_on(&ds, Some(&spec), cfg, tc, &run, false, &device, &Quiet).unwrap();
     assert_eq!(s.steps, 6);
     // The critic's new layers are all that the file lacks.
     let report = s.init_report.expect("started from a file");
@@ -118,6 +121,8 @@ fn a_pi05_file_trains_into_a_critic_that_evaluates() {
     );
 
     let loaded = checkpoint::load(&run.join(BEST), &device).unwrap();
+    assert_eq!(loaded.meta.norm.state.q01, vec![-2.0; state_dim]);
+    assert_eq!(loaded.meta.norm.action.q99, vec![3.0; action_dim]);
     let pi = &loaded.critic.pi.as_ref().expect("a π critic").pi;
     let vals = |t: burn::tensor::Tensor<4>| t.into_data().try_to_vec::<f32>().unwrap();
     // The frozen tower is the file's; the language model trained.
