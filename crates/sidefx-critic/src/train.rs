@@ -447,6 +447,10 @@ pub fn train_on(
                 crate::checkpoint::number_params(cfg.init(&ad))
             });
             let (critic, report) = critic.with_initial_weights(&cfg)?;
+            // Numbered again after loading, whatever the store does to the
+            // ids, as a resumed run's model is (its optimizer state is keyed
+            // by them).
+            let critic = crate::checkpoint::number_params(critic);
             init_report = report.map(|r| r.summary());
             let state = RunState::new(Goal::Maximise);
             (critic, Trainer::new(tc.optim.clone()), state)

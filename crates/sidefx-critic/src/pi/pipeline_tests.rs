@@ -236,3 +236,89 @@ fn the_pi_benchmark_measures_every_figure() {
         "the CPU reports no pool"
     );
 }
+
+/// Stops a run after its first validation.
+struct StopAtFirst(std::sync::atomic::AtomicUsize);
+impl sidefx_core::Progress for StopAtFirst {
+    fn validated(&self, _: usize, _: &str, _: f64, _: f64) {
+        self.0.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    }
+    fn should_stop(&self) -> bool {
+        self.0.load(std::sync::atomic::Ordering::Relaxed) >= 1
+    }
+}
+
+#[test]
+fn a_resumed_pi_run_matches_an_uninterrupted_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = synthetic(dir.path());
+    let device = Device::flex();
+    let base = dir.path().join("pi0_base.safetensors");
+    let model = setup::model(PiKind::Pi0, PiSize::Test);
+    save(
+        &crate::seeding::seeded(&device, 8, || model.init(&device)),
+        &base,
+        &Names::pi(),
+    )
+    .unwrap();
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/pi/tokenizer.json");
+    let backbone = setup::backbone(
+        PiKind::Pi0,
+        PiSize::Test,
+        Some(&base),
+        &fixture,
+        24,
+        Freeze {
+            vision: false,
+            language: true,
+        },
+    )
+    .unwrap();
+    let spec = DataSpec::standard(&ds, 2).unwrap();
+    let cfg = spec
+        .size(&ds, CriticConfig::on_pi(backbone, HeadKind::Bce, 2))
+        .unwrap();
+    let train = |run: &Path, resume: bool, obs: &dyn sidefx_core::Progress| {
+        train_on(
+            &ds,
+            Some(&spec),
+            cfg.clone(),
+            quick(6),
+            run,
+            resume,
+            &device,
+            obs,
+        )
+        .unwrap()
+    };
+    let (straight, resumed) = (dir.path().join("a"), dir.path().join("b"));
+    assert_eq!(train(&straight, false, &Quiet).steps, 6);
+    let stop = StopAtFirst(std::sync::atomic::AtomicUsize::new(0));
+    assert_eq!(train(&resumed, false, &stop).steps, 3);
+    assert_eq!(train(&resumed, true, &Quiet).steps, 6);
+    let weights = |run: &Path| {
+        let l = checkpoint::load(&run.join(crate::train::LAST), &device).unwrap();
+        let pi = l.critic.pi.unwrap();
+        (
+            pi.score_out
+                .weight
+                .val()
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap(),
+            pi.pi.expert.layers[1]
+                .mlp
+                .down_proj
+                .weight
+                .val()
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap(),
+        )
+    };
+    assert_eq!(
+        weights(&straight),
+        weights(&resumed),
+        "the resumed run is the straight one"
+    );
+}
