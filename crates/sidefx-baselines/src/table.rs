@@ -18,6 +18,7 @@ use sidefx_critic::checkpoint::{self, CheckpointMeta};
 use sidefx_critic::eval::{EvalConfig, EvalEpisodes, evaluate};
 use sidefx_critic::pi::critic::PiInit;
 use sidefx_critic::train::BEST;
+use sidefx_critic::train::TrainConfig;
 use sidefx_dataset::reader::Dataset;
 use std::path::{Path, PathBuf};
 
@@ -356,17 +357,31 @@ pub fn backbone_section(
             None => return Err(bad("not a critic on a π backbone".into())),
         }
         let c = &meta.config;
+        let pi = c.pi.as_ref().expect("checked above");
+        let (l, v) = (&pi.model.paligemma.language, &pi.model.paligemma.vision);
+        // Threads change no figure; everything else that could is compared.
+        let train = TrainConfig {
+            threads: 0,
+            ..meta.train.clone()
+        };
         let settings = serde_json::json!({
             "head": format!("{:?}", c.head),
             "action_conditioning": c.action_conditioning,
             "flow_steps": c.flow_steps,
-            "train": meta.train,
+            "horizon": c.horizon,
+            "cameras": c.cameras,
+            "train": train,
+            "freeze": [pi.freeze_vision, pi.freeze_language],
+            "bf16": pi.bf16,
+            "prompt_len": pi.prompt_len,
+            "suffix_actions": pi.suffix_actions,
+            "size": [l.width, l.layers, v.width, v.layers, v.image_size],
         })
         .to_string();
         match &first {
             Some((f, s)) if *s != settings => {
                 return Err(bad(format!(
-                    "it was trained with other settings than {} (head, action conditioning, flow steps or training); Table II compares initialisations alone",
+                    "it was trained with other settings than {} (head, action conditioning, flow steps, horizon, training, or the backbone's freezing, precision, prompt or size); Table II compares initialisations alone",
                     f.display()
                 )));
             }

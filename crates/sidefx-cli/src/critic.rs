@@ -70,8 +70,8 @@ pub struct TrainArgs {
     #[arg(long, value_enum, default_value = "small")]
     pub backbone: BackboneArg,
     /// The π backbone's weights: LeRobot's `model.safetensors` (π0.5, π0)
-    /// or a `transformers` PaliGemma checkpoint. Without it the weights
-    /// are random.
+    /// or a `transformers` PaliGemma checkpoint, a file or a folder of
+    /// shards. Without it the weights are random.
     #[arg(long)]
     pub init: Option<PathBuf>,
     /// PaliGemma's `tokenizer.json` (required with a π backbone).
@@ -373,10 +373,29 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
             sidefx_critic::model::CriticConfig::on_pi(pi, head, cameras)
         }
     };
-    if a.backbone != BackboneArg::Small && (a.privileged || a.image_size.is_some() || a.conv_stem) {
-        bail!(
-            "a π backbone reads SigLIP-sized cameras: --privileged, --image-size and --conv-stem are for the small one"
-        );
+    if a.backbone != BackboneArg::Small {
+        let small_only = [
+            ("--privileged", a.privileged),
+            ("--image-size", a.image_size.is_some()),
+            ("--conv-stem", a.conv_stem),
+            ("--staged", a.staged),
+            ("--flow-predicts-score", a.flow_predicts_score),
+            ("--no-suffix-actions", a.no_suffix_actions),
+            ("--action-patch", a.action_patch.is_some()),
+            ("--suffix-patch", a.suffix_patch.is_some()),
+            ("--aux-environment", a.aux_environment > 0.0),
+        ];
+        let given: Vec<&str> = small_only
+            .iter()
+            .filter(|(_, on)| *on)
+            .map(|(f, _)| *f)
+            .collect();
+        if !given.is_empty() {
+            bail!(
+                "{} configure the small backbone; a π backbone takes the paper's layout",
+                given.join(", ")
+            );
+        }
     }
     let mut spec = DataSpec::standard(&ds, if a.privileged { 0 } else { preset.cameras })?;
     if a.privileged {

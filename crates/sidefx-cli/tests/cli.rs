@@ -919,7 +919,7 @@ fn a_pi05_file_fine_tunes_and_is_the_row_of_table_two() {
     let base = dir.path().join("model.safetensors");
     save(&model.init(&device), &base, &Names::pi()).unwrap();
     let run = dir.path().join("run");
-    let train = |extra: &[&str]| {
+    let train = |backbone: &str, extra: &[&str]| {
         let mut args = vec![
             "train",
             "--data",
@@ -927,7 +927,7 @@ fn a_pi05_file_fine_tunes_and_is_the_row_of_table_two() {
             "--out",
             p(&run),
             "--backbone",
-            "pi05",
+            backbone,
             "--pi-size",
             "test",
             "--prompt-len",
@@ -949,10 +949,26 @@ fn a_pi05_file_fine_tunes_and_is_the_row_of_table_two() {
         sidefx(&args)
     };
     // A π backbone needs the tokenizer, named.
-    let out = train(&["--init", p(&base)]);
+    let out = train("pi05", &["--init", p(&base)]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--tokenizer"));
-    let out = train(&["--init", p(&base), "--tokenizer", p(&tokenizer)]);
+    // The small backbone's settings, and a file of another backbone, are
+    // refused by name before anything trains.
+    for (backbone, extra, names) in [
+        ("pi05", Some("--staged"), "--staged"),
+        ("pi0", None, "lacks"),
+    ] {
+        let mut args = vec!["--init", p(&base), "--tokenizer", p(&tokenizer)];
+        args.extend(extra);
+        let out = train(backbone, &args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains(names),
+            "{names}: {err}"
+        );
+        assert!(!run.join("critic.sfxc").exists());
+    }
+    let out = train("pi05", &["--init", p(&base), "--tokenizer", p(&tokenizer)]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
@@ -960,7 +976,9 @@ fn a_pi05_file_fine_tunes_and_is_the_row_of_table_two() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(
-        text.contains("backbone from") && text.contains("newly initialised"),
+        text.contains("backbone from")
+            && text.contains(", 6 parameters newly initialised")
+            && !text.contains(" 0 tensors loaded"),
         "{text}"
     );
 

@@ -469,8 +469,9 @@ impl Critic {
             .and_then(|p| Some((p, p.init_file.as_ref()?)))
         {
             Some((pi, file)) => {
-                let (mut c, report) =
-                    crate::pi::load::load(self, Path::new(file), &pi.init.names())?;
+                let path = Path::new(file);
+                let (mut c, report) = crate::pi::load::load_all(self, path, &pi.init.names())?;
+                pi.init.check(path, &report)?;
                 c.pi = c.pi.map(|p| p.with_precision(pi.bf16));
                 Ok((c, Some(report)))
             }

@@ -414,6 +414,13 @@ pub fn train_on(
         None => {
             let mut norm = train_set.fit_normalizer(&spec)?;
             if let Some(file) = &tc.norm_stats {
+                if let Some(extra) = &spec.action_extra {
+                    return Err(TrainError::Config(format!(
+                        "{}: published statistics cover `{}`, and this run's actions also hold `{extra}`",
+                        file.display(),
+                        spec.action
+                    )));
+                }
                 let published = crate::stats_file::normalizer(
                     file,
                     (&spec.state, cfg.state_dim),

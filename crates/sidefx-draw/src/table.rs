@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 pub fn markdown(t: &Table) -> String {
     let backbones = t.kind == TableKind::Backbones;
     let mut m = String::from(if backbones {
-        "# Table II: the critic's backbone initialisation (the same critic, head and training; only the initial weights differ)\n\n"
+        "# Table II: the critic's backbone initialisation (the same critic, head, training and backbone settings; π0's expert is π0's own, as in the paper)\n\n"
     } else {
         "# Table I: chunk-level side-effect prediction\n\n"
     });

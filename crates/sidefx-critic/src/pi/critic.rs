@@ -45,6 +45,34 @@ impl PiInit {
         .under("pi")
     }
 
+    /// That a load from `path` gave the backbone every weight this
+    /// initialisation takes from its file (a π file: all but the critic's
+    /// new layers; a PaliGemma checkpoint: its SigLIP, projector and Gemma),
+    /// or which it lacks: a file of another kind loads nothing by name.
+    pub fn check(
+        self,
+        path: &std::path::Path,
+        report: &super::load::LoadReport,
+    ) -> Result<(), super::load::LoadError> {
+        let new = ["pi.chunk_in.", "pi.score_in.", "pi.score_out."];
+        let lacking: Vec<&String> = report
+            .initialised
+            .iter()
+            .filter(|p| match self {
+                PiInit::PaliGemma => p.starts_with("pi.pi.paligemma."),
+                _ => !new.iter().any(|n| p.starts_with(n)),
+            })
+            .collect();
+        match lacking.first() {
+            None => Ok(()),
+            Some(first) => Err(super::load::LoadError::Missing {
+                path: path.to_path_buf(),
+                first: first.to_string(),
+                count: lacking.len(),
+            }),
+        }
+    }
+
     /// The name of its row in the backbone table.
     pub fn label(self) -> &'static str {
         match self {

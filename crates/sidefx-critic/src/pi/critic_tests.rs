@@ -426,3 +426,134 @@ fn a_bf16_file_loads_at_the_precision_the_critic_runs_at() {
         assert!(d < 0.05, "bf16 {bf16}: {d}");
     }
 }
+
+/// `file`'s tensors renamed by `rename` and split into two shards in `dir`.
+fn reshard(file: &std::path::Path, dir: &std::path::Path, rename: impl Fn(&str) -> String) {
+    let bytes = std::fs::read(file).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let mut names: Vec<String> = st.names().into_iter().map(String::from).collect();
+    names.sort();
+    let half = names.len() / 2;
+    std::fs::create_dir_all(dir).unwrap();
+    for (i, part) in [&names[..half], &names[half..]].into_iter().enumerate() {
+        let views: Vec<(String, safetensors::tensor::TensorView)> = part
+            .iter()
+            .map(|n| (rename(n), st.tensor(n).unwrap()))
+            .collect();
+        let out = safetensors::serialize(views, None).unwrap();
+        std::fs::write(
+            dir.join(format!("model-0000{}-of-00002.safetensors", i + 1)),
+            out,
+        )
+        .unwrap();
+    }
+    std::fs::write(dir.join("model.safetensors.index.json"), b"{}").unwrap();
+}
+
+#[test]
+fn a_sharded_paligemma_in_the_older_naming_loads_whole() {
+    use super::critic::PiInit;
+    let device = Device::flex();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(PiVariant::Pi05, HeadKind::Flow).with_action_conditioning(false);
+    let pg = crate::seeding::seeded(&device, 4, || cfg.pi.paligemma.init(&device));
+    let file = dir.path().join("paligemma.safetensors");
+    save(&pg, &file, &Names::paligemma()).unwrap();
+    // The hub's PaliGemma checkpoints: before transformers 4.52's renaming,
+    // in shards.
+    let shards = dir.path().join("paligemma-3b-pt-224");
+    reshard(&file, &shards, |n| {
+        if let Some(rest) = n.strip_prefix("model.language_model.") {
+            format!("language_model.model.{rest}")
+        } else if n == "lm_head.weight" {
+            "language_model.lm_head.weight".into()
+        } else {
+            n.strip_prefix("model.").unwrap_or(n).to_string()
+        }
+    });
+    let names = Names::pi_critic_from_paligemma();
+    let (c, report) = super::load::load_all(critic(&cfg, 2, &device), &shards, &names).unwrap();
+    assert!(report.ignored.is_empty(), "{}", report.summary());
+    assert!(
+        report
+            .loaded
+            .iter()
+            .any(|n| n.starts_with("language_model.model.layers."))
+    );
+    // Everything of PaliGemma came from the shards.
+    let critic_report = super::load::LoadReport {
+        initialised: report
+            .initialised
+            .iter()
+            .map(|p| format!("pi.{p}"))
+            .collect(),
+        ..report.clone()
+    };
+    PiInit::PaliGemma.check(&shards, &critic_report).unwrap();
+    let values = |t: burn::tensor::Tensor<2>| t.into_data().try_to_vec::<f32>().unwrap();
+    assert_eq!(
+        values(
+            c.pi.paligemma
+                .language
+                .embed_tokens
+                .as_ref()
+                .unwrap()
+                .weight
+                .val()
+        ),
+        values(pg.language.embed_tokens.as_ref().unwrap().weight.val())
+    );
+    assert_eq!(
+        values(c.pi.paligemma.language.layers[1].mlp.up_proj.weight.val()),
+        values(pg.language.layers[1].mlp.up_proj.weight.val())
+    );
+    // A folder with no weights is named.
+    let empty = dir.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let e = super::load::load_all(critic(&cfg, 2, &device), &empty, &names).unwrap_err();
+    assert!(e.to_string().contains("no .safetensors files"), "{e}");
+}
+
+#[test]
+fn a_file_of_another_backbone_is_refused_by_name() {
+    use super::critic::PiInit;
+    let device = Device::flex();
+    let dir = tempfile::tempdir().unwrap();
+    // A π0 file given where π0.5's is expected: its norms and time MLP are
+    // not π0.5's.
+    let pi0 = PiConfig::test_sizes(PiVariant::Pi0);
+    let file = dir.path().join("pi0.safetensors");
+    save(&pi0.init(&device), &file, &Names::pi()).unwrap();
+    let cfg = config(PiVariant::Pi05, HeadKind::Flow);
+    let (_, report) = load(critic(&cfg, 2, &device), &file, &Names::pi_critic()).unwrap();
+    let critic_report = super::load::LoadReport {
+        initialised: report
+            .initialised
+            .iter()
+            .map(|p| format!("pi.{p}"))
+            .collect(),
+        ..report
+    };
+    let e = PiInit::Pi05
+        .check(&file, &critic_report)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("pi0.safetensors") && e.contains("lacks") && e.contains("--backbone"),
+        "{e}"
+    );
+    // A PaliGemma checkpoint given as a π0.5 file loads nothing by name.
+    let pg = dir.path().join("pg.safetensors");
+    save(&cfg.pi.paligemma.init(&device), &pg, &Names::paligemma()).unwrap();
+    let (_, report) = load(critic(&cfg, 2, &device), &pg, &Names::pi_critic()).unwrap();
+    assert!(report.loaded.is_empty());
+    let critic_report = super::load::LoadReport {
+        initialised: report
+            .initialised
+            .iter()
+            .map(|p| format!("pi.{p}"))
+            .collect(),
+        ..report
+    };
+    assert!(PiInit::Pi05.check(&pg, &critic_report).is_err());
+}

@@ -23,6 +23,12 @@ pub struct Names {
     embedding: String,
     /// LeRobot's own saves prefix every name with `model.`.
     strip_model: bool,
+    /// Older names read too (never written): the PaliGemma checkpoints on
+    /// the hub predate `transformers` 4.52 (`language_model.model.…`,
+    /// `vision_tower.…`), and the tied layer and the embedding under them.
+    read_rules: Vec<(String, String)>,
+    tied_also: Vec<String>,
+    embedding_also: Vec<String>,
 }
 
 const PI: &str = "paligemma_with_expert.paligemma.";
@@ -46,6 +52,23 @@ impl Names {
                 format!("{module}language."),
             ),
         ];
+        // Only a plain PaliGemma checkpoint comes in the older naming.
+        let legacy = hub.is_empty();
+        let read_rules = if legacy {
+            vec![
+                (
+                    "vision_tower.vision_model.".into(),
+                    format!("{module}vision."),
+                ),
+                (
+                    "multi_modal_projector.linear.".into(),
+                    format!("{module}projector."),
+                ),
+                ("language_model.model.".into(), format!("{module}language.")),
+            ]
+        } else {
+            Vec::new()
+        };
         Names {
             rules,
             tied: (
@@ -54,6 +77,15 @@ impl Names {
             ),
             embedding: format!("{hub}model.language_model.embed_tokens.weight"),
             strip_model,
+            read_rules,
+            tied_also: legacy
+                .then(|| "language_model.lm_head.weight".to_string())
+                .into_iter()
+                .collect(),
+            embedding_also: legacy
+                .then(|| "language_model.model.embed_tokens.weight".to_string())
+                .into_iter()
+                .collect(),
         }
     }
 
@@ -102,7 +134,7 @@ impl Names {
     /// The same names for a module that holds this one as its field
     /// `field` (module paths gain `field.`).
     pub fn under(mut self, field: &str) -> Names {
-        for (_, module) in self.rules.iter_mut() {
+        for (_, module) in self.rules.iter_mut().chain(self.read_rules.iter_mut()) {
             *module = format!("{field}.{module}");
         }
         self.tied.1 = format!("{field}.{}", self.tied.1);
@@ -134,13 +166,16 @@ impl Names {
     pub fn module_path(&self, name: &str, has_embedding: bool) -> Option<String> {
         let stripped = name.strip_prefix("model.").filter(|_| self.strip_model);
         [Some(name), stripped].into_iter().flatten().find_map(|n| {
-            if n == self.tied.0 {
+            if n == self.tied.0 || self.tied_also.iter().any(|t| t == n) {
                 return (!has_embedding).then(|| self.tied.1.clone());
             }
-            self.rules.iter().find_map(|(hub, path)| {
-                n.strip_prefix(hub.as_str())
-                    .map(|rest| format!("{path}{rest}"))
-            })
+            self.rules
+                .iter()
+                .chain(&self.read_rules)
+                .find_map(|(hub, path)| {
+                    n.strip_prefix(hub.as_str())
+                        .map(|rest| format!("{path}{rest}"))
+                })
         })
     }
 
@@ -158,6 +193,7 @@ impl Names {
     pub(crate) fn has_embedding<'a>(&self, mut names: impl Iterator<Item = &'a String>) -> bool {
         names.any(|k| {
             k == &self.embedding
+                || self.embedding_also.contains(k)
                 || (self.strip_model && k.strip_prefix("model.") == Some(&self.embedding))
         })
     }
@@ -196,6 +232,16 @@ pub enum LoadError {
     },
     #[error("{path}: not a safetensors file: {why}")]
     Header { path: PathBuf, why: String },
+    #[error(
+        "{path}: lacks {count} tensors of the backbone (first: {first}); is it the checkpoint --backbone names?"
+    )]
+    Missing {
+        path: PathBuf,
+        first: String,
+        count: usize,
+    },
+    #[error("{path}: no .safetensors files in this folder")]
+    NoFiles { path: PathBuf },
     #[error(
         "{path}: tensor {tensor} has dtype {dtype}; weights must be one of F32, BF16, F16, F64"
     )]
@@ -386,6 +432,57 @@ pub fn load<M: ModuleSnapshot>(
         ignored,
     };
     Ok((module, report))
+}
+
+/// The weight files at `path`: the file itself, or every `.safetensors`
+/// file of a folder (a checkpoint in shards), in name order.
+pub fn weight_files(path: &Path) -> Result<Vec<PathBuf>, LoadError> {
+    if !path.is_dir() {
+        return Ok(vec![path.to_path_buf()]);
+    }
+    let io = |source| LoadError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut files: Vec<PathBuf> = std::fs::read_dir(path)
+        .map_err(io)?
+        .map(|e| e.map(|e| e.path()).map_err(io))
+        .collect::<Result<Vec<_>, _>>()?
+        .into_iter()
+        .filter(|p| p.extension().is_some_and(|x| x == "safetensors"))
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        return Err(LoadError::NoFiles {
+            path: path.to_path_buf(),
+        });
+    }
+    Ok(files)
+}
+
+/// [`load`] from every file of [`weight_files`]`(path)`: what one file
+/// lacks another may hold; the report is of them all.
+pub fn load_all<M: ModuleSnapshot>(
+    module: M,
+    path: &Path,
+    names: &Names,
+) -> Result<(M, LoadReport), LoadError> {
+    let mut module = module;
+    let mut all = LoadReport::default();
+    let mut missing: Option<std::collections::BTreeSet<String>> = None;
+    for file in weight_files(path)? {
+        let (m, r) = load(module, &file, names)?;
+        module = m;
+        all.loaded.extend(r.loaded);
+        all.ignored.extend(r.ignored);
+        let here: std::collections::BTreeSet<String> = r.initialised.into_iter().collect();
+        missing = Some(match missing {
+            Some(m) => m.intersection(&here).cloned().collect(),
+            None => here,
+        });
+    }
+    all.initialised = missing.unwrap_or_default().into_iter().collect();
+    Ok((module, all))
 }
 
 /// Writes `module`'s weights as a safetensors file under the hub's names and

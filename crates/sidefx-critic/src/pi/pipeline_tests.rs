@@ -180,6 +180,18 @@ fn a_pi05_file_trains_into_a_critic_that_evaluates() {
         vec![vec![0.0; p.action_dim]; 6],
         vec![vec![0.5; p.action_dim]; 3],
     ];
+    // The text is π0.5's prompt with the state normalised by the run's
+    // statistics and digitised, through the fixture tokenizer.
+    let mut ids = Vec::new();
+    p.push_text(&obs.instruction, &obs.state, &mut ids);
+    let mut normalised = obs.state.clone();
+    p.norm.state.apply(&mut normalised);
+    let tok = super::prompt::PromptTokenizer::from_file(&fixture, 40).unwrap();
+    let want = tok.encode(&super::prompt::prompt(&obs.instruction, &normalised));
+    assert_eq!(ids, want.ids);
+    let mut other = Vec::new();
+    p.push_text(&obs.instruction, &vec![1.5; p.state_dim], &mut other);
+    assert_ne!(ids, other, "the state is in the prompt");
     let j = judge.judge(&obs, &chunks).unwrap();
     assert_eq!(j.verdicts.len(), 2);
     assert_eq!((j.verdicts[0].actions, j.verdicts[1].actions), (6, 3));

@@ -1,9 +1,11 @@
 //! bf16 weights where the reference runs in bf16: the language model's and
 //! the expert's projections, MLPs and token table. The vision tower and
-//! projector, every Gemma norm (adaRMS included), the action and time
-//! projections and the critic's own layers stay f32, as LeRobot keeps
-//! them; activations cross between the two at the prefix and suffix edges
-//! (see `PiModel::embed_prefix` and the critic's suffix).
+//! projector and every Gemma norm (adaRMS included) stay f32, as LeRobot's
+//! current π0.5 keeps them (openpi keeps only SigLIP's embeddings and the
+//! norms); so do the action and time projections and the critic's own
+//! layers, which are small. Activations cross between the two at the
+//! prefix and suffix edges (see `PiModel::embed_prefix` and the critic's
+//! suffix).
 
 use burn::module::{Module, ModuleMapper, Param};
 use burn::tensor::{DType, Tensor};

@@ -152,6 +152,12 @@ impl PromptTokenizer {
         Ok(PromptTokenizer { inner, max_len })
     }
 
+    /// Tokens the tokenizer knows (its added ones included): the rows a
+    /// token table needs for every id it can give.
+    pub fn vocab_size(&self) -> usize {
+        self.inner.get_vocab_size(true)
+    }
+
     /// The ids of `text` after BOS (the tokenizer's own special tokens
     /// are left out, so a file with or without a BOS template agrees),
     /// right-padded with 0 or cut to `max_len`.

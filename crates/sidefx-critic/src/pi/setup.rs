@@ -41,6 +41,8 @@ pub enum SetupError {
     Tokenizer(#[from] super::prompt::PromptError),
     #[error("{path}: not a safetensors file: {message}")]
     Weights { path: PathBuf, message: String },
+    #[error("{0}")]
+    Settings(String),
 }
 
 /// The model of `kind` at `size`.
@@ -65,9 +67,10 @@ pub fn random(kind: PiKind, size: PiSize) -> PiBackboneConfig {
     PiBackboneConfig::new(model(kind, size), PiInit::Random, String::new())
 }
 
-/// The backbone's configuration: `tokenizer` read whole and checked,
-/// `init` (when given) checked to be a safetensors file; without one the
-/// weights are random.
+/// The backbone's configuration: `tokenizer` read whole and checked (it
+/// must parse, and its ids must fit the token table), `init` (when given)
+/// checked to be a safetensors file or a folder of them (shards); without
+/// one the weights are random.
 pub fn backbone(
     kind: PiKind,
     size: PiSize,
@@ -80,14 +83,34 @@ pub fn backbone(
         path: tokenizer.to_path_buf(),
         source,
     })?;
-    PromptTokenizer::from_json(&json, prompt_len, tokenizer)?;
+    if prompt_len == 0 {
+        return Err(SetupError::Settings(
+            "the prompt needs at least one token (--prompt-len)".into(),
+        ));
+    }
+    let vocab = PromptTokenizer::from_json(&json, prompt_len, tokenizer)?.vocab_size();
     if let Some(path) = init {
-        super::load::read_header(path).map_err(|e| SetupError::Weights {
+        let bad = |e: super::load::LoadError| SetupError::Weights {
             path: path.to_path_buf(),
             message: e.to_string(),
-        })?;
+        };
+        for file in super::load::weight_files(path).map_err(bad)? {
+            super::load::read_header(&file).map_err(bad)?;
+        }
     }
-    let model = model(kind, size);
+    let mut model = model(kind, size);
+    let rows = &mut model.paligemma.language.vocab;
+    match size {
+        // The test width takes any tokenizer: its table grows to fit.
+        PiSize::Test => *rows = (*rows).max(vocab),
+        PiSize::Full if vocab > *rows => {
+            return Err(SetupError::Settings(format!(
+                "{}: the tokenizer has {vocab} tokens, PaliGemma's table {rows}; is it PaliGemma's tokenizer.json?",
+                tokenizer.display()
+            )));
+        }
+        PiSize::Full => {}
+    }
     let label = match (kind, init) {
         (_, None) => PiInit::Random,
         (PiKind::Pi05, Some(_)) => PiInit::Pi05,
