@@ -290,14 +290,41 @@ fn a_pi_file_loads_into_the_critic_and_a_saved_critic_reloads() {
     }
 }
 
+/// A scene-only critic's config and a PaliGemma checkpoint for it, written
+/// in `transformers`' naming.
+fn paligemma_file(
+    dir: &std::path::Path,
+    device: &Device,
+) -> (
+    PiCriticConfig,
+    super::paligemma::PaliGemma,
+    std::path::PathBuf,
+) {
+    let cfg = config(PiVariant::Pi05, HeadKind::Flow).with_action_conditioning(false);
+    let pg = crate::seeding::seeded(device, 4, || cfg.pi.paligemma.init(device));
+    let path = dir.join("paligemma.safetensors");
+    save(&pg, &path, &Names::paligemma()).unwrap();
+    (cfg, pg, path)
+}
+
+/// A critic's load report as the [`crate::model::Critic`] holding it
+/// sees it (module paths under its `pi` field).
+fn in_critic(report: super::load::LoadReport) -> super::load::LoadReport {
+    super::load::LoadReport {
+        initialised: report
+            .initialised
+            .iter()
+            .map(|p| format!("pi.{p}"))
+            .collect(),
+        ..report
+    }
+}
+
 #[test]
 fn a_paligemma_checkpoint_initialises_the_no_robot_critic() {
     let device = Device::flex();
     let dir = tempfile::tempdir().unwrap();
-    let cfg = config(PiVariant::Pi05, HeadKind::Flow).with_action_conditioning(false);
-    let pg = crate::seeding::seeded(&device, 4, || cfg.pi.paligemma.init(&device));
-    let path = dir.path().join("paligemma.safetensors");
-    save(&pg, &path, &Names::paligemma()).unwrap();
+    let (cfg, _, path) = paligemma_file(dir.path(), &device);
     let (c, report) = load(
         critic(&cfg, 2, &device),
         &path,
@@ -455,10 +482,7 @@ fn a_sharded_paligemma_in_the_older_naming_loads_whole() {
     use super::critic::PiInit;
     let device = Device::flex();
     let dir = tempfile::tempdir().unwrap();
-    let cfg = config(PiVariant::Pi05, HeadKind::Flow).with_action_conditioning(false);
-    let pg = crate::seeding::seeded(&device, 4, || cfg.pi.paligemma.init(&device));
-    let file = dir.path().join("paligemma.safetensors");
-    save(&pg, &file, &Names::paligemma()).unwrap();
+    let (cfg, pg, file) = paligemma_file(dir.path(), &device);
     // The hub's PaliGemma checkpoints: before transformers 4.52's renaming,
     // in shards.
     let shards = dir.path().join("paligemma-3b-pt-224");
@@ -481,14 +505,7 @@ fn a_sharded_paligemma_in_the_older_naming_loads_whole() {
             .any(|n| n.starts_with("language_model.model.layers."))
     );
     // Everything of PaliGemma came from the shards.
-    let critic_report = super::load::LoadReport {
-        initialised: report
-            .initialised
-            .iter()
-            .map(|p| format!("pi.{p}"))
-            .collect(),
-        ..report.clone()
-    };
+    let critic_report = in_critic(report.clone());
     PiInit::PaliGemma.check(&shards, &critic_report).unwrap();
     let values = |t: burn::tensor::Tensor<2>| t.into_data().try_to_vec::<f32>().unwrap();
     assert_eq!(
@@ -526,14 +543,7 @@ fn a_file_of_another_backbone_is_refused_by_name() {
     save(&pi0.init(&device), &file, &Names::pi()).unwrap();
     let cfg = config(PiVariant::Pi05, HeadKind::Flow);
     let (_, report) = load(critic(&cfg, 2, &device), &file, &Names::pi_critic()).unwrap();
-    let critic_report = super::load::LoadReport {
-        initialised: report
-            .initialised
-            .iter()
-            .map(|p| format!("pi.{p}"))
-            .collect(),
-        ..report
-    };
+    let critic_report = in_critic(report);
     let e = PiInit::Pi05
         .check(&file, &critic_report)
         .unwrap_err()
@@ -547,13 +557,6 @@ fn a_file_of_another_backbone_is_refused_by_name() {
     save(&cfg.pi.paligemma.init(&device), &pg, &Names::paligemma()).unwrap();
     let (_, report) = load(critic(&cfg, 2, &device), &pg, &Names::pi_critic()).unwrap();
     assert!(report.loaded.is_empty());
-    let critic_report = super::load::LoadReport {
-        initialised: report
-            .initialised
-            .iter()
-            .map(|p| format!("pi.{p}"))
-            .collect(),
-        ..report
-    };
+    let critic_report = in_critic(report);
     assert!(PiInit::Pi05.check(&pg, &critic_report).is_err());
 }
