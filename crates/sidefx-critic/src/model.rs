@@ -350,7 +350,6 @@ impl CriticConfig {
                 action_conditioning: self.action_conditioning,
                 flow_steps: self.flow_steps,
                 flow_predicts_score: false,
-                pi_action_dim: pi.pi.action_dim,
             };
         }
         let (p, q) = (self.action_patch, self.suffix_patch);
@@ -383,7 +382,6 @@ impl CriticConfig {
             action_conditioning: self.action_conditioning,
             flow_steps: self.flow_steps,
             flow_predicts_score: self.flow_predicts_score,
-            pi_action_dim: 0,
         }
     }
 }
@@ -423,8 +421,6 @@ pub struct Critic {
     action_conditioning: bool,
     flow_steps: usize,
     flow_predicts_score: bool,
-    /// The π backbone's padded action dims (0 without one).
-    pi_action_dim: usize,
 }
 
 /// An encoded prefix and what the suffix takes from the input with it.
@@ -488,9 +484,14 @@ impl Critic {
         self
     }
 
+    /// The π backbone's padded action dims.
+    fn pi_action_dim(&self) -> usize {
+        self.pi.as_ref().map_or(0, PiCritic::action_dim)
+    }
+
     /// A batch as the π backbone takes it.
     fn pi_input(&self, x: &ModelInput) -> PiInput {
-        PiInput::from_model_input(x, self.pi_action_dim)
+        PiInput::from_model_input(x, self.pi_action_dim())
     }
 
     fn small_backbone(&self) -> &Backbone {
@@ -767,7 +768,7 @@ impl Critic {
     ) -> Tensor<2> {
         let [k, _, _] = candidates.dims();
         if let Some(pi) = &self.pi {
-            let candidates = crate::pi::critic::pad_last(candidates, self.pi_action_dim);
+            let candidates = crate::pi::critic::pad_last(candidates, pi.action_dim());
             return pi.score_candidates(&self.pi_input(obs), candidates, noise);
         }
         let staged = self.prefix_layout == PrefixLayout::Staged;

@@ -414,6 +414,12 @@ impl PiCritic {
         self.pi.horizon()
     }
 
+    /// The dims actions and state are padded to: `action_in_proj`'s input
+    /// (burn's Linear weight is `[in, out]`).
+    pub fn action_dim(&self) -> usize {
+        self.pi.action_in_proj.weight.val().dims()[0]
+    }
+
     /// The prefix tokens `[b, p, lw]` (cameras, prompt, then the chunk) and
     /// which are real.
     pub fn prefix_tokens(&self, x: &PiInput) -> (Tensor<3>, Vec<Vec<bool>>) {

@@ -5,7 +5,6 @@
 
 use super::critic::PiInit;
 use super::load::{Names, save};
-use super::model::{PiConfig, PiVariant};
 use super::setup::{self, Freeze, PiKind, PiSize};
 use crate::checkpoint;
 use crate::data::DataSpec;
@@ -31,14 +30,6 @@ fn synthetic(dir: &Path) -> Dataset {
         ..SyntheticConfig::default()
     };
     cfg.write_and_open(&dir.join("data")).unwrap()
-}
-
-/// π0.5 at test sizes with a token table the fixture tokenizer's ids fit
-/// (what `setup` makes of the test size).
-fn model() -> PiConfig {
-    let mut m = PiConfig::test_sizes(PiVariant::Pi05);
-    m.paligemma.language.vocab = 512;
-    m
 }
 
 fn quick(steps: usize) -> TrainConfig {
@@ -72,7 +63,9 @@ fn a_pi05_file_trains_into_a_critic_that_evaluates() {
     let ds = synthetic(dir.path());
     let device = Device::flex();
     let base = dir.path().join("pi05_base.safetensors");
-    let pretrained = crate::seeding::seeded(&device, 8, || model().init(&device));
+    let pretrained = crate::seeding::seeded(&device, 8, || {
+        setup::model(PiKind::Pi05, PiSize::Test).init(&device)
+    });
     save(&pretrained, &base, &Names::pi()).unwrap();
 
     let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/pi/tokenizer.json");
