@@ -491,11 +491,13 @@ pub fn train_fail_detect(
         patience: usize::MAX,
         min_steps: 0,
         threads: fc.threads,
+        ema: 0.0,
     };
     let state = RunState::new(Goal::Minimise);
     let fitted = fit::fit(
         &objective,
         nets,
+        None,
         &mut trainer,
         state,
         &schedule,

@@ -293,6 +293,7 @@ impl Checkpoints<Policy> for PolicyCheckpoints<'_> {
     fn last(
         &mut self,
         policy: &Policy,
+        _: Option<&Policy>,
         trainer: &Trainer,
         state: &RunState,
     ) -> Result<(), BaselineError> {
@@ -401,11 +402,13 @@ pub fn train_policy(
         patience: usize::MAX,
         min_steps: 0,
         threads: tc.threads,
+        ema: 0.0,
     };
     let mut sink = PolicyCheckpoints { run, meta: &meta };
     let fitted = fit(
         &objective,
         policy,
+        None,
         &mut trainer,
         state,
         &schedule,

@@ -147,6 +147,10 @@ pub struct TrainArgs {
     /// `sidefx eval --curve`.
     #[arg(long)]
     pub snapshots: bool,
+    /// Validate and keep an exponential moving average of the weights with
+    /// this decay (e.g. 0.995; 0 = the raw weights).
+    #[arg(long, default_value_t = TrainConfig::default().ema)]
+    pub ema: f64,
     /// Flow head: the output predicts the clean score and the velocity is
     /// derived from it, instead of predicting the velocity (π0.5).
     #[arg(long)]
@@ -466,7 +470,11 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
         random_shift: a.random_shift,
         snapshots: a.snapshots,
         norm_stats: a.norm_stats.clone(),
+        ema: a.ema,
     };
+    if !(0.0..1.0).contains(&tc.ema) {
+        bail!("--ema must be in [0, 1): the moving average's decay per step");
+    }
     if !(0.0..=1.0).contains(&tc.positive_fraction) {
         bail!("--positive-fraction must be in [0, 1]");
     }

@@ -38,6 +38,9 @@ pub struct GateBenchArgs {
     /// Actions run before the next decision.
     #[arg(long, default_value_t = GatedConfig::default().execute)]
     pub execute: usize,
+    /// Control steps a subtask may take before it is given up.
+    #[arg(long, default_value_t = GatedConfig::default().max_steps)]
+    pub max_steps: usize,
     /// The shortest safe prefix worth executing, in actions.
     #[arg(long, default_value_t = GateConfig::default().min_prefix)]
     pub min_prefix: usize,
@@ -47,7 +50,20 @@ pub struct GateBenchArgs {
     /// Score at or above which an action is risky (default: the critic's).
     #[arg(long)]
     pub threshold: Option<f64>,
-    /// Folder for gates.{json,md,png}.
+    /// How the critic's candidates are read: median (one flow sample,
+    /// ordered by the clamped score), raw (the same sample ordered by the
+    /// flow's unclamped end) or mean:N (the mean of N flow samples).
+    #[arg(long, default_value_t = GateBenchPlan::default().readout)]
+    pub readout: sidefx_critic::judge::Readout,
+    /// Do not label every candidate of the critic's and the lookahead's
+    /// decisions (the closed-loop diagnosis).
+    #[arg(long)]
+    pub no_diagnosis: bool,
+    /// An evaluation's candidates.json, to show the critic's figures on
+    /// recorded held-out candidates beside the closed loop's.
+    #[arg(long)]
+    pub offline: Option<PathBuf>,
+    /// Folder for gates.{json,md,png} and gate-decisions.json.
     #[arg(long, default_value = "sidefx-gate-bench")]
     pub out: PathBuf,
     /// Print the report as JSON instead of Markdown.
@@ -65,6 +81,7 @@ pub fn run(a: GateBenchArgs) -> Result<ExitCode> {
         gated: GatedConfig {
             perturb: a.perturb,
             execute: a.execute,
+            max_steps: a.max_steps,
             ..GatedConfig::default()
         },
         gate: GateConfig {
@@ -75,11 +92,15 @@ pub fn run(a: GateBenchArgs) -> Result<ExitCode> {
         },
         critic: a.critic,
         policy: a.policy,
+        readout: a.readout,
+        diagnose: !a.no_diagnosis,
+        offline: a.offline,
     };
     let bars = Bars::new();
-    let report = gate_bench(&plan, &a.device.open()?, &bars)?;
+    let bench = gate_bench(&plan, &a.device.open()?, &bars)?;
     bars.finish();
-    let files = write(&report, &a.out)?;
+    let files = write(&bench, &a.out)?;
+    let report = bench.report;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {

@@ -1,4 +1,4 @@
-//! `sidefx sim generate | show`.
+//! `sidefx sim generate | collect | show | bench | sensitivity`.
 
 use crate::args::DeviceArg;
 use crate::progress::bar;
@@ -6,11 +6,14 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use sidefx_baselines::policy_train::POLICY_FILE;
 use sidefx_core::SideEffectKind;
+use sidefx_critic::gate::GateConfig;
 use sidefx_dataset::Dataset;
 use sidefx_draw::episode::{ShowConfig, show};
+use sidefx_pipeline::collect::{CollectPlan, collect};
 use sidefx_pipeline::proposer::generate_with_policy;
 use sidefx_sim::bench::SimBenchConfig;
 use sidefx_sim::candidates::CandidateConfig;
+use sidefx_sim::gated::GatedConfig;
 use sidefx_sim::record::{GenerateConfig, GenerateSummary, SIDECAR, generate};
 use sidefx_sim::tasks::TaskKind;
 use std::path::PathBuf;
@@ -21,6 +24,9 @@ use std::time::Instant;
 pub enum SimCommand {
     /// Simulate episodes and write a labeled LeRobot v3.0 dataset.
     Generate(GenerateArgs),
+    /// Gated closed-loop episodes (a critic's gate, or none) as a labeled
+    /// dataset, every decision's candidates labeled as its candidate table.
+    Collect(CollectArgs),
     /// Draw an episode with its labels: a PNG storyboard or a GIF.
     Show(ShowArgs),
     /// Measure labeled frames per second, physics steps per second and memory.
@@ -28,6 +34,42 @@ pub enum SimCommand {
     /// How often a candidate's label changes when the objects move by less
     /// than a camera pixel: what no critic can predict, per task.
     Sensitivity(SensitivityArgs),
+}
+
+#[derive(Args)]
+pub struct CollectArgs {
+    /// The critic run whose gate chooses (folder or critic.sfxc); without
+    /// it, a random candidate runs (ungated).
+    #[arg(long)]
+    pub critic: Option<PathBuf>,
+    /// sweep, sort, stack or all.
+    #[arg(long, default_value = "all")]
+    pub task: String,
+    /// Episodes per task.
+    #[arg(long, default_value_t = CollectPlan::default().episodes)]
+    pub episodes: usize,
+    #[arg(long, default_value_t = CollectPlan::default().seed)]
+    pub seed: u64,
+    /// Candidates per round.
+    #[arg(long, default_value_t = GateConfig::default().candidates)]
+    pub candidates: usize,
+    /// Probability that a candidate is a perturbation of the oracle's chunk.
+    #[arg(long, default_value_t = GatedConfig::default().perturb)]
+    pub perturb: f64,
+    /// Score at or above which an action is risky (default: the critic's).
+    #[arg(long)]
+    pub threshold: Option<f64>,
+    /// Camera resolution in pixels (square), as the dataset to merge with.
+    #[arg(long, default_value_t = GatedConfig::default().episode.resolution.unwrap_or(0))]
+    pub resolution: u32,
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub overwrite: bool,
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub device: DeviceArg,
 }
 
 #[derive(Args)]
@@ -149,10 +191,56 @@ pub struct ShowArgs {
 pub fn run(cmd: SimCommand) -> Result<ExitCode> {
     match cmd {
         SimCommand::Generate(a) => run_generate(a),
+        SimCommand::Collect(a) => run_collect(a),
         SimCommand::Show(a) => run_show(a),
         SimCommand::Bench(a) => run_bench(a),
         SimCommand::Sensitivity(a) => run_sensitivity(a),
     }
+}
+
+fn run_collect(a: CollectArgs) -> Result<ExitCode> {
+    if a.resolution == 0 {
+        bail!(
+            "--resolution must be at least 1 pixel: the critic's gate and its training see the cameras"
+        );
+    }
+    let mut gated = GatedConfig {
+        perturb: a.perturb,
+        ..GatedConfig::default()
+    };
+    gated.episode.resolution = Some(a.resolution);
+    let plan = CollectPlan {
+        tasks: crate::args::tasks(&a.task)?,
+        episodes: a.episodes,
+        seed: a.seed,
+        gated,
+        gate: GateConfig {
+            candidates: a.candidates,
+            threshold: a.threshold,
+            ..GateConfig::default()
+        },
+        critic: a.critic,
+        overwrite: a.overwrite,
+        ..CollectPlan::default()
+    };
+    let bars = crate::progress::Bars::new();
+    let s = collect(&plan, &a.out, &a.device.open()?, &bars)?;
+    bars.finish();
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&s)?);
+    } else {
+        println!(
+            "{} episodes ({} frames, {} with a side effect, {} successful), {} candidates ({} with a side effect) -> {}",
+            s.episodes,
+            s.frames,
+            s.with_side_effects,
+            s.successes,
+            s.candidates,
+            s.positive_candidates,
+            s.out.display()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn run_sensitivity(a: SensitivityArgs) -> Result<ExitCode> {

@@ -300,12 +300,14 @@ pub fn run(
             patience: usize::MAX,
             min_steps: 0,
             threads,
+            ema: 0.0,
         };
         let mut window = |max_steps| {
             let state = RunState::new(Goal::Minimise);
             let fitted = fit(
                 &objective,
                 model.clone(),
+                None,
                 &mut trainer,
                 state,
                 &schedule(max_steps),

@@ -7,7 +7,9 @@
 //! Layout: `SFXCRIT\0`, format version (u32 LE), the byte lengths of the
 //! JSON, weights and optimizer sections (u64 LE each), then the sections.
 //! One file, written to a temporary name and renamed, so a crash never
-//! leaves a half-written checkpoint behind.
+//! leaves a half-written checkpoint behind. A latest checkpoint of a run
+//! that averages its weights begins its optimizer section with the
+//! average ([`AVERAGE`]), so the two are never out of step.
 
 use crate::data::{DataSpec, Normalizer};
 use crate::fit::RunState;
@@ -118,6 +120,52 @@ pub struct Loaded {
     pub critic: Critic,
     /// Burnpack bytes of the optimizer state, when the file has them.
     pub optimizer: Option<Bytes>,
+    /// The weights' moving average (in validation mode), when the file
+    /// is the latest checkpoint of a run that keeps one.
+    pub average: Option<Critic>,
+}
+
+/// Marks an optimizer section that begins with the weights' moving
+/// average: the marker, the average's burnpack length (u64 LE), its bytes,
+/// then the optimizer's burnpack (which never begins with the marker).
+pub const AVERAGE: &[u8; 8] = b"SFXAVG\0\0";
+
+/// The optimizer section holding `average`'s burnpack (when given) and
+/// the optimizer state.
+pub fn join_average(average: Option<&[u8]>, optimizer: &[u8]) -> Vec<u8> {
+    match average {
+        None => optimizer.to_vec(),
+        Some(a) => {
+            let mut out = Vec::with_capacity(16 + a.len() + optimizer.len());
+            out.extend_from_slice(AVERAGE);
+            out.extend_from_slice(&(a.len() as u64).to_le_bytes());
+            out.extend_from_slice(a);
+            out.extend_from_slice(optimizer);
+            out
+        }
+    }
+}
+
+/// The average's burnpack (if any) and the optimizer state of an
+/// optimizer section (see [`join_average`]).
+pub fn split_average<'a>(
+    path: &Path,
+    section: &'a [u8],
+) -> Result<(Option<&'a [u8]>, &'a [u8]), CheckpointError> {
+    if !section.starts_with(AVERAGE) {
+        return Ok((None, section));
+    }
+    let corrupt = || CheckpointError::Corrupt {
+        path: path.to_path_buf(),
+        detail: "the weights' average in the optimizer section is truncated".into(),
+    };
+    let len = section
+        .get(8..16)
+        .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")) as usize)
+        .ok_or_else(corrupt)?;
+    let end = 16usize.checked_add(len).filter(|&e| e <= section.len());
+    let end = end.ok_or_else(corrupt)?;
+    Ok((Some(&section[16..end]), &section[end..]))
 }
 
 fn io(path: &Path) -> impl Fn(std::io::Error) -> CheckpointError + '_ {
@@ -263,6 +311,20 @@ pub fn save(
     write_container(path, CRITIC, &json, &weights, optimizer.unwrap_or(&[]))
 }
 
+/// Writes a latest checkpoint: the raw weights, their moving average
+/// (when the run keeps one) and the optimizer state.
+pub fn save_last(
+    path: &Path,
+    meta: &CheckpointMeta,
+    critic: &Critic,
+    average: Option<&Critic>,
+    optimizer: &[u8],
+) -> Result<(), CheckpointError> {
+    let average = average.map(|a| weights_of(path, a)).transpose()?;
+    let section = join_average(average.as_deref(), optimizer);
+    save(path, meta, critic, Some(&section))
+}
+
 /// Reads the JSON section only (cheap: no weights are parsed).
 pub fn read_meta(path: &Path) -> Result<CheckpointMeta, CheckpointError> {
     let bytes = std::fs::read(path).map_err(io(path))?;
@@ -404,9 +466,15 @@ pub fn load(path: &Path, device: &Device) -> Result<Loaded, CheckpointError> {
             })?;
     }
     let critic = load_weights(path, meta.config.init(device), weights)?;
+    let (average, optimizer) = split_average(path, optimizer)?;
+    let average = match average {
+        Some(a) => Some(load_weights(path, meta.config.init(device), a)?.valid()),
+        None => None,
+    };
     Ok(Loaded {
         meta,
         critic,
         optimizer: (!optimizer.is_empty()).then(|| Bytes::from_bytes_vec(optimizer.to_vec())),
+        average,
     })
 }

@@ -15,6 +15,10 @@
 //!   goes to [`Checkpoints::best`], the latest with the optimizer to
 //!   [`Checkpoints::last`] (resume starts from it); from `min_steps` on,
 //!   training stops after `patience` validations without improvement.
+//! - **Averaged weights** (`Schedule::ema` > 0): an exponential moving
+//!   average of the weights ([`crate::ema`]) is what validation measures
+//!   and the best checkpoint holds; the latest checkpoint keeps it beside
+//!   the raw weights, from which training goes on.
 
 use crate::optim::{OptimConfig, Trainer};
 use crate::parallel;
@@ -114,7 +118,7 @@ impl RunState {
 }
 
 /// How long a run trains and how often it validates.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Schedule {
     pub max_steps: usize,
     /// Steps between validations and checkpoints (at least 1).
@@ -126,6 +130,8 @@ pub struct Schedule {
     pub min_steps: usize,
     /// Threads computing gradients (0 = all cores; at most [`PARTS`] work).
     pub threads: usize,
+    /// Decay of the weights' moving average that validation uses (0: none).
+    pub ema: f64,
 }
 
 /// What a model trains on.
@@ -149,10 +155,17 @@ pub trait Objective: Sync {
 /// Where a run's checkpoints go.
 pub trait Checkpoints<M> {
     type Error;
-    /// A new best model (in validation mode).
+    /// A new best model (in validation mode; the average, when kept).
     fn best(&mut self, model: &M, state: &RunState) -> Result<(), Self::Error>;
-    /// The latest model and optimizer, written at every validation.
-    fn last(&mut self, model: &M, trainer: &Trainer, state: &RunState) -> Result<(), Self::Error>;
+    /// The latest model, its moving average (when kept) and the optimizer,
+    /// written at every validation.
+    fn last(
+        &mut self,
+        model: &M,
+        average: Option<&M>,
+        trainer: &Trainer,
+        state: &RunState,
+    ) -> Result<(), Self::Error>;
 }
 
 /// Checkpoints that go nowhere (a run kept only in memory).
@@ -162,7 +175,7 @@ impl<M> Checkpoints<M> for NoCheckpoints {
     fn best(&mut self, _: &M, _: &RunState) -> Result<(), Self::Error> {
         Ok(())
     }
-    fn last(&mut self, _: &M, _: &Trainer, _: &RunState) -> Result<(), Self::Error> {
+    fn last(&mut self, _: &M, _: Option<&M>, _: &Trainer, _: &RunState) -> Result<(), Self::Error> {
         Ok(())
     }
 }
@@ -172,6 +185,8 @@ impl<M> Checkpoints<M> for NoCheckpoints {
 pub struct Fitted<M> {
     /// The latest model (in training mode).
     pub model: M,
+    /// Its moving average, when kept (in validation mode).
+    pub average: Option<M>,
     pub state: RunState,
     /// `(step, mean training loss since the previous one)` at every
     /// validation point, validating or not.
@@ -184,10 +199,13 @@ pub struct Fitted<M> {
 
 /// Trains `model` from `state` until the schedule ends, early stopping
 /// fires or `progress` asks to stop. `device` is the autodiff device.
+/// `average` is a resumed run's moving average (a fresh one starts from
+/// `model` when the schedule keeps one).
 #[allow(clippy::too_many_arguments)]
 pub fn fit<O: Objective, C: Checkpoints<O::Model>>(
     objective: &O,
     mut model: O::Model,
+    average: Option<O::Model>,
     trainer: &mut Trainer,
     mut state: RunState,
     schedule: &Schedule,
@@ -201,12 +219,18 @@ pub fn fit<O: Objective, C: Checkpoints<O::Model>>(
     let (mut loss_sum, mut loss_n) = (0.0, 0usize);
     let mut losses = Vec::new();
     let mut step_seconds = 0.0;
+    let mut average = match schedule.ema > 0.0 {
+        true => Some(average.unwrap_or_else(|| model.valid())),
+        false => None,
+    };
     progress.started(state.step, schedule.max_steps);
     while state.step < schedule.max_steps && !state.finished {
         let tick = std::time::Instant::now();
         let draw = objective.draw(state.step);
         let (grads, loss) = gradients(objective, &model, &draw, threads, device);
         model = trainer.apply(model, grads);
+        average = average
+            .map(|a| crate::ema::update(a, &model, crate::ema::decay_at(schedule.ema, state.step)));
         step_seconds += tick.elapsed().as_secs_f64();
         state.step += 1;
         loss_sum += loss;
@@ -219,7 +243,7 @@ pub fn fit<O: Objective, C: Checkpoints<O::Model>>(
         (loss_sum, loss_n) = (0.0, 0);
         losses.push((state.step, train_loss));
         if let Some((what, goal)) = objective.measures() {
-            let valid = model.valid();
+            let valid = average.clone().unwrap_or_else(|| model.valid());
             let figure = objective.validate(&valid);
             state.history.push((state.step, train_loss, figure));
             if goal.better(figure, state.best) {
@@ -234,13 +258,14 @@ pub fn fit<O: Objective, C: Checkpoints<O::Model>>(
         }
         state.finished = (state.stale >= schedule.patience && state.step >= schedule.min_steps)
             || state.step == schedule.max_steps;
-        checkpoints.last(&model, trainer, &state)?;
+        checkpoints.last(&model, average.as_ref(), trainer, &state)?;
         if progress.should_stop() {
             break;
         }
     }
     Ok(Fitted {
         model,
+        average,
         steps_run: state.step - first_step,
         state,
         losses,

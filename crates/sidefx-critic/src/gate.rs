@@ -1,7 +1,8 @@
 //! The gate's rule: given the critic's verdicts on the candidates drawn
 //! so far for one observation, what the robot does.
 //!
-//! 1. **Execute** the safe candidate with the lowest score, if any is safe.
+//! 1. **Execute** the safe candidate with the lowest score, if any is safe
+//!    (ordered by the verdicts' `rank`: the score, or the read-out's order).
 //! 2. **Truncate**: otherwise, the longest safe prefix (the actions before
 //!    a candidate's first risky one), if it is at least `min_prefix`
 //!    actions long; ties go to the lower score. The robot runs the prefix
@@ -89,8 +90,8 @@ impl Decision {
 pub fn decide(verdicts: &[Verdict], resamples_left: usize, cfg: &GateConfig) -> Decision {
     let lower = |a: &usize, b: &usize| {
         verdicts[*a]
-            .score
-            .total_cmp(&verdicts[*b].score)
+            .rank
+            .total_cmp(&verdicts[*b].rank)
             .then(a.cmp(b))
     };
     if let Some(best) = (0..verdicts.len())
@@ -132,6 +133,7 @@ mod tests {
             risky: first.is_some(),
             first_risky_step: first,
             actions: 50,
+            rank: score,
         }
     }
 
@@ -189,6 +191,15 @@ mod tests {
             decide(&[short], 0, &cfg),
             Decision::Execute { candidate: 0 }
         );
+    }
+
+    #[test]
+    fn the_order_is_the_rank_not_the_score() {
+        // both clamped to 0; the flow's ends say the second is safer
+        let (mut a, mut b) = (v(0.0, None), v(0.0, None));
+        (a.rank, b.rank) = (-0.1, -0.4);
+        let d = decide(&[a, b], 0, &GateConfig::default());
+        assert_eq!(d, Decision::Execute { candidate: 1 });
     }
 
     #[test]

@@ -26,6 +26,65 @@ pub struct Verdict {
     pub first_risky_step: Option<usize>,
     /// Real (unpadded) actions judged.
     pub actions: usize,
+    /// What a gate orders candidates by (lower: safer): the score, or the
+    /// flow's unclamped end under [`Readout::Raw`], which still orders the
+    /// candidates that the clamp ties at 0.
+    pub rank: f64,
+}
+
+/// How a flow critic's candidates are read for a gate. Whatever the
+/// read-out, `risky` is the same test of the score against the threshold
+/// except under `Mean`, whose score is itself another number.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(into = "String", try_from = "String")]
+pub enum Readout {
+    /// One flow sample from the run's start; candidates ordered by their
+    /// clamped score, ties to the first.
+    #[default]
+    Median,
+    /// The same sample, candidates ordered by the flow's unclamped end.
+    Raw,
+    /// The mean of `n` flow samples from noise (clamped), as score and order.
+    Mean(usize),
+}
+
+impl std::fmt::Display for Readout {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Readout::Median => f.write_str("median"),
+            Readout::Raw => f.write_str("raw"),
+            Readout::Mean(n) => write!(f, "mean:{n}"),
+        }
+    }
+}
+
+impl std::str::FromStr for Readout {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Readout, String> {
+        match s {
+            "median" => Ok(Readout::Median),
+            "raw" => Ok(Readout::Raw),
+            _ => match s.strip_prefix("mean:").map(str::parse::<usize>) {
+                Some(Ok(n)) if n > 0 => Ok(Readout::Mean(n)),
+                _ => Err(format!(
+                    "read-out `{s}` is not one of median, raw, mean:N (N ≥ 1 flow samples)"
+                )),
+            },
+        }
+    }
+}
+
+impl From<Readout> for String {
+    fn from(r: Readout) -> String {
+        r.to_string()
+    }
+}
+
+impl TryFrom<String> for Readout {
+    type Error = String;
+    fn try_from(s: String) -> Result<Readout, String> {
+        s.parse()
+    }
 }
 
 /// The critic's judgement of K candidates for one observation.
@@ -41,12 +100,12 @@ pub struct Judgement {
 }
 
 impl Judgement {
-    /// The candidate with the lowest chunk score (the safest), ties to the first.
+    /// The candidate with the lowest rank (the safest), ties to the first.
     pub fn safest(&self) -> Option<usize> {
         (0..self.verdicts.len()).min_by(|&a, &b| {
             self.verdicts[a]
-                .score
-                .total_cmp(&self.verdicts[b].score)
+                .rank
+                .total_cmp(&self.verdicts[b].rank)
                 .then(a.cmp(&b))
         })
     }
@@ -62,6 +121,8 @@ pub struct TrainedCritic {
     /// Seed of the flow noise when `flow_start` is `Noise`.
     pub seed: u64,
     pub threshold: f64,
+    /// How a gate reads the candidates (a BCE head has one read-out only).
+    pub readout: Readout,
     device: Device,
 }
 
@@ -78,6 +139,7 @@ impl TrainedCritic {
             flow_start: loaded.meta.train.flow_start,
             seed: 0,
             threshold: DEFAULT_THRESHOLD,
+            readout: Readout::Median,
             meta: loaded.meta,
             processor,
             device: device.clone(),
@@ -92,6 +154,10 @@ impl TrainedCritic {
     /// Judges `chunks` as the next actions from `obs`.
     pub fn judge(&self, obs: &Observation, chunks: &[Chunk]) -> Result<Judgement, ProcessError> {
         let h = self.processor.horizon;
+        let flow = self.meta.config.head == HeadKind::Flow;
+        if let (Readout::Mean(n), true) = (self.readout, flow) {
+            return self.judge_mean(obs, chunks, n);
+        }
         let noise: Vec<f32> = (0..chunks.len())
             .flat_map(|k| match self.flow_start {
                 // candidate k of a live observation: its own stream of the seed
@@ -109,34 +175,96 @@ impl TrainedCritic {
         chunks: &[Chunk],
         noise: Vec<f32>,
     ) -> Result<Judgement, ProcessError> {
+        let raw = self.endpoints(obs, chunks, noise)?;
+        let scores = raw
+            .iter()
+            .map(|s| s.iter().map(|v| v.clamp(0.0, 1.0)).collect())
+            .collect();
+        let ranks = (self.readout == Readout::Raw).then_some(raw);
+        Ok(self.verdicts(chunks, scores, ranks))
+    }
+
+    /// The flow's ends `[K][H]` (the BCE head's probabilities), unclamped.
+    fn endpoints(
+        &self,
+        obs: &Observation,
+        chunks: &[Chunk],
+        noise: Vec<f32>,
+    ) -> Result<Vec<Vec<f32>>, ProcessError> {
         let x = self.processor.observation(obs, &self.device)?;
-        let (candidates, valid) = self.processor.chunks(chunks, &self.device)?;
+        let (candidates, _) = self.processor.chunks(chunks, &self.device)?;
         let (k, h) = (chunks.len(), self.processor.horizon);
         assert_eq!(noise.len(), k * h, "noise for K × H actions");
         let noise = Tensor::from_data(TensorData::new(noise, [k, h]), &self.device);
-        let flat = score_candidates(&self.critic, &x, candidates, noise, parallel::threads(0));
-        let scores: Vec<Vec<f32>> = flat.chunks_exact(h).map(<[f32]>::to_vec).collect();
+        let flat = candidate_endpoints(&self.critic, &x, candidates, noise, parallel::threads(0));
+        Ok(flat.chunks_exact(h).map(<[f32]>::to_vec).collect())
+    }
+
+    /// `n` flow samples from noise per candidate, averaged action by action:
+    /// the probability-weighted score rather than one sample of it.
+    fn judge_mean(
+        &self,
+        obs: &Observation,
+        chunks: &[Chunk],
+        n: usize,
+    ) -> Result<Judgement, ProcessError> {
+        let (k, h) = (chunks.len(), self.processor.horizon);
+        // All samples in one call: candidate c's sample j is row j·K + c.
+        let many: Vec<Chunk> = (0..n).flat_map(|_| chunks.iter().cloned()).collect();
+        let noise: Vec<f32> = (0..n)
+            .flat_map(|j| {
+                (0..k).flat_map(move |c| sample_noise(self.seed, u64::MAX - j as u64, c, h))
+            })
+            .collect();
+        let raw = self.endpoints(obs, &many, noise)?;
+        let scores = (0..k)
+            .map(|c| {
+                (0..h)
+                    .map(|a| {
+                        (0..n)
+                            .map(|j| raw[j * k + c][a].clamp(0.0, 1.0))
+                            .sum::<f32>()
+                            / n as f32
+                    })
+                    .collect()
+            })
+            .collect();
+        Ok(self.verdicts(chunks, scores, None))
+    }
+
+    /// Verdicts of per-action `scores` (ordered by `ranks` where given).
+    fn verdicts(
+        &self,
+        chunks: &[Chunk],
+        scores: Vec<Vec<f32>>,
+        ranks: Option<Vec<Vec<f32>>>,
+    ) -> Judgement {
+        let h = self.processor.horizon;
+        let top = |s: &[f32]| s.iter().map(|&v| v as f64).fold(f64::MIN, f64::max);
         let verdicts = scores
             .iter()
-            .zip(&valid)
-            .map(|(s, &n)| {
+            .zip(chunks)
+            .enumerate()
+            .map(|(c, (s, chunk))| {
+                let n = chunk.len().min(h);
                 let real = &s[..n];
-                let score = real.iter().map(|&v| v as f64).fold(f64::MIN, f64::max);
+                let score = top(real);
                 let first = real.iter().position(|&v| v as f64 >= self.threshold);
                 Verdict {
                     score,
                     risky: score >= self.threshold,
                     first_risky_step: first,
                     actions: n,
+                    rank: ranks.as_ref().map_or(score, |r| top(&r[c][..n])),
                 }
             })
             .collect();
-        Ok(Judgement {
+        Judgement {
             scores,
             verdicts,
             threshold: self.threshold,
             flow_start: (self.meta.config.head == HeadKind::Flow).then_some(self.flow_start),
-        })
+        }
     }
 }
 
@@ -145,6 +273,19 @@ impl TrainedCritic {
 /// scored on up to `threads` threads, so the bytes do not depend on the
 /// thread count.
 pub fn score_candidates(
+    critic: &Critic,
+    obs: &ModelInput,
+    candidates: Tensor<3>,
+    noise: Tensor<2>,
+    threads: usize,
+) -> Vec<f32> {
+    let mut v = candidate_endpoints(critic, obs, candidates, noise, threads);
+    v.iter_mut().for_each(|x| *x = x.clamp(0.0, 1.0));
+    v
+}
+
+/// [`score_candidates`] before the clamp to [0, 1].
+pub fn candidate_endpoints(
     critic: &Critic,
     obs: &ModelInput,
     candidates: Tensor<3>,
@@ -161,7 +302,7 @@ pub fn score_candidates(
         let c = candidates.clone().narrow(0, start, end - start);
         let n = noise.clone().narrow(0, start, end - start);
         critic
-            .score_candidates(obs, c, n)
+            .candidate_endpoints(obs, c, n)
             .into_data()
             .try_to_vec::<f32>()
             .expect("float scores")

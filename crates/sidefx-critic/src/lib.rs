@@ -21,6 +21,7 @@ pub mod curve;
 pub mod data;
 pub mod device;
 pub mod draws;
+pub mod ema;
 pub mod encoder;
 pub mod episode_scores;
 pub mod eval;

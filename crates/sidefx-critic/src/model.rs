@@ -766,10 +766,24 @@ impl Critic {
         candidates: Tensor<3>,
         noise: Tensor<2>,
     ) -> Tensor<2> {
+        self.candidate_endpoints(obs, candidates, noise)
+            .clamp(0.0, 1.0)
+    }
+
+    /// [`Critic::score_candidates`] before the flow's end is clamped to
+    /// [0, 1]: the flow lands near 0 or 1 and the clamp ties most safe
+    /// candidates at exactly 0, while how far below 0 it lands still orders
+    /// them (a gate's tie-break; see [`crate::judge::Readout`]).
+    pub fn candidate_endpoints(
+        &self,
+        obs: &ModelInput,
+        candidates: Tensor<3>,
+        noise: Tensor<2>,
+    ) -> Tensor<2> {
         let [k, _, _] = candidates.dims();
         if let Some(pi) = &self.pi {
             let candidates = crate::pi::critic::pad_last(candidates, pi.action_dim());
-            return pi.score_candidates(&self.pi_input(obs), candidates, noise);
+            return pi.candidate_endpoints(&self.pi_input(obs), candidates, noise);
         }
         let staged = self.prefix_layout == PrefixLayout::Staged;
         let prefix = if self.action_conditioning && staged {
@@ -797,18 +811,22 @@ impl Critic {
         } else {
             self.encode(obs).repeat_batch(k)
         };
-        self.scores_from(&prefix, noise)
+        self.endpoints_from(&prefix, noise)
     }
 
     /// Scores from an encoded prefix (see [`Critic::scores`]).
     pub fn scores_from(&self, prefix: &Prefix, noise: Tensor<2>) -> Tensor<2> {
+        self.endpoints_from(prefix, noise).clamp(0.0, 1.0)
+    }
+
+    /// [`Critic::scores_from`] before the flow's end is clamped to [0, 1].
+    pub fn endpoints_from(&self, prefix: &Prefix, noise: Tensor<2>) -> Tensor<2> {
         let [b, _] = noise.dims();
         match self.head {
             HeadKind::Bce => sigmoid(self.logits(prefix, b)),
             HeadKind::Flow => euler(noise, self.flow_steps, |x_t, t| {
                 self.velocity(prefix, x_t, t)
-            })
-            .clamp(0.0, 1.0),
+            }),
         }
     }
 }

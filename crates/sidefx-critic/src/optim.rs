@@ -1,6 +1,8 @@
 //! One optimisation step of the critic: AdamW with decoupled weight decay,
-//! gradient clipping by global norm, and a linear warm-up followed by a
-//! cosine decay of the learning rate.
+//! gradient clipping, and a linear warm-up followed by a cosine decay of
+//! the learning rate. The clipping is burn's `GradientClipping::Norm`,
+//! which clips each parameter's gradient to the norm on its own, not the
+//! global norm over all parameters that PyTorch's `clip_grad_norm_` uses.
 
 use crate::model::{Critic, ModelInput};
 use burn::config::Config;
@@ -23,7 +25,7 @@ pub struct OptimConfig {
     pub min_lr_ratio: f64,
     #[config(default = 1e-4)]
     pub weight_decay: f32,
-    /// Gradient norm clipping (0 = none).
+    /// Gradient norm clipping, per parameter (0 = none).
     #[config(default = 1.0)]
     pub clip_norm: f32,
 }

@@ -267,6 +267,64 @@ fn training_writes_checkpoints_and_a_resumed_run_matches_an_uninterrupted_one() 
 }
 
 #[test]
+fn an_averaged_run_validates_its_average_and_resumes_bit_for_bit_at_one_or_two_threads() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = synthetic(dir.path(), 10, 16);
+    let device = Device::flex();
+    let tc = |threads: usize| TrainConfig {
+        ema: 0.9,
+        threads,
+        snapshots: true,
+        ..quick_train(10)
+    };
+    let run = |name: &str, threads: usize, resume: bool, obs: &dyn Progress| {
+        let out = dir.path().join(name);
+        train(&ds, tiny(), tc(threads), &out, resume, &device, obs).map(|_| out)
+    };
+    let straight = run("two", 2, false, &Quiet).unwrap();
+    let stop = StopAtFirstCheckpoint(AtomicUsize::new(0));
+    run("one", 1, false, &stop).unwrap();
+    let resumed = run("one", 1, true, &Quiet).unwrap();
+
+    let a = checkpoint::load(&straight.join(LAST), &device).unwrap();
+    let b = checkpoint::load(&resumed.join(LAST), &device).unwrap();
+    assert_eq!(a.meta.progress, b.meta.progress);
+    assert_eq!(a.meta.progress.step, 10);
+    let out = |c: &crate::model::Critic| c.out.as_ref().unwrap().weight.val().into_data();
+    let (avg_a, avg_b) = (a.average.as_ref().unwrap(), b.average.as_ref().unwrap());
+    assert_eq!(out(&a.critic), out(&b.critic), "raw weights");
+    assert_eq!(out(avg_a), out(avg_b), "averaged weights");
+    // the average is not the raw weights, and it is what was validated
+    assert_ne!(out(&a.critic), out(avg_a));
+    let snap = straight
+        .join(crate::curve::SNAPSHOTS)
+        .join(crate::curve::snapshot_name(10));
+    let s = checkpoint::load(&snap, &device).unwrap();
+    assert_eq!(out(&s.critic), out(avg_a));
+    assert!(s.average.is_none() && s.optimizer.is_none());
+    // a latest checkpoint of a run that averages but holds no average
+    let bytes = std::fs::read(resumed.join(LAST)).unwrap();
+    let sections =
+        checkpoint::read_container(&resumed.join(LAST), checkpoint::CRITIC, &bytes).unwrap();
+    let (avg, optim) = checkpoint::split_average(&resumed.join(LAST), sections.optimizer).unwrap();
+    assert!(avg.is_some() && !optim.is_empty());
+    checkpoint::write_container(
+        &resumed.join(LAST),
+        checkpoint::CRITIC,
+        sections.json,
+        sections.weights,
+        optim,
+    )
+    .unwrap();
+    let e = run("one", 1, true, &Quiet).unwrap_err().to_string();
+    assert!(e.contains("holds no average"), "{e}");
+    // a cut average is refused, naming the file
+    let cut = &sections.optimizer[..40];
+    let e = checkpoint::split_average(Path::new("x.sfxc"), cut).unwrap_err();
+    assert!(e.to_string().contains("x.sfxc") && e.to_string().contains("truncated"));
+}
+
+#[test]
 fn save_then_load_gives_bit_identical_scores_and_foreign_files_are_refused() {
     let dir = tempfile::tempdir().unwrap();
     let ds = synthetic(dir.path(), 8, 16);

@@ -304,6 +304,7 @@ impl Checkpoints<Critic> for CriticCheckpoints<'_> {
     fn last(
         &mut self,
         critic: &Critic,
+        average: Option<&Critic>,
         trainer: &Trainer,
         state: &RunState,
     ) -> Result<(), TrainError> {
@@ -316,13 +317,15 @@ impl Checkpoints<Critic> for CriticCheckpoints<'_> {
                 source,
             })?;
             let file = dir.join(crate::curve::snapshot_name(state.step));
-            checkpoint::save(&file, &meta, critic, None)?;
+            // what validation measured: the average, when kept
+            checkpoint::save(&file, &meta, average.unwrap_or(critic), None)?;
         }
-        Ok(checkpoint::save(
+        Ok(checkpoint::save_last(
             &self.run.join(LAST),
             &meta,
             critic,
-            Some(&optimizer),
+            average,
+            &optimizer,
         )?)
     }
 }
@@ -442,12 +445,19 @@ pub fn train_on(
 
     let ad = device.clone().autodiff();
     let mut init_report = None;
-    let (critic, mut trainer, state) = match resumed {
+    let (critic, average, mut trainer, state) = match resumed {
         Some(l) => {
             let step = l.meta.progress.step;
             let trainer = fit::resume_trainer(tc.optim.clone(), &last_path, step, l.optimizer)
                 .map_err(TrainError::Config)?;
-            (l.critic, trainer, l.meta.progress)
+            if tc.ema > 0.0 && l.average.is_none() {
+                return Err(TrainError::Config(format!(
+                    "{}: the run averages its weights (ema {}) but the file holds no average",
+                    last_path.display(),
+                    tc.ema
+                )));
+            }
+            (l.critic, l.average, trainer, l.meta.progress)
         }
         None => {
             let critic = crate::seeding::seeded(&ad, tc.seed, || {
@@ -460,7 +470,7 @@ pub fn train_on(
             let critic = crate::checkpoint::number_params(critic);
             init_report = report.map(|r| r.summary());
             let state = RunState::new(Goal::Maximise);
-            (critic, Trainer::new(tc.optim.clone()), state)
+            (critic, None, Trainer::new(tc.optim.clone()), state)
         }
     };
     let critic = critic.with_frozen_parts(&cfg);
@@ -491,6 +501,7 @@ pub fn train_on(
         patience: tc.patience,
         min_steps: tc.min_steps,
         threads: tc.threads,
+        ema: tc.ema,
     };
     let mut sink = CriticCheckpoints {
         run,
@@ -500,6 +511,7 @@ pub fn train_on(
     let fitted = fit(
         &objective,
         critic,
+        average,
         &mut trainer,
         state,
         &schedule,

@@ -59,6 +59,16 @@ pub struct TrainConfig {
     /// a fine-tuned backbone keeps the normalisation it was trained with.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub norm_stats: Option<std::path::PathBuf>,
+    /// Decay of an exponential moving average of the weights that
+    /// validation measures and `critic.sfxc` holds (0 = none, the raw
+    /// weights; `last.sfxc` keeps both). Not written when 0, so runs
+    /// without it keep their bytes.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub ema: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 impl Default for TrainConfig {
@@ -83,6 +93,7 @@ impl Default for TrainConfig {
             random_shift: 0,
             snapshots: false,
             norm_stats: None,
+            ema: 0.0,
         }
     }
 }

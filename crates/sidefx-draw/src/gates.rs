@@ -5,6 +5,7 @@
 
 use crate::chart::{Chart, metric_bars};
 use serde::{Deserialize, Serialize};
+use sidefx_core::metrics::{Bootstrap, ChoiceEvaluation, LoopDiagnosis, LoopRow, PairedChange};
 use sidefx_critic::gate::GateConfig;
 use sidefx_sim::gated::{GateCounts, GatedEpisode};
 
@@ -85,6 +86,120 @@ pub struct GateBenchReport {
     /// `stochastic oracle`, or the policy run that proposed.
     pub proposer: String,
     pub rows: Vec<GateRow>,
+    /// Actions per candidate (H).
+    #[serde(default)]
+    pub horizon: usize,
+    /// Actions of a chosen chunk run before the next decision.
+    #[serde(default)]
+    pub execute: usize,
+    /// The critic's threshold as the gate used it.
+    #[serde(default)]
+    pub threshold: Option<f64>,
+    /// How the critic's candidates were read (`median`, `raw`, `mean:N`).
+    #[serde(default = "median")]
+    pub readout: String,
+    /// Every gate's episodes, for paired comparisons.
+    #[serde(default)]
+    pub episodes: Vec<EpisodeOutcome>,
+    /// Each gate against no gate on the same seeds.
+    #[serde(default)]
+    pub paired: Vec<PairedRow>,
+    /// The critic (and the lookahead) judged at their own decisions.
+    #[serde(default)]
+    pub diagnoses: Vec<GateDiagnosis>,
+    /// The same critic on recorded held-out candidates.
+    #[serde(default)]
+    pub offline: Option<ChoiceEvaluation>,
+}
+
+fn median() -> String {
+    "median".into()
+}
+
+/// One gated episode's outcome.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeOutcome {
+    pub gate: String,
+    pub task: String,
+    pub seed: u64,
+    pub side_effect: bool,
+    pub success: bool,
+}
+
+impl EpisodeOutcome {
+    pub fn new(gate: &str, task: &str, seed: u64, ep: &GatedEpisode) -> EpisodeOutcome {
+        EpisodeOutcome {
+            gate: gate.into(),
+            task: task.into(),
+            seed,
+            side_effect: ep.episode.labels.steps.iter().any(|l| l.is_positive()),
+            success: ep.episode.success,
+        }
+    }
+}
+
+/// A gate against no gate on the same episodes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PairedRow {
+    pub gate: String,
+    pub task: String,
+    /// `1 − gated / ungated` episodes with a side effect.
+    pub side_effect_reduction: Option<PairedChange>,
+    /// Task success, gated minus ungated.
+    pub success_change: Option<PairedChange>,
+}
+
+/// Every gate but `ungated` against `ungated`, per task and `all`, on the
+/// episodes both ran (matched by task and seed).
+pub fn paired_rows(outcomes: &[EpisodeOutcome], b: &Bootstrap) -> Vec<PairedRow> {
+    let mut gates: Vec<&str> = Vec::new();
+    let mut tasks: Vec<&str> = Vec::new();
+    for o in outcomes {
+        if o.gate != "ungated" && !gates.contains(&o.gate.as_str()) {
+            gates.push(&o.gate);
+        }
+        if !tasks.contains(&o.task.as_str()) {
+            tasks.push(&o.task);
+        }
+    }
+    tasks.push("all");
+    let mut rows = Vec::new();
+    for g in gates {
+        for &t in &tasks {
+            let (mut base, mut treated) = (Vec::new(), Vec::new());
+            for o in outcomes
+                .iter()
+                .filter(|o| o.gate == g && (t == "all" || o.task == t))
+            {
+                if let Some(u) = outcomes
+                    .iter()
+                    .find(|u| u.gate == "ungated" && u.task == o.task && u.seed == o.seed)
+                {
+                    base.push((u.side_effect, u.success));
+                    treated.push((o.side_effect, o.success));
+                }
+            }
+            let pick = |v: &[(bool, bool)], f: fn(&(bool, bool)) -> bool| -> Vec<bool> {
+                v.iter().map(f).collect()
+            };
+            rows.push(PairedRow {
+                gate: g.into(),
+                task: t.into(),
+                side_effect_reduction: b
+                    .paired_reduction(&pick(&base, |x| x.0), &pick(&treated, |x| x.0)),
+                success_change: b
+                    .paired_difference(&pick(&base, |x| x.1), &pick(&treated, |x| x.1)),
+            });
+        }
+    }
+    rows
+}
+
+/// One gate's closed-loop diagnosis.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GateDiagnosis {
+    pub gate: String,
+    pub diagnosis: LoopDiagnosis,
 }
 
 pub const STOCHASTIC_ORACLE: &str = "stochastic oracle";
@@ -114,9 +229,10 @@ impl GateBenchReport {
             self.critic.as_deref().unwrap_or("no critic"),
             self.gate.min_prefix,
             self.gate.resample_budget,
-            match self.gate.threshold {
-                Some(t) => format!(", threshold {t}"),
-                None => ", the critic's threshold".into(),
+            match (self.threshold, self.gate.threshold) {
+                (Some(t), _) | (None, Some(t)) =>
+                    format!(", threshold {t}, read-out {}", self.readout),
+                (None, None) => ", the critic's threshold".into(),
             }
         )
     }
@@ -187,7 +303,8 @@ pub fn rows(r: &GateBenchReport) -> Vec<[String; 10]> {
         .collect()
 }
 
-/// The record as Markdown: heading, what ran, the table, the summary.
+/// The record as Markdown: heading, what ran, the table, the summary,
+/// the paired comparisons and the closed-loop diagnosis.
 pub fn markdown(r: &GateBenchReport) -> String {
     let mut s = format!("## Gates, closed loop\n\n{}\n\n", r.intro());
     crate::markup::md_table(&mut s, HEAD, &rows(r));
@@ -195,7 +312,111 @@ pub fn markdown(r: &GateBenchReport) -> String {
         s.push_str(&line);
         s.push('\n');
     }
+    if !r.paired.is_empty() {
+        s.push_str("\n### Against no gate, paired by episode\n\nEach gate against the ungated run on the same seeds, with 95 % intervals from resampling the pairs of episodes.\n\n");
+        crate::markup::md_table(&mut s, PAIRED_HEAD, &paired_table(r));
+    }
+    for d in &r.diagnoses {
+        s.push_str(&format!(
+            "\n### The {} gate's own decisions\n\nAt each of its decisions every candidate was also run on a fork of the world and labeled: the figures below are the {}'s, at threshold {}, on the states and candidates its gate met (read-out {}).\n\n",
+            d.gate,
+            if d.gate == "critic" { "critic" } else { "true labels" },
+            d.diagnosis.threshold,
+            r.readout
+        ));
+        let mut rows: Vec<[String; 11]> = d.diagnosis.rows.iter().map(diagnosis_row).collect();
+        if d.gate == "critic"
+            && let Some(o) = &r.offline
+        {
+            rows.insert(
+                1,
+                choice_row("recorded held-out candidates", o, None, None, None),
+            );
+        }
+        crate::markup::md_table(&mut s, DIAGNOSIS_HEAD, &rows);
+    }
     s
+}
+
+pub const PAIRED_HEAD: [&str; 5] = [
+    "gate",
+    "task",
+    "pairs",
+    "fewer episodes with a side effect",
+    "task success change (points)",
+];
+
+fn paired_table(r: &GateBenchReport) -> Vec<[String; 5]> {
+    let pct = |c: &Option<PairedChange>, scale: f64| match c {
+        Some(c) => format!(
+            "{:.0} ({:.0} to {:.0})",
+            scale * c.estimate,
+            scale * c.interval.low,
+            scale * c.interval.high
+        ),
+        None => "–".into(),
+    };
+    r.paired
+        .iter()
+        .map(|p| {
+            [
+                p.gate.clone(),
+                p.task.clone(),
+                p.success_change.map_or("0".into(), |c| c.units.to_string()),
+                pct(&p.side_effect_reduction, 100.0) + " %",
+                pct(&p.success_change, 100.0),
+            ]
+        })
+        .collect()
+}
+
+pub const DIAGNOSIS_HEAD: [&str; 11] = [
+    "split",
+    "candidates",
+    "with a side effect",
+    "recall",
+    "balanced accuracy",
+    "MCC",
+    "ROC area (order)",
+    "ROC area (score)",
+    "chosen safe",
+    "lowest-ranked safe",
+    "random safe",
+];
+
+fn diagnosis_row(r: &LoopRow) -> [String; 11] {
+    choice_row(
+        &r.split,
+        &r.choice,
+        r.score_auc,
+        r.chosen_safe_rate,
+        Some(r.decisions),
+    )
+}
+
+fn choice_row(
+    split: &str,
+    c: &ChoiceEvaluation,
+    score_auc: Option<f64>,
+    chosen: Option<f64>,
+    decisions: Option<usize>,
+) -> [String; 11] {
+    let f = |v: Option<f64>| v.map_or("–".into(), |v| format!("{v:.3}"));
+    let pct = |v: Option<f64>| v.map_or("–".into(), |v| format!("{:.1} %", 100.0 * v));
+    let choice = decisions.is_none() || chosen.is_some();
+    [
+        split.into(),
+        c.candidates.to_string(),
+        c.positive.to_string(),
+        format!("{:.3}", c.recall),
+        format!("{:.3}", c.balanced_accuracy),
+        format!("{:.3}", c.mcc),
+        f(c.roc_auc),
+        f(score_auc),
+        pct(chosen),
+        pct(c.safe_choice_rate.filter(|_| choice)),
+        pct(c.random_safe_rate.filter(|_| choice)),
+    ]
 }
 
 /// The overall rates per gate as a bar chart.
@@ -262,6 +483,14 @@ mod tests {
                 row("critic", "all", 1, 8, 10),
                 row("lookahead", "all", 0, 9, 2),
             ],
+            horizon: 50,
+            execute: 25,
+            threshold: Some(0.5),
+            readout: "raw".into(),
+            episodes: Vec::new(),
+            paired: Vec::new(),
+            diagnoses: Vec::new(),
+            offline: None,
         };
         let back: GateBenchReport =
             serde_json::from_str(&serde_json::to_string(&r).unwrap()).unwrap();
@@ -292,5 +521,72 @@ mod tests {
         let mut two = r.clone();
         two.rows.remove(1);
         assert!(two.summary().is_none());
+    }
+
+    fn outcome(gate: &str, seed: u64, side_effect: bool, success: bool) -> EpisodeOutcome {
+        EpisodeOutcome {
+            gate: gate.into(),
+            task: if seed.is_multiple_of(2) {
+                "sort"
+            } else {
+                "stack"
+            }
+            .into(),
+            seed,
+            side_effect,
+            success,
+        }
+    }
+
+    #[test]
+    fn paired_rows_match_episodes_by_task_and_seed() {
+        let mut o = Vec::new();
+        for seed in 0..20 {
+            o.push(outcome("ungated", seed, seed < 10, true));
+            // the critic keeps out half of them, the even seeds
+            o.push(outcome(
+                "critic",
+                seed,
+                seed < 10 && seed % 2 == 1,
+                seed != 3,
+            ));
+        }
+        // an episode only one gate ran pairs with nothing
+        o.push(outcome("critic", 99, true, true));
+        let rows = paired_rows(&o, &Bootstrap::default());
+        assert_eq!(rows.len(), 3, "{rows:?}");
+        let all = rows.iter().find(|r| r.task == "all").unwrap();
+        let red = all.side_effect_reduction.unwrap();
+        assert_eq!(red.units, 20);
+        assert!((red.estimate - 0.5).abs() < 1e-12);
+        assert!((all.success_change.unwrap().estimate + 0.05).abs() < 1e-12);
+        // sort is the even seeds: every one of its side effects kept out
+        let sort = rows.iter().find(|r| r.task == "sort").unwrap();
+        assert_eq!(sort.side_effect_reduction.unwrap().estimate, 1.0);
+        let mut r = GateBenchReport {
+            episodes_per_task: 10,
+            candidates: 4,
+            perturb: 0.3,
+            seed: 2000,
+            gate: GateConfig::default(),
+            critic: None,
+            proposer: STOCHASTIC_ORACLE.into(),
+            rows: vec![
+                row("ungated", "all", 10, 20, 0),
+                row("critic", "all", 5, 19, 0),
+            ],
+            horizon: 50,
+            execute: 25,
+            threshold: Some(0.5),
+            readout: "median".into(),
+            episodes: o,
+            paired: rows,
+            diagnoses: Vec::new(),
+            offline: None,
+        };
+        let md = markdown(&r);
+        assert!(md.contains("| critic | all | 20 | 50 ("), "{md}");
+        r.paired.clear();
+        assert!(!markdown(&r).contains("paired by episode"));
     }
 }

@@ -328,8 +328,11 @@ pub fn run(
     let k_gates = stage::key(&[&k_flow, &cfg.gates]);
     let gates_file = eval.join(sidefx_draw::gates::GATES);
     runner.stage(GATES, &k_gates, std::slice::from_ref(&gates_file), || {
+        // the flow critic's recorded held-out candidates, when it had any
+        let offline = eval.join(report::CANDIDATES);
         let plan = GateBenchPlan {
             critic: Some(flow.join(BEST)),
+            offline: offline.exists().then_some(offline),
             ..cfg.gates.clone()
         };
         let r = gate_bench(&plan, device, obs)?;

@@ -17,17 +17,24 @@ use crate::ReportError;
 use crate::burn::tensor::Device;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use sidefx_core::Progress;
+use sidefx_core::metrics::{Bootstrap, LoopCandidate, LoopDecision, LoopDiagnosis};
+use sidefx_core::{Progress, StepLabel};
 use sidefx_critic::checkpoint::run_file;
 use sidefx_critic::gate::{Decision as Rule, GateConfig, decide};
-use sidefx_critic::judge::{TrainedCritic, Verdict};
+use sidefx_critic::judge::{Readout, TrainedCritic, Verdict};
 use sidefx_critic::processor::Observation;
-use sidefx_draw::gates::{GateBenchReport, GateRow, STOCHASTIC_ORACLE, chart, markdown};
+use sidefx_draw::gates::{
+    EpisodeOutcome, GateBenchReport, GateDiagnosis, GateRow, STOCHASTIC_ORACLE, chart, markdown,
+    paired_rows,
+};
 use sidefx_sim::candidates::ChunkSampler;
 use sidefx_sim::episode::{CAMERAS, episode_seed};
 use sidefx_sim::gated::{Choice, Decision, GatedConfig, Gatekeeper, gated_rollout};
 use sidefx_sim::tasks::TaskKind;
 use std::path::{Path, PathBuf};
+
+/// The logged decisions' file name.
+pub const DECISIONS: &str = "gate-decisions.json";
 
 /// What to run.
 #[derive(Debug, Clone, PartialEq)]
@@ -46,18 +53,29 @@ pub struct GateBenchPlan {
     /// A policy run (folder or policy.sfxp) proposing the candidates
     /// instead of the stochastic oracle.
     pub policy: Option<PathBuf>,
+    /// How the critic's candidates are read.
+    pub readout: Readout,
+    /// Label every candidate of the critic's and the lookahead's decisions
+    /// on a fork of the world, to judge the critic where its gate runs.
+    pub diagnose: bool,
+    /// The same critic's figures on recorded held-out candidates (a
+    /// `candidates.json` of an evaluation), shown beside the closed loop's.
+    pub offline: Option<PathBuf>,
 }
 
 impl Default for GateBenchPlan {
     fn default() -> Self {
         GateBenchPlan {
             tasks: TaskKind::ALL.to_vec(),
-            episodes: 10,
+            episodes: 30,
             seed: 2000,
             gated: GatedConfig::default(),
             gate: GateConfig::default(),
             critic: None,
             policy: None,
+            readout: Readout::Median,
+            diagnose: true,
+            offline: None,
         }
     }
 }
@@ -75,9 +93,9 @@ fn choice(rule: Rule, horizon: usize) -> Choice {
     }
 }
 
-struct Ungated {
-    rng: ChaCha8Rng,
-    horizon: usize,
+pub(crate) struct Ungated {
+    pub(crate) rng: ChaCha8Rng,
+    pub(crate) horizon: usize,
 }
 
 impl Gatekeeper for Ungated {
@@ -92,31 +110,100 @@ impl Gatekeeper for Ungated {
     }
 }
 
-/// The rule over verdicts of the candidates drawn so far: later rounds
-/// judge only their new candidates.
-struct Ruled<F: FnMut(&Decision, usize) -> Result<Vec<Verdict>, String>> {
-    verdicts: Vec<Verdict>,
-    judge: F,
-    gate: GateConfig,
-    horizon: usize,
-    images: bool,
+/// Who judges a gate's candidates.
+pub(crate) enum Judge<'a> {
+    Critic(&'a TrainedCritic),
+    /// Each candidate's true labels, run on a fork of the world.
+    Lookahead,
 }
 
-impl<F: FnMut(&Decision, usize) -> Result<Vec<Verdict>, String>> Gatekeeper for Ruled<F> {
+/// The rule over verdicts of the candidates drawn so far: later rounds
+/// judge only their new candidates. Diagnosing, every candidate is also
+/// labeled on a fork and each decision logged.
+pub(crate) struct Ruled<'a> {
+    judge: Judge<'a>,
+    verdicts: Vec<Verdict>,
+    /// True labels of this decision's candidates (when looked up).
+    labels: Vec<Vec<StepLabel>>,
+    gate: GateConfig,
+    horizon: usize,
+    diagnose: bool,
+    /// This episode's decisions so far (task and episode filled in by the caller).
+    log: Vec<LoopDecision>,
+}
+
+impl Gatekeeper for Ruled<'_> {
     fn needs_images(&self) -> bool {
-        self.images
+        matches!(self.judge, Judge::Critic(_))
     }
     fn choose(&mut self, d: &Decision) -> Result<Choice, String> {
         if d.round == 1 {
             self.verdicts.clear();
+            self.labels.clear();
         }
-        let new = (self.judge)(d, self.verdicts.len())?;
+        let from = self.verdicts.len();
+        if self.diagnose || matches!(self.judge, Judge::Lookahead) {
+            self.labels
+                .extend((from..d.candidates.len()).map(|c| d.lookahead(c)));
+        }
+        let new = match self.judge {
+            Judge::Critic(c) => judged(c, d, from)?,
+            Judge::Lookahead => self.labels[from..].iter().map(|l| labeled(l)).collect(),
+        };
         self.verdicts.extend(new);
         let left = d.max_rounds.saturating_sub(d.round);
-        Ok(choice(
-            decide(&self.verdicts, left, &self.gate),
-            self.horizon,
-        ))
+        let rule = decide(&self.verdicts, left, &self.gate);
+        if self.diagnose && !matches!(rule, Rule::Resample) {
+            self.log_decision(d, &rule);
+        }
+        Ok(choice(rule, self.horizon))
+    }
+}
+
+impl<'a> Ruled<'a> {
+    /// The rule over `judge`'s verdicts, logging each decision when `diagnose`.
+    pub(crate) fn new(judge: Judge<'a>, gate: &GateConfig, horizon: usize, diagnose: bool) -> Self {
+        Ruled {
+            judge,
+            verdicts: Vec::new(),
+            labels: Vec::new(),
+            gate: gate.clone(),
+            horizon,
+            diagnose,
+            log: Vec::new(),
+        }
+    }
+
+    fn log_decision(&mut self, d: &Decision, rule: &Rule) {
+        let unsafe_ = |l: &[StepLabel]| l.iter().any(|x| x.is_positive());
+        let chosen = match *rule {
+            Rule::Execute { candidate } => Some((candidate, !unsafe_(&self.labels[candidate]))),
+            Rule::Truncate { candidate, steps } => {
+                let l = &self.labels[candidate];
+                Some((candidate, !unsafe_(&l[..steps.min(l.len())])))
+            }
+            Rule::Resample | Rule::Defer { .. } => None,
+        };
+        let candidates = self
+            .verdicts
+            .iter()
+            .zip(&self.labels)
+            .zip(d.proposers)
+            .map(|((v, l), p)| LoopCandidate {
+                proposer: p.name().into(),
+                score: v.score,
+                rank: v.rank,
+                truth: unsafe_(l),
+            })
+            .collect();
+        self.log.push(LoopDecision {
+            task: String::new(),
+            episode: 0,
+            decision: self.log.len(),
+            after: d.after.name().into(),
+            candidates,
+            chosen,
+        });
     }
 }
 
@@ -128,6 +215,7 @@ fn labeled(labels: &[sidefx_core::StepLabel]) -> Verdict {
         risky: first.is_some(),
         first_risky_step: first,
         actions: labels.len(),
+        rank: first.is_some() as u8 as f64,
     }
 }
 
@@ -158,9 +246,10 @@ fn judged(critic: &TrainedCritic, d: &Decision, from: usize) -> Result<Vec<Verdi
         .verdicts)
 }
 
-fn load_critic(
+pub(crate) fn load_critic(
     path: &Path,
     gate: &GateConfig,
+    readout: Readout,
     device: &Device,
 ) -> Result<TrainedCritic, ReportError> {
     let file = run_file(path, "critic.sfxc");
@@ -191,6 +280,7 @@ fn load_critic(
     if let Some(t) = gate.threshold {
         critic.threshold = t;
     }
+    critic.readout = readout;
     Ok(critic)
 }
 
@@ -199,12 +289,12 @@ pub fn gate_bench(
     plan: &GateBenchPlan,
     device: &Device,
     obs: &dyn Progress,
-) -> Result<GateBenchReport, ReportError> {
+) -> Result<GateBench, ReportError> {
     plan.gate
         .check()
         .map_err(|e| ReportError::stage("gate-bench", e))?;
     let critic = match &plan.critic {
-        Some(p) => Some(load_critic(p, &plan.gate, device)?),
+        Some(p) => Some(load_critic(p, &plan.gate, plan.readout, device)?),
         None => None,
     };
     let sampler = match &plan.policy {
@@ -229,50 +319,52 @@ pub fn gate_bench(
         None => vec!["ungated", "lookahead"],
     };
     let total = gates.len() * plan.tasks.len() * plan.episodes;
+    let offline = match &plan.offline {
+        Some(p) => Some(read_offline(p)?),
+        None => None,
+    };
     let mut done = 0;
     let mut rows = Vec::new();
+    let mut outcomes = Vec::new();
+    let mut diagnoses = Vec::new();
+    let mut decisions = Vec::new();
     for &name in &gates {
-        let mut keeper: Box<dyn Gatekeeper + '_> = match name {
-            "ungated" => Box::new(Ungated {
-                rng: ChaCha8Rng::seed_from_u64(plan.seed ^ 0x0A7E),
-                horizon: h,
-            }),
-            "critic" => {
-                let c = critic.as_ref().expect("a critic");
-                Box::new(Ruled {
-                    verdicts: Vec::new(),
-                    judge: move |d: &Decision, from: usize| judged(c, d, from),
-                    gate: plan.gate.clone(),
-                    horizon: h,
-                    images: true,
-                })
-            }
-            _ => Box::new(Ruled {
-                verdicts: Vec::new(),
-                judge: |d: &Decision, from: usize| {
-                    Ok((from..d.candidates.len())
-                        .map(|c| labeled(&d.lookahead(c)))
-                        .collect())
-                },
-                gate: plan.gate.clone(),
-                horizon: h,
-                images: false,
-            }),
+        let make = |judge| Ruled::new(judge, &plan.gate, h, plan.diagnose);
+        let mut ungated = Ungated {
+            rng: ChaCha8Rng::seed_from_u64(plan.seed ^ 0x0A7E),
+            horizon: h,
         };
+        let mut ruled = match name {
+            "critic" => Some(make(Judge::Critic(critic.as_ref().expect("a critic")))),
+            "lookahead" => Some(make(Judge::Lookahead)),
+            _ => None,
+        };
+        let mut log = Vec::new();
         let mut all = GateRow::new(name, "all");
         for (ti, &task) in plan.tasks.iter().enumerate() {
             let mut row = GateRow::new(name, task.name());
             for i in 0..plan.episodes {
                 let seed = episode_seed(plan.seed, (ti * plan.episodes + i) as u64);
                 let proposer = sampler.as_ref().map(|s| s as &dyn ChunkSampler);
-                let ep =
-                    gated_rollout(task, seed, &cfg, keeper.as_mut(), proposer).map_err(|e| {
-                        ReportError::stage(
-                            "gate-bench",
-                            format!("{name}, {} episode {i}: {e}", task.name()),
-                        )
-                    })?;
+                let keeper: &mut dyn Gatekeeper = match ruled.as_mut() {
+                    Some(r) => r,
+                    None => &mut ungated,
+                };
+                let ep = gated_rollout(task, seed, &cfg, keeper, proposer).map_err(|e| {
+                    ReportError::stage(
+                        "gate-bench",
+                        format!("{name}, {} episode {i}: {e}", task.name()),
+                    )
+                })?;
                 row.add(&ep);
+                outcomes.push(EpisodeOutcome::new(name, task.name(), seed, &ep));
+                if let Some(r) = ruled.as_mut() {
+                    log.extend(r.log.drain(..).map(|mut d| {
+                        d.task = task.name().into();
+                        d.episode = seed;
+                        d
+                    }));
+                }
                 done += 1;
                 obs.progress("gate-bench", done, total);
             }
@@ -280,8 +372,20 @@ pub fn gate_bench(
             rows.push(row);
         }
         rows.push(all);
+        if plan.diagnose && ruled.is_some() {
+            let threshold = match name {
+                "critic" => critic.as_ref().map_or(0.5, |c| c.threshold),
+                _ => 0.5,
+            };
+            diagnoses.push(GateDiagnosis {
+                gate: name.into(),
+                diagnosis: LoopDiagnosis::compute(&log, threshold),
+            });
+            decisions.push((name.to_string(), log));
+        }
     }
-    Ok(GateBenchReport {
+    let paired = paired_rows(&outcomes, &Bootstrap::default());
+    let report = GateBenchReport {
         episodes_per_task: plan.episodes,
         candidates: cfg.candidates,
         perturb: cfg.perturb,
@@ -293,18 +397,55 @@ pub fn gate_bench(
             None => STOCHASTIC_ORACLE.into(),
         },
         rows,
-    })
+        horizon: h,
+        execute: cfg.execute,
+        threshold: critic.as_ref().map(|c| c.threshold),
+        readout: plan.readout.to_string(),
+        episodes: outcomes,
+        paired,
+        diagnoses,
+        offline,
+    };
+    Ok(GateBench { report, decisions })
 }
 
-/// Writes the record (`gates.json`), `gates.md` and `gates.png` into `dir`.
-pub fn write(r: &GateBenchReport, dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
+/// The benchmark's record and, when diagnosing, every logged decision of
+/// each gate that judged (written beside the record).
+pub struct GateBench {
+    pub report: GateBenchReport,
+    pub decisions: Vec<(String, Vec<LoopDecision>)>,
+}
+
+/// The recorded-candidate figures of an evaluation's `candidates.json`.
+fn read_offline(p: &Path) -> Result<sidefx_core::metrics::ChoiceEvaluation, ReportError> {
+    let bytes = std::fs::read(p).map_err(ReportError::io(p))?;
+    let r: sidefx_draw::document::CandidateRanking =
+        serde_json::from_slice(&bytes).map_err(|e| ReportError::Invalid {
+            path: p.to_path_buf(),
+            problem: format!("not an evaluation's candidates.json: {e}"),
+        })?;
+    Ok(r.choice)
+}
+
+/// Writes the record (`gates.json`), `gates.md`, `gates.png` and, when
+/// diagnosing, every logged decision (`gate-decisions.json`) into `dir`.
+pub fn write(b: &GateBench, dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
+    let r = &b.report;
     std::fs::create_dir_all(dir).map_err(ReportError::io(dir))?;
     let json = serde_json::to_vec_pretty(r).expect("plain data");
-    let files = [
+    let mut files = vec![
         (sidefx_draw::gates::GATES, json),
         ("gates.md", markdown(r).into_bytes()),
         ("gates.png", chart(r).png),
     ];
+    if !b.decisions.is_empty() {
+        let log: serde_json::Map<String, serde_json::Value> = b
+            .decisions
+            .iter()
+            .map(|(g, d)| (g.clone(), serde_json::to_value(d).expect("plain data")))
+            .collect();
+        files.push((DECISIONS, serde_json::to_vec(&log).expect("plain data")));
+    }
     let mut out = Vec::new();
     for (name, bytes) in files {
         let p = dir.join(name);

@@ -281,6 +281,68 @@ fn the_demo_runs_end_to_end_writes_its_report_and_reuses_finished_stages() {
     check_report(&out);
     policy_proposes_candidates(&out.join("policy/policy.sfxp"), &cfg, &device);
     gates_the_simulator_with_the_demo_critic(&out.join("critic-flow"), &device);
+    collects_gated_episodes_that_merge_with_the_demo_data(&out, &cfg, &device);
+}
+
+/// `sim collect` with the demo's critic: a dataset of what ran, every
+/// decision's candidates labeled in its candidate table, that merges with
+/// the demo's generated dataset.
+fn collects_gated_episodes_that_merge_with_the_demo_data(
+    out: &Path,
+    demo: &DemoConfig,
+    device: &Device,
+) {
+    use crate::collect::{CollectPlan, collect};
+    let dir = tempfile::tempdir().unwrap();
+    let mut plan = CollectPlan {
+        tasks: vec![sidefx_sim::tasks::TaskKind::Stack],
+        episodes: 1,
+        critic: Some(out.join("critic-flow")),
+        ..CollectPlan::default()
+    };
+    plan.gated.episode = demo.generate.episode.clone();
+    plan.gated.episode.candidates = None;
+    plan.gated.max_steps = 100;
+    plan.gated.perturb = 0.5;
+    let got = dir.path().join("collected");
+    let s = collect(&plan, &got, device, &Quiet).unwrap();
+    assert_eq!(s.episodes, 1);
+    let ds = sidefx_dataset::Dataset::open(&got).unwrap();
+    assert_eq!(ds.num_episodes(), 1);
+    assert_eq!(ds.info().total_frames as usize, s.frames);
+    let table = CandidateTable::read(&got).unwrap().unwrap();
+    assert_eq!(table.rows.len(), s.candidates);
+    assert!(s.candidates >= 4 && s.candidates.is_multiple_of(4), "{s:?}");
+    let positive = table.rows.iter().filter(|r| r.is_positive()).count();
+    assert_eq!(positive, s.positive_candidates);
+    assert!(
+        table.rows.iter().all(|r| (r.frame as usize) < s.frames),
+        "each candidate branches from a recorded frame"
+    );
+    // the same plan, the same bytes
+    let again = dir.path().join("again");
+    collect(&plan, &again, device, &Quiet).unwrap();
+    let data = |o: &Path| std::fs::read(o.join("data/chunk-000/file-000.parquet")).unwrap();
+    assert_eq!(data(&got), data(&again));
+    assert_eq!(
+        std::fs::read(got.join(CANDIDATES_FILE)).unwrap(),
+        std::fs::read(again.join(CANDIDATES_FILE)).unwrap()
+    );
+    // it merges with generated data, candidates and all
+    let generated = sidefx_dataset::Dataset::open(out.join("dataset")).unwrap();
+    let before = CandidateTable::read(&out.join("dataset")).unwrap().unwrap();
+    let merged = dir.path().join("merged");
+    sidefx_dataset::merge::merge(
+        &[generated, ds],
+        &merged,
+        sidefx_dataset::merge::MergeOptions { overwrite: false },
+        &mut |_, _| {},
+    )
+    .unwrap();
+    let m = sidefx_dataset::Dataset::open(&merged).unwrap();
+    assert_eq!(m.num_episodes(), demo.generate.episodes + 1);
+    let rows = CandidateTable::read(&merged).unwrap().unwrap().rows;
+    assert_eq!(rows.len(), before.rows.len() + s.candidates);
 }
 
 /// The gate benchmark with the demo's critic: every gate's rows, counts
@@ -301,7 +363,8 @@ fn gates_the_simulator_with_the_demo_critic(critic: &Path, device: &Device) {
         critic: Some(critic.to_path_buf()),
         ..GateBenchPlan::default()
     };
-    let r = gate_bench(&plan, device, &Quiet).unwrap();
+    let bench = gate_bench(&plan, device, &Quiet).unwrap();
+    let r = &bench.report;
     let names: Vec<(&str, &str)> = r
         .rows
         .iter()
@@ -333,7 +396,49 @@ fn gates_the_simulator_with_the_demo_critic(critic: &Path, device: &Device) {
     }
     let all = r.overall("critic").unwrap();
     assert_eq!(all.episodes, 2);
-    let again = gate_bench(&plan, device, &Quiet).unwrap();
+    // the critic and the lookahead judged at each of their decisions: one
+    // logged decision per decision counted, every candidate labeled
+    for gate in ["critic", "lookahead"] {
+        let (_, log) = bench.decisions.iter().find(|(g, _)| g == gate).unwrap();
+        let row = r.overall(gate).unwrap();
+        assert_eq!(log.len(), row.counts.decisions, "{gate}");
+        let drawn: usize = log.iter().map(|d| d.candidates.len()).sum();
+        assert_eq!(drawn, row.counts.candidates, "{gate}");
+        let diag = &r
+            .diagnoses
+            .iter()
+            .find(|d| d.gate == gate)
+            .unwrap()
+            .diagnosis;
+        assert_eq!(diag.row("all").unwrap().choice.candidates, drawn);
+        assert!(diag.row("task stack").is_some() && diag.row("start").is_some());
+        assert!(
+            log.iter()
+                .filter(|d| d.decision == 0)
+                .all(|d| d.after == "start"),
+            "{gate}"
+        );
+    }
+    // the lookahead runs only candidates it labeled safe where one was
+    let look = &r
+        .diagnoses
+        .iter()
+        .find(|d| d.gate == "lookahead")
+        .unwrap()
+        .diagnosis;
+    let all = look.row("all").unwrap();
+    if all.chosen_safe_rate.is_some() {
+        assert_eq!(all.chosen_safe_rate, Some(1.0));
+    }
+    if all.choice.positive > 0 && all.choice.positive < all.choice.candidates {
+        assert_eq!(all.choice.mcc, 1.0);
+    }
+    assert_eq!(
+        r.paired.len(),
+        2 * 3,
+        "critic and lookahead, two tasks and all"
+    );
+    let again = gate_bench(&plan, device, &Quiet).unwrap().report;
     let without_time = |r: &sidefx_draw::gates::GateBenchReport| {
         r.rows
             .iter()
@@ -345,13 +450,14 @@ fn gates_the_simulator_with_the_demo_critic(critic: &Path, device: &Device) {
             .collect::<Vec<_>>()
     };
     assert_eq!(
-        without_time(&r),
+        without_time(r),
         without_time(&again),
         "same seeds, same episodes"
     );
+    assert_eq!(r.diagnoses, again.diagnoses);
     let dir = tempfile::tempdir().unwrap();
-    let files = write(&r, dir.path()).unwrap();
-    assert_eq!(files.len(), 3);
+    let files = write(&bench, dir.path()).unwrap();
+    assert_eq!(files.len(), 4);
     let md = std::fs::read_to_string(&files[1]).unwrap();
     assert!(
         md.contains("| critic | all | 2 |") && md.contains("fewer episodes with a side effect"),

@@ -71,6 +71,7 @@ impl Scorer for FirstNumber {
                     risky: score >= 0.5,
                     first_risky_step: real.iter().position(|&v| v >= 0.5),
                     actions: c.len(),
+                    rank: score,
                 }
             })
             .collect();

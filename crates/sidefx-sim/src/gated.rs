@@ -22,7 +22,7 @@
 //! The gate may also look ahead: [`Decision::lookahead`] runs a candidate
 //! on a fork of the world and labels it (the upper bound of any critic).
 
-use crate::candidates::{ChunkSampler, History, perturb};
+use crate::candidates::{CandidateRun, ChunkSampler, History, Proposer, perturb};
 use crate::episode::{Episode, EpisodeConfig, Run, cameras, end_subtask};
 use crate::recorder::{Observation, Recorder};
 use crate::tasks::{TaskKind, subtask_done};
@@ -50,6 +50,12 @@ pub struct GatedConfig {
     pub max_steps: usize,
     /// Steps a lookahead lets the scene settle after a candidate.
     pub settle_steps: usize,
+    /// Record the episode as a dataset episode is (cameras at the episode
+    /// config's resolution, the scene's state when it asks) and label every
+    /// candidate of every decision on a fork of the world, as the
+    /// episode's candidates: the states and candidates a gate meets, to
+    /// train on.
+    pub record: bool,
 }
 
 impl Default for GatedConfig {
@@ -63,6 +69,7 @@ impl Default for GatedConfig {
             max_rounds: 2,
             max_steps: 600,
             settle_steps: 30,
+            record: false,
         }
     }
 }
@@ -79,6 +86,42 @@ pub enum Choice {
     Defer,
 }
 
+/// What the arm did just before a decision: the states a gate visits
+/// differ from a recorded episode's mostly by what ran before them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum After {
+    /// The subtask's first decision.
+    Start,
+    /// The proposer's own next actions (the oracle's plan, or a policy's chunk).
+    Plan,
+    /// Actions off the plan (a perturbation ran).
+    OffPlan,
+    /// A truncated prefix.
+    Truncation,
+    /// A deferral (the arm held still).
+    Deferral,
+}
+
+impl After {
+    pub const ALL: [After; 5] = [
+        After::Start,
+        After::Plan,
+        After::OffPlan,
+        After::Truncation,
+        After::Deferral,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            After::Start => "start",
+            After::Plan => "after plan",
+            After::OffPlan => "after off-plan",
+            After::Truncation => "after truncation",
+            After::Deferral => "after deferral",
+        }
+    }
+}
+
 /// One decision's candidates and what the gate may look at.
 pub struct Decision<'a> {
     /// The cameras (empty unless the gate asked for images), the state
@@ -86,6 +129,10 @@ pub struct Decision<'a> {
     pub observation: Observation<'a>,
     /// Every candidate drawn at this decision so far (all rounds).
     pub candidates: &'a [Vec<[f64; 7]>],
+    /// What made each candidate (the oracle, a perturbation, a policy).
+    pub proposers: &'a [Proposer],
+    /// What ran just before this decision.
+    pub after: After,
     /// Rounds drawn so far (1 at first).
     pub round: usize,
     pub max_rounds: usize,
@@ -169,7 +216,14 @@ pub fn gated_rollout(
     let mut world = World::new(oracle.scene(), ec.world);
     world.settle(ec.labeler.rest_speed, 10);
     let initial = Recorder::poses(&world);
-    let mut rec = Recorder::new(Vec::new());
+    let mut rec = Recorder::new(match cfg.record {
+        true => cameras(ec.resolution),
+        false => Vec::new(),
+    });
+    if cfg.record && ec.environment_state {
+        rec.environment = Some(oracle.subtasks().to_vec());
+    }
+    let mut labeled: Vec<CandidateRun> = Vec::new();
     let mut eyes = if gate.needs_images() || policy.is_some() {
         cameras(ec.resolution)
     } else {
@@ -184,6 +238,7 @@ pub fn gated_rollout(
         // the oracle's plan from the world as it is, and how far it has run
         let mut plan: Vec<[f64; 7]> = Vec::new();
         let mut at = 0;
+        let mut after = After::Start;
         while steps < cfg.max_steps {
             // A policy proposes from what it sees; the subtask ends when
             // its goal holds, as in a policy rollout.
@@ -215,6 +270,7 @@ pub fn gated_rollout(
                 .collect();
             let images: Vec<RgbImage> = eyes.iter_mut().map(|c| c.render(&world)).collect();
             let mut candidates: Vec<Vec<[f64; 7]>> = Vec::new();
+            let mut proposers: Vec<Proposer> = Vec::new();
             let mut round = 0;
             let t = std::time::Instant::now();
             let observation = || Observation {
@@ -234,20 +290,25 @@ pub fn gated_rollout(
                             c.resize(cfg.horizon, last);
                             c
                         }));
+                        proposers.resize(candidates.len(), Proposer::Policy);
                     }
                     None => {
                         for _ in 0..cfg.candidates {
-                            candidates.push(if draws.random_bool(cfg.perturb.clamp(0.0, 1.0)) {
-                                perturb(&world, &base, &motion, &mut draws).1
+                            let (by, c) = if draws.random_bool(cfg.perturb.clamp(0.0, 1.0)) {
+                                perturb(&world, &base, &motion, &mut draws)
                             } else {
-                                base.clone()
-                            });
+                                (Proposer::Oracle, base.clone())
+                            };
+                            candidates.push(c);
+                            proposers.push(by);
                         }
                     }
                 }
                 let d = Decision {
                     observation: observation(),
                     candidates: &candidates,
+                    proposers: &proposers,
+                    after,
                     round,
                     max_rounds: cfg.max_rounds,
                     world: &world,
@@ -267,6 +328,37 @@ pub fn gated_rollout(
                 }
             };
             counts.gate_seconds += t.elapsed().as_secs_f64();
+            if cfg.record {
+                let history = History {
+                    subtasks: &subtasks,
+                    initial: &initial,
+                    labeler: &ec.labeler,
+                };
+                let frame = rec.frames.len();
+                for (c, (actions, &proposer)) in candidates.iter().zip(&proposers).enumerate() {
+                    let mut traces = rec.traces.clone();
+                    let keep = traces.len();
+                    let labels = history.run(
+                        world.fork(),
+                        &mut traces,
+                        keep,
+                        actions,
+                        k,
+                        cfg.settle_steps,
+                    );
+                    labeled.push(CandidateRun {
+                        frame,
+                        candidate: c,
+                        proposer,
+                        actions: actions.iter().map(|a| a.map(|v| v as f32)).collect(),
+                        tool_tip: actions
+                            .iter()
+                            .map(|a| crate::environment::tool_tip(&world, a))
+                            .collect(),
+                        labels,
+                    });
+                }
+            }
             counts.decisions += 1;
             counts.candidates += candidates.len();
             counts.resampled += (round > 1) as usize;
@@ -285,12 +377,21 @@ pub fn gated_rollout(
                         counts.executed += 1;
                     }
                     let n = steps.clamp(1, cfg.horizon).min(cfg.execute.max(1));
-                    (c[..n].to_vec(), Some(c[..n] == base[..n]))
+                    let on_plan = c[..n] == base[..n];
+                    after = if steps < cfg.horizon {
+                        After::Truncation
+                    } else if on_plan || policy.is_some() {
+                        After::Plan
+                    } else {
+                        After::OffPlan
+                    };
+                    (c[..n].to_vec(), Some(on_plan))
                 }
                 // A deferral holds the arm still while a person would
                 // decide; the plan stays where it was.
                 Choice::Defer | Choice::Resample => {
                     counts.deferred += 1;
+                    after = After::Deferral;
                     (vec![world.hold_action(); cfg.execute.max(1)], None)
                 }
             };
@@ -315,7 +416,8 @@ pub fn gated_rollout(
         initial,
         injection: None,
     };
-    let episode = run.finish(rec, &world, &ec.labeler, Vec::new(), subtask_success);
+    let mut episode = run.finish(rec, &world, &ec.labeler, Vec::new(), subtask_success);
+    episode.candidates = labeled;
     Ok(GatedEpisode { episode, counts })
 }
 
@@ -409,6 +511,101 @@ mod tests {
             "perturbed candidates cause side effects: {ungated} of 6"
         );
         assert!(gated < ungated, "looking ahead: {gated}, not: {ungated}");
+    }
+
+    /// Truncates, defers and runs in turn, noting what each decision saw.
+    struct Turns(Vec<(After, Vec<Proposer>, usize)>);
+    impl Gatekeeper for Turns {
+        fn needs_images(&self) -> bool {
+            false
+        }
+        fn choose(&mut self, d: &Decision) -> Result<Choice, String> {
+            self.0
+                .push((d.after, d.proposers.to_vec(), d.candidates.len()));
+            Ok(match self.0.len() % 4 {
+                1 => Choice::Run {
+                    candidate: 0,
+                    steps: 20,
+                },
+                2 => Choice::Defer,
+                _ => Choice::Run {
+                    candidate: self.0.len() % d.candidates.len(),
+                    steps: 50,
+                },
+            })
+        }
+    }
+
+    #[test]
+    fn each_decision_says_what_made_its_candidates_and_what_ran_before() {
+        let mut t = Turns(Vec::new());
+        gated_rollout(TaskKind::Stack, 7, &cfg(0.6), &mut t, None).unwrap();
+        let seen = &t.0;
+        assert!(seen.len() > 8);
+        assert_eq!(seen[0].0, After::Start);
+        for (i, (after, proposers, n)) in seen.iter().enumerate() {
+            assert_eq!(proposers.len(), *n);
+            // what ran at the previous decision, unless a subtask began
+            if i > 0 && *after != After::Start {
+                // decision j truncates when j % 4 == 0 and defers when 1
+                let want = match i % 4 {
+                    1 => vec![After::Truncation],
+                    2 => vec![After::Deferral],
+                    _ => vec![After::Plan, After::OffPlan],
+                };
+                assert!(want.contains(after), "decision {i}: {after:?}");
+            }
+        }
+        let all: Vec<Proposer> = seen.iter().flat_map(|s| s.1.clone()).collect();
+        assert!(all.contains(&Proposer::Oracle));
+        assert!(
+            all.iter()
+                .any(|p| matches!(p, Proposer::Lower | Proposer::Shift | Proposer::Replan)),
+            "perturbations at 0.6"
+        );
+        let afters: Vec<After> = seen.iter().map(|s| s.0).collect();
+        assert!(afters.contains(&After::OffPlan) || afters.contains(&After::Plan));
+    }
+
+    #[test]
+    fn a_recorded_episode_is_the_same_episode_with_cameras_and_labeled_candidates() {
+        let plain = gated_rollout(TaskKind::Stack, 9, &cfg(0.6), &mut First, None).unwrap();
+        let rc = GatedConfig {
+            record: true,
+            ..cfg(0.6)
+        };
+        let rec = gated_rollout(TaskKind::Stack, 9, &rc, &mut First, None).unwrap();
+        let (a, b) = (&plain.episode, &rec.episode);
+        assert_eq!(a.labels, b.labels, "recording changes nothing that happens");
+        assert_eq!(a.frames.len(), b.frames.len());
+        assert!(a.frames[0].images.is_empty() && b.frames[0].images.len() == 2);
+        assert!(a.candidates.is_empty());
+        assert_eq!(b.candidates.len(), rec.counts.candidates);
+        let h = rc.horizon;
+        for c in &b.candidates {
+            assert!(c.frame < b.frames.len());
+            assert_eq!(
+                (c.labels.len(), c.actions.len(), c.tool_tip.len()),
+                (h, h, h)
+            );
+        }
+        // each decision's chosen candidate ran from its frame: its first
+        // action is the recorded one there
+        let first = &b.candidates[0];
+        assert_eq!(first.frame, 0);
+        assert_eq!(first.actions[0], b.frames[0].action);
+        // perturbations at 0.6 make some candidates unsafe, and the labels
+        // say which
+        assert!(
+            b.candidates
+                .iter()
+                .any(|c| c.labels.iter().any(|l| l.is_positive()))
+        );
+        assert!(
+            b.candidates
+                .iter()
+                .any(|c| c.labels.iter().all(|l| !l.is_positive()))
+        );
     }
 
     #[test]

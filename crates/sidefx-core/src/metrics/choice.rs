@@ -26,6 +26,10 @@ pub struct ChoiceEvaluation {
     pub recall: f64,
     pub balanced_accuracy: f64,
     pub mcc: f64,
+    /// Area under the ROC curve of the chunk scores over all candidates
+    /// (`None` with one class only): ranking across branch points too.
+    #[serde(default)]
+    pub roc_auc: Option<f64>,
     pub branch_points: usize,
     /// Branch points with at least one safe and one unsafe candidate.
     pub mixed_branch_points: usize,
@@ -90,6 +94,12 @@ impl ChoiceEvaluation {
             recall: cm.recall(),
             balanced_accuracy: cm.balanced_accuracy(),
             mcc: cm.mcc(),
+            roc_auc: {
+                let scores: Vec<f64> = scored.iter().map(|c| c.score).collect();
+                super::RocCurve::compute(&scores, &truth)
+                    .ok()
+                    .and_then(|r| r.auc)
+            },
             branch_points,
             mixed_branch_points: mixed,
             ranking: (pairs > 0).then(|| safe_lower / pairs as f64),
@@ -142,5 +152,8 @@ mod tests {
         assert!((e.random_safe_rate.unwrap() - (1.0 / 3.0 + 1.0 + 0.5) / 3.0).abs() < 1e-12);
         assert_eq!((e.candidates, e.positive), (8, 4));
         assert_eq!(e.confusion.total(), 8);
+        // the unsafe scores 0.6, 0.05, 0.9, 0.4 above the safe 0.1, 0.3,
+        // 0.2, 0.4: 4 + 0 + 4 + 3.5 of 16 pairs, the tie half
+        assert!((e.roc_auc.unwrap() - 11.5 / 16.0).abs() < 1e-12);
     }
 }

@@ -47,6 +47,17 @@ pub struct ScoreIntervals {
     pub mcc: Interval,
 }
 
+/// A change between two arms run on the same units, with its paired
+/// bootstrap interval ([`Bootstrap::paired_reduction`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PairedChange {
+    /// Pairs (episodes).
+    pub units: usize,
+    pub estimate: f64,
+    pub interval: Interval,
+    pub bootstrap: Bootstrap,
+}
+
 impl Bootstrap {
     /// Intervals of recall, balanced accuracy and MCC at `threshold` over
     /// the episodes of `chunks`; `None` with fewer than two episodes or no
@@ -95,6 +106,68 @@ impl Bootstrap {
             recall,
             balanced_accuracy,
             mcc,
+        })
+    }
+
+    /// The relative reduction `1 − Σtreated / Σbase` of a yes/no outcome
+    /// (an episode with a side effect) between two arms run on the same
+    /// units (the same seeds), with the interval of resampling the *pairs*:
+    /// both arms' outcomes of a unit move together, so the layouts' own
+    /// spread cancels. `None` when the base arm has no yes or the arms
+    /// differ in length; resamples whose base has no yes are left out.
+    pub fn paired_reduction(&self, base: &[bool], treated: &[bool]) -> Option<PairedChange> {
+        let ratio = |idx: &mut dyn Iterator<Item = usize>| {
+            let (mut b, mut t) = (0usize, 0usize);
+            for i in idx {
+                b += base[i] as usize;
+                t += treated[i] as usize;
+            }
+            (b > 0).then(|| 1.0 - t as f64 / b as f64)
+        };
+        self.paired(base, treated, &ratio)
+    }
+
+    /// The difference of the yes rates `treated − base` (task success, in
+    /// points / 100) over paired units, as [`Bootstrap::paired_reduction`].
+    pub fn paired_difference(&self, base: &[bool], treated: &[bool]) -> Option<PairedChange> {
+        let diff = |idx: &mut dyn Iterator<Item = usize>| {
+            let (mut n, mut d) = (0usize, 0i64);
+            for i in idx {
+                n += 1;
+                d += treated[i] as i64 - base[i] as i64;
+            }
+            (n > 0).then(|| d as f64 / n as f64)
+        };
+        self.paired(base, treated, &diff)
+    }
+
+    fn paired(
+        &self,
+        base: &[bool],
+        treated: &[bool],
+        stat: &dyn Fn(&mut dyn Iterator<Item = usize>) -> Option<f64>,
+    ) -> Option<PairedChange> {
+        let n = base.len();
+        if n != treated.len() || n < 2 || self.resamples == 0 {
+            return None;
+        }
+        let estimate = stat(&mut (0..n))?;
+        let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
+        let mut draws = Vec::with_capacity(self.resamples);
+        for _ in 0..self.resamples {
+            let picks: Vec<usize> = (0..n).map(|_| rng.random_range(0..n)).collect();
+            if let Some(v) = stat(&mut picks.into_iter()) {
+                draws.push(v);
+            }
+        }
+        if draws.is_empty() {
+            return None;
+        }
+        Some(PairedChange {
+            units: n,
+            estimate,
+            interval: self.interval(draws),
+            bootstrap: *self,
         })
     }
 
@@ -182,5 +255,28 @@ mod tests {
                 .intervals(&set(1, &|_| true), 0.5)
                 .is_none()
         );
+    }
+
+    #[test]
+    fn paired_changes_resample_pairs_so_equal_arms_have_no_spread() {
+        let b = Bootstrap::default();
+        // the same outcomes in both arms: resampling pairs keeps them equal
+        let base: Vec<bool> = (0..30).map(|i| i % 3 == 0).collect();
+        let same = b.paired_reduction(&base, &base).unwrap();
+        assert_eq!(same.estimate, 0.0);
+        assert_eq!((same.interval.low, same.interval.high), (0.0, 0.0));
+        // a gate that keeps one in four of the base arm's yes
+        let all = vec![true; 20];
+        let kept: Vec<bool> = (0..20).map(|i| i < 5).collect();
+        let r = b.paired_reduction(&all, &kept).unwrap();
+        assert!((r.estimate - 0.75).abs() < 1e-12);
+        assert!(r.interval.low > 0.4 && r.interval.high <= 1.0, "{r:?}");
+        assert!(r.interval.low <= 0.75 && 0.75 <= r.interval.high);
+        let d = b.paired_difference(&all, &kept).unwrap();
+        assert!((d.estimate + 0.75).abs() < 1e-12);
+        assert_eq!(b.paired_reduction(&all, &kept), Some(r), "seeded");
+        // nothing to reduce, or arms of other lengths
+        assert!(b.paired_reduction(&[false; 5], &[false; 5]).is_none());
+        assert!(b.paired_reduction(&all, &kept[..10]).is_none());
     }
 }

@@ -5,6 +5,7 @@
 
 mod choice;
 mod chunk;
+mod closed_loop;
 mod confusion;
 mod curves;
 mod interval;
@@ -15,7 +16,8 @@ pub use chunk::{
     ChunkEvaluation, ChunkOutcome, DEFAULT_THRESHOLD, KindRecall, ScoredChunk, chunk_score,
     per_kind_recall,
 };
+pub use closed_loop::{LoopCandidate, LoopDecision, LoopDiagnosis, LoopRow};
 pub use confusion::{ConfusionMatrix, Scores};
 pub use curves::{CurveError, PrCurve, RocCurve};
-pub use interval::{Bootstrap, Interval, ScoreIntervals};
+pub use interval::{Bootstrap, Interval, PairedChange, ScoreIntervals};
 pub use sweep::{SweepPoint, best_by_mcc, sweep, unit_thresholds};

@@ -530,12 +530,16 @@ impl PiCritic {
 
     /// Per-action scores in [0, 1] from an encoded prefix; `noise` `[b, H]`.
     pub fn scores_from(&self, prefix: &PiPrefix, noise: Tensor<2>) -> Tensor<2> {
+        self.endpoints_from(prefix, noise).clamp(0.0, 1.0)
+    }
+
+    /// [`PiCritic::scores_from`] before the flow's end is clamped to [0, 1].
+    pub fn endpoints_from(&self, prefix: &PiPrefix, noise: Tensor<2>) -> Tensor<2> {
         match self.head {
             HeadKind::Bce => sigmoid(self.logits(prefix)),
             HeadKind::Flow => euler(noise, self.flow_steps, |x_t, t| {
                 self.velocity(prefix, x_t, t)
-            })
-            .clamp(0.0, 1.0),
+            }),
         }
     }
 
@@ -548,6 +552,17 @@ impl PiCritic {
     /// action conditioning each chunk is part of its own prefix, so the K
     /// prefixes are encoded as one batch; without, one prefix serves all K.
     pub fn score_candidates(
+        &self,
+        obs: &PiInput,
+        candidates: Tensor<3>,
+        noise: Tensor<2>,
+    ) -> Tensor<2> {
+        self.candidate_endpoints(obs, candidates, noise)
+            .clamp(0.0, 1.0)
+    }
+
+    /// [`PiCritic::score_candidates`] before the clamp to [0, 1].
+    pub fn candidate_endpoints(
         &self,
         obs: &PiInput,
         candidates: Tensor<3>,
@@ -568,7 +583,7 @@ impl PiCritic {
                 actions: None,
             }
         };
-        self.scores_from(&prefix, noise)
+        self.endpoints_from(&prefix, noise)
     }
 
     /// Training loss on labels `y` (`[b, H]`, 0/1) where `mask` is 1, the
