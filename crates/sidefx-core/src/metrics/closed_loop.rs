@@ -66,7 +66,7 @@ pub struct LoopDiagnosis {
 }
 
 impl LoopDiagnosis {
-    /// Overall, then by task, by proposer and by what ran before, each in
+    /// Overall, then by task, by what ran before and by proposer, each in
     /// order of first appearance.
     pub fn compute(decisions: &[LoopDecision], threshold: f64) -> LoopDiagnosis {
         let mut rows = vec![row("all".into(), decisions, None, threshold)];
@@ -82,28 +82,18 @@ impl LoopDiagnosis {
         for d in decisions {
             push(d.after.clone(), d);
         }
-        let mut proposers: Vec<String> = Vec::new();
-        for c in decisions.iter().flat_map(|d| &d.candidates) {
-            if !proposers.contains(&c.proposer) {
-                proposers.push(c.proposer.clone());
-            }
-        }
-        for p in proposers {
-            rows.push(row(format!("proposer {p}"), decisions, Some(&p), threshold));
-        }
         for (name, ds) in &splits {
             rows.push(row(name.clone(), ds, None, threshold));
         }
-        // tasks first, then what ran before, then proposers
-        rows[1..].sort_by_key(|r| {
-            if r.split.starts_with("task ") {
-                0
-            } else if r.split.starts_with("proposer ") {
-                2
-            } else {
-                1
+        let mut proposers: Vec<&str> = Vec::new();
+        for c in decisions.iter().flat_map(|d| &d.candidates) {
+            if !proposers.contains(&c.proposer.as_str()) {
+                proposers.push(&c.proposer);
             }
-        });
+        }
+        for p in proposers {
+            rows.push(row(format!("proposer {p}"), decisions, Some(p), threshold));
+        }
         LoopDiagnosis { threshold, rows }
     }
 
