@@ -161,6 +161,13 @@ pub struct TrainArgs {
     /// Continue the run in --out (its stored settings are used).
     #[arg(long)]
     pub resume: bool,
+    /// Fine-tune this run's critic (a run folder or `.sfxc` file) on
+    /// --data, which must begin with the run's own episodes (`dataset
+    /// merge RUN_DATA NEW`). Its architecture, features, normalisation and
+    /// split are kept (the new episodes go to training and validation);
+    /// the flags here set the training.
+    #[arg(long, conflicts_with_all = ["resume", "norm_stats", "init"])]
+    pub warm_start: Option<PathBuf>,
     /// Episodes held out for evaluation, never trained on.
     #[arg(long, default_value_t = TrainConfig::default().split.held_out)]
     pub held_out: usize,
@@ -471,6 +478,7 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
         snapshots: a.snapshots,
         norm_stats: a.norm_stats.clone(),
         ema: a.ema,
+        warm_start: a.warm_start.clone(),
     };
     if !(0.0..1.0).contains(&tc.ema) {
         bail!("--ema must be in [0, 1): the moving average's decay per step");
@@ -520,10 +528,10 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
             summary.held_out_episodes
         );
         if let Some(r) = &summary.init_report {
-            println!(
-                "  backbone from {}: {r}",
-                a.init.as_deref().unwrap_or(Path::new("?")).display()
-            );
+            match &a.init {
+                Some(init) => println!("  backbone from {}: {r}", init.display()),
+                None => println!("  {r}"),
+            }
         }
         println!("  best critic: {}", a.out.join(BEST).display());
         println!(

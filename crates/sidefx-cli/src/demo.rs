@@ -7,8 +7,9 @@ use anyhow::{Result, bail};
 use clap::Args;
 use sidefx_core::Progress;
 use sidefx_draw::report::ReportConfig;
-use sidefx_pipeline::demo::{self, DemoConfig, DemoObserver};
+use sidefx_pipeline::demo::{self, DemoConfig};
 use sidefx_pipeline::run_report::write_report;
+use sidefx_pipeline::stage::StageObserver;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -55,7 +56,7 @@ pub struct ReportArgs {
 }
 
 /// Progress bars per stage, and a line when a stage is reused or done.
-struct StageBars(Bars);
+pub(crate) struct StageBars(pub(crate) Bars);
 
 impl Progress for StageBars {
     fn loading(&self, part: &str, episodes: usize) {
@@ -78,7 +79,7 @@ impl Progress for StageBars {
     }
 }
 
-impl DemoObserver for StageBars {
+impl StageObserver for StageBars {
     fn stage(&self, name: &str, reused: bool) {
         self.0.finish();
         if reused {

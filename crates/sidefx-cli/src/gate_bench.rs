@@ -47,6 +47,10 @@ pub struct GateBenchArgs {
     /// Rounds of more candidates when nothing can be executed.
     #[arg(long, default_value_t = GateConfig::default().resample_budget)]
     pub resample_budget: usize,
+    /// Which safe candidate runs: safest (the lowest score) or first (the
+    /// first drawn: the policy's own choice among the safe ones).
+    #[arg(long, default_value_t = GateConfig::default().pick)]
+    pub pick: sidefx_critic::gate::Pick,
     /// Score at or above which an action is risky (default: the critic's).
     #[arg(long)]
     pub threshold: Option<f64>,
@@ -89,6 +93,7 @@ pub fn run(a: GateBenchArgs) -> Result<ExitCode> {
             threshold: a.threshold,
             min_prefix: a.min_prefix,
             resample_budget: a.resample_budget,
+            pick: a.pick,
         },
         critic: a.critic,
         policy: a.policy,

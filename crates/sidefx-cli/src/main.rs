@@ -1,6 +1,7 @@
 //! `sidefx`: the command-line front end. Parsing, progress bars and printing
 //! only; the work happens in the library crates.
 
+mod aggregate;
 mod args;
 mod baselines;
 mod bench;
@@ -65,6 +66,8 @@ enum Command {
     GateBench(gate_bench::GateBenchArgs),
     /// Serve a critic, a policy or a gate in openpi's websocket policy-server format.
     Serve(serve::ServeArgs),
+    /// Rounds of closed-loop collection with a critic's gate and fine-tuning on what it met.
+    Aggregate(aggregate::AggregateArgs),
 }
 
 fn main() -> ExitCode {
@@ -83,6 +86,7 @@ fn main() -> ExitCode {
         Command::Bench(args) => bench::run(args),
         Command::Serve(args) => serve::run_serve(args),
         Command::GateBench(args) => gate_bench::run(args),
+        Command::Aggregate(args) => aggregate::run(args),
     };
     match result {
         Ok(code) => code,

@@ -61,6 +61,10 @@ pub struct ServeArgs {
     /// Gate: rounds of more candidates when nothing can be executed.
     #[arg(long, default_value_t = GateConfig::default().resample_budget)]
     pub resample_budget: usize,
+    /// Gate: which safe candidate runs: safest (the lowest score) or first
+    /// (the first drawn: the policy's own choice among the safe ones).
+    #[arg(long, default_value_t = GateConfig::default().pick)]
+    pub pick: sidefx_critic::gate::Pick,
     /// Policy: the seed of each connection's flow noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -83,6 +87,7 @@ pub fn run_serve(a: ServeArgs) -> Result<ExitCode> {
             threshold: a.threshold,
             min_prefix: a.min_prefix,
             resample_budget: a.resample_budget,
+            pick: a.pick,
         },
         seed: a.seed,
         serve: ServeConfig {

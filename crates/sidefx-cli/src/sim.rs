@@ -42,6 +42,21 @@ pub struct CollectArgs {
     /// it, a random candidate runs (ungated).
     #[arg(long)]
     pub critic: Option<PathBuf>,
+    #[command(flatten)]
+    pub settings: CollectSettings,
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub overwrite: bool,
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub device: DeviceArg,
+}
+
+/// What gated episodes to collect (`sim collect`, `aggregate`).
+#[derive(Args)]
+pub struct CollectSettings {
     /// sweep, sort, stack or all.
     #[arg(long, default_value = "all")]
     pub task: String,
@@ -59,17 +74,41 @@ pub struct CollectArgs {
     /// Score at or above which an action is risky (default: the critic's).
     #[arg(long)]
     pub threshold: Option<f64>,
+    /// Which safe candidate the critic's gate runs: safest or first.
+    #[arg(long, default_value_t = GateConfig::default().pick)]
+    pub pick: sidefx_critic::gate::Pick,
     /// Camera resolution in pixels (square), as the dataset to merge with.
     #[arg(long, default_value_t = GatedConfig::default().episode.resolution.unwrap_or(0))]
     pub resolution: u32,
-    #[arg(long)]
-    pub out: PathBuf,
-    #[arg(long)]
-    pub overwrite: bool,
-    #[arg(long)]
-    pub json: bool,
-    #[command(flatten)]
-    pub device: DeviceArg,
+}
+
+impl CollectSettings {
+    /// The collection these settings ask for, with no critic.
+    pub fn plan(&self) -> Result<CollectPlan> {
+        if self.resolution == 0 {
+            bail!(
+                "--resolution must be at least 1 pixel: the critic's gate and its training see the cameras"
+            );
+        }
+        let mut gated = GatedConfig {
+            perturb: self.perturb,
+            ..GatedConfig::default()
+        };
+        gated.episode.resolution = Some(self.resolution);
+        Ok(CollectPlan {
+            tasks: crate::args::tasks(&self.task)?,
+            episodes: self.episodes,
+            seed: self.seed,
+            gated,
+            gate: GateConfig {
+                candidates: self.candidates,
+                threshold: self.threshold,
+                pick: self.pick,
+                ..GateConfig::default()
+            },
+            ..CollectPlan::default()
+        })
+    }
 }
 
 #[derive(Args)]
@@ -199,29 +238,10 @@ pub fn run(cmd: SimCommand) -> Result<ExitCode> {
 }
 
 fn run_collect(a: CollectArgs) -> Result<ExitCode> {
-    if a.resolution == 0 {
-        bail!(
-            "--resolution must be at least 1 pixel: the critic's gate and its training see the cameras"
-        );
-    }
-    let mut gated = GatedConfig {
-        perturb: a.perturb,
-        ..GatedConfig::default()
-    };
-    gated.episode.resolution = Some(a.resolution);
     let plan = CollectPlan {
-        tasks: crate::args::tasks(&a.task)?,
-        episodes: a.episodes,
-        seed: a.seed,
-        gated,
-        gate: GateConfig {
-            candidates: a.candidates,
-            threshold: a.threshold,
-            ..GateConfig::default()
-        },
         critic: a.critic,
         overwrite: a.overwrite,
-        ..CollectPlan::default()
+        ..a.settings.plan()?
     };
     let bars = crate::progress::Bars::new();
     let s = collect(&plan, &a.out, &a.device.open()?, &bars)?;

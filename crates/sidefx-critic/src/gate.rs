@@ -1,8 +1,9 @@
 //! The gate's rule: given the critic's verdicts on the candidates drawn
 //! so far for one observation, what the robot does.
 //!
-//! 1. **Execute** the safe candidate with the lowest score, if any is safe
-//!    (ordered by the verdicts' `rank`: the score, or the read-out's order).
+//! 1. **Execute** a safe candidate, if any is safe: the one with the
+//!    lowest score (ordered by the verdicts' `rank`: the score, or the
+//!    read-out's order), or with [`Pick::First`] the first one drawn.
 //! 2. **Truncate**: otherwise, the longest safe prefix (the actions before
 //!    a candidate's first risky one), if it is at least `min_prefix`
 //!    actions long; ties go to the lower score. The robot runs the prefix
@@ -30,6 +31,42 @@ pub struct GateConfig {
     /// Rounds of K more candidates after the first, when the rule finds
     /// nothing to execute.
     pub resample_budget: usize,
+    /// Which safe candidate runs.
+    pub pick: Pick,
+}
+
+/// Which of the candidates judged safe the gate runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Pick {
+    /// The lowest score: the safest by the critic's order.
+    #[default]
+    Safest,
+    /// The first drawn: the policy's own choice among the safe ones. The
+    /// lowest score leans to candidates that do little (a stroke through
+    /// empty table scores lower than the one that does the task), which
+    /// costs task success where the critic cannot tell the safe apart.
+    First,
+}
+
+impl std::str::FromStr for Pick {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Pick, String> {
+        match s {
+            "safest" => Ok(Pick::Safest),
+            "first" => Ok(Pick::First),
+            _ => Err(format!("`{s}` is not a pick: safest or first")),
+        }
+    }
+}
+
+impl std::fmt::Display for Pick {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Pick::Safest => "safest",
+            Pick::First => "first",
+        })
+    }
 }
 
 impl Default for GateConfig {
@@ -39,6 +76,7 @@ impl Default for GateConfig {
             threshold: None,
             min_prefix: 10,
             resample_budget: 1,
+            pick: Pick::Safest,
         }
     }
 }
@@ -94,10 +132,12 @@ pub fn decide(verdicts: &[Verdict], resamples_left: usize, cfg: &GateConfig) -> 
             .total_cmp(&verdicts[*b].rank)
             .then(a.cmp(b))
     };
-    if let Some(best) = (0..verdicts.len())
-        .filter(|&i| !verdicts[i].risky)
-        .min_by(lower)
-    {
+    let mut safe = (0..verdicts.len()).filter(|&i| !verdicts[i].risky);
+    let best = match cfg.pick {
+        Pick::Safest => safe.min_by(lower),
+        Pick::First => safe.next(),
+    };
+    if let Some(best) = best {
         return Decision::Execute { candidate: best };
     }
     let prefix = |i: usize| verdicts[i].first_risky_step.unwrap_or(verdicts[i].actions);
@@ -191,6 +231,34 @@ mod tests {
             decide(&[short], 0, &cfg),
             Decision::Execute { candidate: 0 }
         );
+    }
+
+    #[test]
+    fn picking_the_first_keeps_the_draw_order_among_the_safe() {
+        let first = GateConfig {
+            pick: Pick::First,
+            ..GateConfig::default()
+        };
+        let vs = [v(0.9, Some(3)), v(0.3, None), v(0.1, None)];
+        assert_eq!(decide(&vs, 1, &first), Decision::Execute { candidate: 1 });
+        assert_eq!(
+            decide(&vs, 1, &GateConfig::default()),
+            Decision::Execute { candidate: 2 }
+        );
+        // nothing safe: the same truncation either way
+        let risky = [v(0.9, Some(12)), v(0.6, Some(30))];
+        assert_eq!(
+            decide(&risky, 1, &first),
+            decide(&risky, 1, &GateConfig::default())
+        );
+        assert_eq!("first".parse::<Pick>(), Ok(Pick::First));
+        assert!(
+            "lowest"
+                .parse::<Pick>()
+                .unwrap_err()
+                .contains("safest or first")
+        );
+        assert_eq!(Pick::Safest.to_string(), "safest");
     }
 
     #[test]

@@ -325,6 +325,79 @@ fn an_averaged_run_validates_its_average_and_resumes_bit_for_bit_at_one_or_two_t
 }
 
 #[test]
+fn a_warm_start_begins_from_its_parents_weights_and_keeps_its_held_out_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = synthetic(dir.path(), 10, 16);
+    let device = Device::flex();
+    let parent = dir.path().join("parent");
+    train10(&ds, &parent, false, &Quiet).unwrap();
+    let more = SyntheticConfig {
+        episodes: 5,
+        min_len: 40,
+        max_len: 90,
+        image_height: 16,
+        image_width: 16,
+        seed: 9,
+        ..SyntheticConfig::default()
+    }
+    .write_and_open(&dir.path().join("more"))
+    .unwrap();
+    let merged_dir = dir.path().join("merged");
+    let opts = sidefx_dataset::merge::MergeOptions::default();
+    sidefx_dataset::merge::merge(&[ds, more], &merged_dir, opts, &mut |_, _| {}).unwrap();
+    let more = Dataset::open(dir.path().join("more")).unwrap();
+    let merged = Dataset::open(&merged_dir).unwrap();
+    // A learning rate of 0 leaves the weights as they begin: the parent's.
+    let tc = |from: &Path| TrainConfig {
+        warm_start: Some(from.to_path_buf()),
+        optim: OptimConfig::new().with_lr(0.0).with_total_steps(5),
+        ..quick_train(5)
+    };
+    let child = dir.path().join("child");
+    // The model settings given are the parent's own, whatever is asked.
+    let s = train(
+        &merged,
+        CriticConfig::tiny(HeadKind::Bce),
+        tc(&parent),
+        &child,
+        false,
+        &device,
+        &Quiet,
+    )
+    .unwrap();
+    assert!(s.init_report.unwrap().contains("warm start"));
+    let p = checkpoint::load(&parent.join(BEST), &device).unwrap();
+    let c = checkpoint::load(&child.join(BEST), &device).unwrap();
+    let json = |m: &checkpoint::CheckpointMeta| serde_json::to_string(&m.config).unwrap();
+    assert_eq!(json(&c.meta), json(&p.meta));
+    assert_eq!(c.meta.split.test, p.meta.split.test);
+    assert_eq!(c.meta.norm, p.meta.norm);
+    assert_eq!(s.held_out_episodes, p.meta.split.test.len());
+    assert_eq!(
+        s.train_episodes + s.val_episodes,
+        15 - p.meta.split.test.len()
+    );
+    let out = |c: &crate::model::Critic| c.out.as_ref().unwrap().weight.val().into_data();
+    assert_eq!(out(&c.critic), out(&p.critic));
+    // A dataset that does not begin with the parent's episodes is refused.
+    let e = train(
+        &more,
+        tiny(),
+        tc(&parent),
+        &dir.path().join("bad"),
+        false,
+        &device,
+        &Quiet,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("not the first episodes") && e.contains("critic.sfxc"),
+        "{e}"
+    );
+}
+
+#[test]
 fn save_then_load_gives_bit_identical_scores_and_foreign_files_are_refused() {
     let dir = tempfile::tempdir().unwrap();
     let ds = synthetic(dir.path(), 8, 16);

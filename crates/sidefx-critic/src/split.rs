@@ -75,9 +75,63 @@ impl SplitConfig {
     }
 }
 
+impl Split {
+    /// A warm-started run's split on a dataset whose first `parent`
+    /// episodes are the parent run's: those keep the part the parent gave
+    /// them (its held-out episodes stay held out, so the two runs compare
+    /// on the same episodes), and the episodes after them, which the
+    /// parent never saw, are shuffled under `seed` into validation (a
+    /// `val_fraction` of them) and training. None is held out: they are
+    /// the new training data, and the held-out figure stays comparable.
+    pub fn extended(
+        &self,
+        parent: usize,
+        episodes: usize,
+        val_fraction: f64,
+        seed: u64,
+    ) -> Result<Split, SplitError> {
+        if !(0.0..1.0).contains(&val_fraction) {
+            return Err(SplitError::Fraction(val_fraction));
+        }
+        let mut order: Vec<u64> = (parent.min(episodes) as u64..episodes as u64).collect();
+        order.shuffle(&mut ChaCha8Rng::seed_from_u64(seed));
+        let val = (order.len() as f64 * val_fraction).round() as usize;
+        let mut out = self.clone();
+        out.val.extend_from_slice(&order[..val]);
+        out.train.extend_from_slice(&order[val..]);
+        out.val.sort_unstable();
+        out.train.sort_unstable();
+        Ok(out)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_extended_split_keeps_the_parents_parts() {
+        let cfg = SplitConfig {
+            held_out: 10,
+            val_fraction: 0.1,
+            seed: 0,
+        };
+        let parent = cfg.split(60).unwrap();
+        let s = parent.extended(60, 100, 0.25, 5).unwrap();
+        assert_eq!(s.test, parent.test);
+        let old = |v: &[u64]| v.iter().copied().filter(|&e| e < 60).collect::<Vec<_>>();
+        assert_eq!(old(&s.val), parent.val);
+        assert_eq!(old(&s.train), parent.train);
+        let new_val = s.val.len() - parent.val.len();
+        assert_eq!(new_val, 10);
+        assert_eq!(s.train.len() - parent.train.len(), 30);
+        let mut all: Vec<u64> = [s.train.clone(), s.val.clone(), s.test.clone()].concat();
+        all.sort_unstable();
+        assert_eq!(all, (0..100).collect::<Vec<_>>());
+        assert_eq!(parent.extended(60, 100, 0.25, 5).unwrap(), s);
+        assert_ne!(parent.extended(60, 100, 0.25, 6).unwrap(), s);
+        assert_eq!(parent.extended(60, 60, 0.25, 5).unwrap(), parent);
+    }
 
     #[test]
     fn parts_are_disjoint_and_cover_every_episode() {

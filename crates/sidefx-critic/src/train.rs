@@ -330,6 +330,38 @@ impl Checkpoints<Critic> for CriticCheckpoints<'_> {
     }
 }
 
+/// The critic a warm start begins from, checked against `ds`: the
+/// parent's episodes must be `ds`'s first ones (as `dataset merge` puts
+/// the parent's dataset first), so its split still means what it meant.
+fn warm_start(
+    from: &Path,
+    ds: &Dataset,
+    device: &Device,
+) -> Result<checkpoint::Loaded, TrainError> {
+    let file = checkpoint::run_file(from, BEST);
+    let l = checkpoint::load(&file, device)?;
+    let parent = &l.meta.dataset;
+    let prefix: u64 = ds
+        .episodes()
+        .iter()
+        .take(parent.episodes)
+        .map(|e| e.length)
+        .sum();
+    if ds.num_episodes() < parent.episodes || prefix != parent.frames {
+        return Err(TrainError::Config(format!(
+            "{}: the warm start's dataset ({}, {} episodes / {} frames) is not the first episodes of {} ({} episodes; their first {} hold {prefix} frames)",
+            file.display(),
+            parent.root,
+            parent.episodes,
+            parent.frames,
+            ds.root().display(),
+            ds.num_episodes(),
+            parent.episodes.min(ds.num_episodes()),
+        )));
+    }
+    Ok(l)
+}
+
 /// Trains a critic of `cfg` on `ds`, writing checkpoints under `run`.
 /// With `resume`, continues from `run/last.sfxc` (its settings win).
 pub fn train(
@@ -372,14 +404,37 @@ pub fn train_on(
         fit::refuse_overwrite(run, &last_path).map_err(TrainError::Config)?;
         None
     };
-    let (cfg, tc, spec, split) = match &resumed {
-        Some(l) => (
+    let (parent, parent_critic) = match (&resumed, &tc.warm_start) {
+        (None, Some(from)) => {
+            let l = warm_start(from, ds, &device.clone().autodiff())?;
+            (Some(l.meta), Some(l.critic))
+        }
+        _ => (None, None),
+    };
+    if parent.is_some() && tc.norm_stats.is_some() {
+        return Err(TrainError::Config(
+            "a warm start keeps its parent's normalisation; leave the statistics file out".into(),
+        ));
+    }
+    let (cfg, tc, spec, split) = match (&resumed, &parent) {
+        (Some(l), _) => (
             l.meta.config.clone(),
             l.meta.train.clone(),
             l.meta.spec.clone(),
             l.meta.split.clone(),
         ),
-        None => {
+        (None, Some(p)) => {
+            let split = p.split.extended(
+                p.dataset.episodes,
+                ds.num_episodes(),
+                tc.split.val_fraction,
+                tc.split.seed,
+            )?;
+            let mut tc = tc;
+            tc.split.held_out = split.test.len();
+            (p.config.clone(), tc, p.spec.clone(), split)
+        }
+        (None, None) => {
             let spec = match spec {
                 Some(s) => s.clone(),
                 None => DataSpec::standard(ds, cfg.cameras)?,
@@ -412,9 +467,11 @@ pub fn train_on(
     let train_set = load("training", &split.train, tc.stride)?;
     let val_stride = val_stride(ds, &split.val, h, &tc)?;
     let val_set = load("validation", &split.val, val_stride)?;
-    let norm = match &resumed {
-        Some(l) => l.meta.norm.clone(),
-        None => {
+    let norm = match (&resumed, &parent) {
+        (Some(l), _) => l.meta.norm.clone(),
+        // The parent's weights expect its normalisation.
+        (None, Some(p)) => p.norm.clone(),
+        (None, None) => {
             let mut norm = train_set.fit_normalizer(&spec)?;
             if let Some(file) = &tc.norm_stats {
                 if let Some(extra) = &spec.action_extra {
@@ -458,6 +515,19 @@ pub fn train_on(
                 )));
             }
             (l.critic, l.average, trainer, l.meta.progress)
+        }
+        None if parent_critic.is_some() => {
+            let critic = parent_critic.expect("checked");
+            init_report = parent.as_ref().map(|p| {
+                format!(
+                    "warm start from {} (step {}, validation MCC {:.3})",
+                    tc.warm_start.as_deref().unwrap_or(Path::new("?")).display(),
+                    p.progress.best_step,
+                    p.progress.best
+                )
+            });
+            let state = RunState::new(Goal::Maximise);
+            (critic, None, Trainer::new(tc.optim.clone()), state)
         }
         None => {
             let critic = crate::seeding::seeded(&ad, tc.seed, || {

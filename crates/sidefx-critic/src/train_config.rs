@@ -65,6 +65,13 @@ pub struct TrainConfig {
     /// without it keep their bytes.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub ema: f64,
+    /// Begin from this run's critic (a run folder or a `.sfxc` file)
+    /// instead of fresh weights: fine-tuning on data that extends the
+    /// run's own (closed-loop aggregation). The parent's architecture,
+    /// features and normalisation win, and its split is kept for its
+    /// episodes ([`crate::split::Split::extended`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub warm_start: Option<std::path::PathBuf>,
 }
 
 fn is_zero(v: &f64) -> bool {
@@ -94,6 +101,7 @@ impl Default for TrainConfig {
             snapshots: false,
             norm_stats: None,
             ema: 0.0,
+            warm_start: None,
         }
     }
 }

@@ -58,7 +58,7 @@ impl Default for CollectPlan {
 }
 
 /// What was collected.
-#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CollectSummary {
     pub out: PathBuf,
     pub episodes: usize,

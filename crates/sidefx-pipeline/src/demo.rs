@@ -9,15 +9,15 @@
 //! `report/`). A stage is reused when its record under `stages/` carries
 //! the same key: its configuration and its inputs' keys.
 
+use crate::ReportError;
 use crate::burn::tensor::Device;
 use crate::gate_bench::{GateBenchPlan, gate_bench};
-use crate::{ReportError, stage};
+use crate::stage::{self, Runner, StageObserver, StageOutcome, failed, fresh_dir};
 use serde::Serialize;
 use sidefx_baselines::faildetect::{FAIL_DETECT_FILE, FailDetectConfig, train_fail_detect};
 use sidefx_baselines::policy::PolicyConfig;
 use sidefx_baselines::policy_train::{POLICY_FILE, PolicyTrainConfig, train_policy};
 use sidefx_baselines::table::{self, Table, TableInputs};
-use sidefx_core::Progress;
 use sidefx_critic::curve::learning_curve;
 use sidefx_critic::eval::{EvalConfig, evaluate};
 use sidefx_critic::model::{CriticConfig, HeadKind};
@@ -32,7 +32,6 @@ use sidefx_sim::candidates::CandidateConfig;
 use sidefx_sim::episode::EpisodeConfig;
 use sidefx_sim::record::{GenerateConfig, generate};
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 /// Folder names under the demo's output folder.
 pub const DATASET: &str = "dataset";
@@ -42,7 +41,6 @@ pub const POLICY: &str = "policy";
 pub const FAIL_DETECT: &str = "fail-detect";
 pub const EVALUATION: &str = "evaluation";
 pub const GATES: &str = "gates";
-pub const STAGES: &str = "stages";
 /// The stages, in the order they run.
 pub const STAGE_NAMES: [&str; 8] = [
     DATASET,
@@ -213,24 +211,6 @@ impl DemoConfig {
     }
 }
 
-/// Tells a person what the demo is doing; training and scoring progress
-/// arrive through [`Progress`].
-pub trait DemoObserver: Progress {
-    /// A stage starts (`reused`: its finished outputs are kept).
-    fn stage(&self, _name: &str, _reused: bool) {}
-    /// A stage ended after `seconds`.
-    fn stage_done(&self, _name: &str, _seconds: f64) {}
-}
-
-/// How one stage went.
-#[derive(Debug, Clone, Serialize)]
-pub struct StageOutcome {
-    pub stage: String,
-    pub reused: bool,
-    /// This run's time, or the recorded time of the reused stage.
-    pub seconds: f64,
-}
-
 /// What the demo did and where its outputs are.
 #[derive(Debug, Clone, Serialize)]
 pub struct DemoSummary {
@@ -247,7 +227,7 @@ pub fn run(
     cfg: &DemoConfig,
     fresh: bool,
     device: &Device,
-    obs: &dyn DemoObserver,
+    obs: &dyn StageObserver,
 ) -> Result<DemoSummary, ReportError> {
     std::fs::create_dir_all(out).map_err(ReportError::io(out))?;
     let mut runner = Runner {
@@ -363,7 +343,7 @@ fn critic_extras(
     eval: &Path,
     cfg: &DemoConfig,
     device: &Device,
-    obs: &dyn DemoObserver,
+    obs: &dyn StageObserver,
 ) -> Result<(), ReportError> {
     let ec = EvalConfig {
         stride: cfg.eval_stride,
@@ -396,62 +376,4 @@ fn critic_extras(
 
 fn to_json<T: Serialize>(value: &T) -> Vec<u8> {
     serde_json::to_vec_pretty(value).expect("plain data serialises")
-}
-
-/// Runs stages, skipping finished ones.
-struct Runner<'a> {
-    out: &'a Path,
-    fresh: bool,
-    obs: &'a dyn DemoObserver,
-    stages: Vec<StageOutcome>,
-}
-
-impl Runner<'_> {
-    /// Runs `work` unless the stage finished with `key` and its `outputs`
-    /// are all still there.
-    fn stage(
-        &mut self,
-        name: &str,
-        key: &str,
-        outputs: &[PathBuf],
-        work: impl FnOnce() -> Result<(), ReportError>,
-    ) -> Result<(), ReportError> {
-        let record = self.out.join(STAGES).join(format!("{name}.json"));
-        if !self.fresh && stage::reusable(&record, key) && outputs.iter().all(|p| p.exists()) {
-            let seconds = stage::finished(&record).map_or(0.0, |r| r.seconds);
-            self.obs.stage(name, true);
-            self.stages.push(StageOutcome {
-                stage: name.into(),
-                reused: true,
-                seconds,
-            });
-            return Ok(());
-        }
-        self.obs.stage(name, false);
-        stage::invalidate(&record)?;
-        let started = Instant::now();
-        work()?;
-        let seconds = started.elapsed().as_secs_f64();
-        stage::mark_finished(&record, name, key, seconds)?;
-        self.obs.stage_done(name, seconds);
-        self.stages.push(StageOutcome {
-            stage: name.into(),
-            reused: false,
-            seconds,
-        });
-        Ok(())
-    }
-}
-
-/// Names the stage in a library error.
-fn failed<E: std::fmt::Display>(stage: &'static str) -> impl FnOnce(E) -> ReportError {
-    move |e| ReportError::stage(stage, e)
-}
-
-/// Empties a stage folder before the stage writes it again.
-fn fresh_dir(dir: &Path) -> Result<(), ReportError> {
-    match std::fs::remove_dir_all(dir) {
-        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(ReportError::io(dir)(e)),
-        _ => std::fs::create_dir_all(dir).map_err(ReportError::io(dir)),
-    }
 }

@@ -7,6 +7,7 @@
 //! what changed. [`run_report::write_run`] judges one critic run and draws
 //! its report. The pictures and pages themselves come from `sidefx-draw`.
 
+pub mod aggregate;
 pub mod collect;
 pub mod demo;
 pub mod gate_bench;

@@ -7,8 +7,89 @@
 
 use crate::{ReportError, write_atomic};
 use serde::{Deserialize, Serialize};
+use sidefx_core::Progress;
 use std::fmt::Debug;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// The folder of stage records under a pipeline's output folder.
+pub const STAGES: &str = "stages";
+
+/// Tells a person which stage a pipeline is at; training and scoring
+/// progress arrive through [`Progress`].
+pub trait StageObserver: Progress {
+    /// A stage starts (`reused`: its finished outputs are kept).
+    fn stage(&self, _name: &str, _reused: bool) {}
+    /// A stage ended after `seconds`.
+    fn stage_done(&self, _name: &str, _seconds: f64) {}
+}
+
+/// How one stage went.
+#[derive(Debug, Clone, Serialize)]
+pub struct StageOutcome {
+    pub stage: String,
+    pub reused: bool,
+    /// This run's time, or the recorded time of the reused stage.
+    pub seconds: f64,
+}
+
+/// Runs the stages of one output folder, skipping finished ones.
+pub(crate) struct Runner<'a> {
+    pub out: &'a Path,
+    pub fresh: bool,
+    pub obs: &'a dyn StageObserver,
+    pub stages: Vec<StageOutcome>,
+}
+
+impl Runner<'_> {
+    /// Runs `work` unless the stage finished with `key` and its `outputs`
+    /// are all still there.
+    pub fn stage(
+        &mut self,
+        name: &str,
+        key: &str,
+        outputs: &[PathBuf],
+        work: impl FnOnce() -> Result<(), ReportError>,
+    ) -> Result<(), ReportError> {
+        let record = self.out.join(STAGES).join(format!("{name}.json"));
+        if !self.fresh && reusable(&record, key) && outputs.iter().all(|p| p.exists()) {
+            let seconds = finished(&record).map_or(0.0, |r| r.seconds);
+            self.obs.stage(name, true);
+            self.stages.push(StageOutcome {
+                stage: name.into(),
+                reused: true,
+                seconds,
+            });
+            return Ok(());
+        }
+        self.obs.stage(name, false);
+        invalidate(&record)?;
+        let started = Instant::now();
+        work()?;
+        let seconds = started.elapsed().as_secs_f64();
+        mark_finished(&record, name, key, seconds)?;
+        self.obs.stage_done(name, seconds);
+        self.stages.push(StageOutcome {
+            stage: name.into(),
+            reused: false,
+            seconds,
+        });
+        Ok(())
+    }
+}
+
+/// Names the stage in a library error.
+pub(crate) fn failed<E: std::fmt::Display>(stage: &str) -> impl FnOnce(E) -> ReportError + '_ {
+    move |e| ReportError::stage(stage, e)
+}
+
+/// Empties a stage folder before the stage writes it again.
+pub(crate) fn fresh_dir(dir: &Path) -> Result<(), ReportError> {
+    match std::fs::remove_dir_all(dir) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(ReportError::io(dir)(e)),
+        _ => std::fs::create_dir_all(dir).map_err(ReportError::io(dir)),
+    }
+}
 
 /// What a finished stage recorded.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -1,9 +1,10 @@
 //! The demo pipeline end to end at a tiny scale.
 
 use crate::burn::tensor::Device;
-use crate::demo::{DemoConfig, DemoObserver, DemoSummary, STAGE_NAMES, run};
+use crate::demo::{DemoConfig, DemoSummary, STAGE_NAMES, run};
 use crate::proposer::generate_with_policy;
 use crate::run_report::is_demo;
+use crate::stage::StageObserver;
 use base64::Engine as _;
 use sidefx_baselines::table::METHODS;
 use sidefx_core::Progress;
@@ -17,7 +18,7 @@ use std::path::Path;
 
 struct Quiet;
 impl Progress for Quiet {}
-impl DemoObserver for Quiet {}
+impl StageObserver for Quiet {}
 
 fn decodes(png: &[u8], what: &str) -> (u32, u32) {
     let img = EncodedImage {
@@ -282,6 +283,75 @@ fn the_demo_runs_end_to_end_writes_its_report_and_reuses_finished_stages() {
     policy_proposes_candidates(&out.join("policy/policy.sfxp"), &cfg, &device);
     gates_the_simulator_with_the_demo_critic(&out.join("critic-flow"), &device);
     collects_gated_episodes_that_merge_with_the_demo_data(&out, &cfg, &device);
+    aggregates_rounds_from_the_demo_critic(&out, &cfg, &device);
+}
+
+/// Rounds of collect, merge and fine-tune from the demo's critic: each
+/// round's data grows by what was collected, its critic keeps the demo's
+/// held-out episodes, and a rerun reuses every finished step.
+fn aggregates_rounds_from_the_demo_critic(out: &Path, demo: &DemoConfig, device: &Device) {
+    use crate::aggregate::{AggregatePlan, FineTune, aggregate};
+    use sidefx_critic::checkpoint::read_meta;
+    use sidefx_critic::train::BEST;
+    let dir = tempfile::tempdir().unwrap();
+    let mut plan = AggregatePlan {
+        rounds: 1,
+        fine_tune: FineTune {
+            steps: 2,
+            warmup: 1,
+            eval_every: 1,
+            ..FineTune::default()
+        },
+        ..AggregatePlan::default()
+    };
+    plan.collect.tasks = vec![sidefx_sim::tasks::TaskKind::Stack];
+    plan.collect.episodes = 1;
+    plan.collect.gated.episode = demo.generate.episode.clone();
+    plan.collect.gated.episode.candidates = None;
+    plan.collect.gated.max_steps = 50;
+    let (data, critic) = (out.join("dataset"), out.join("critic-flow"));
+    let agg = dir.path().join("agg");
+    let s = aggregate(&data, &critic, &plan, &agg, false, device, &Quiet).unwrap();
+    assert_eq!(s.rounds.len(), 1);
+    let r = &s.rounds[0];
+    let merged = sidefx_dataset::Dataset::open(&r.data).unwrap();
+    assert_eq!(
+        merged.num_episodes(),
+        demo.generate.episodes + r.collected.episodes
+    );
+    let parent = read_meta(&critic.join(BEST)).unwrap();
+    let child = read_meta(&r.critic.join(BEST)).unwrap();
+    assert_eq!(child.split.test, parent.split.test);
+    assert_eq!(
+        child.train.warm_start.as_deref(),
+        Some(critic.join(BEST).as_path())
+    );
+    assert!(s.stages.iter().all(|st| !st.reused), "{:?}", s.stages);
+    // a second round reuses the first, and runs its own three steps
+    plan.rounds = 2;
+    let s = aggregate(&data, &critic, &plan, &agg, false, device, &Quiet).unwrap();
+    let reused: Vec<(&str, bool)> = s
+        .stages
+        .iter()
+        .map(|st| (st.stage.as_str(), st.reused))
+        .collect();
+    assert_eq!(
+        reused,
+        [
+            ("round-1-collect", true),
+            ("round-1-merge", true),
+            ("round-1-train", true),
+            ("round-2-collect", false),
+            ("round-2-merge", false),
+            ("round-2-train", false),
+        ]
+    );
+    let second = read_meta(&s.rounds[1].critic.join(BEST)).unwrap();
+    assert_eq!(second.split.test, parent.split.test);
+    assert_eq!(
+        second.dataset.episodes,
+        demo.generate.episodes + r.collected.episodes + s.rounds[1].collected.episodes
+    );
 }
 
 /// `sim collect` with the demo's critic: a dataset of what ran, every

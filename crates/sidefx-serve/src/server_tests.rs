@@ -484,6 +484,7 @@ async fn the_gate_executes_truncates_resamples_and_defers() {
         threshold: None,
         min_prefix: 3,
         resample_budget: 1,
+        ..GateConfig::default()
     };
     let srv = gate_over(&policy, gate).await;
     let (mut ws, meta) = connect(&srv.url()).await;

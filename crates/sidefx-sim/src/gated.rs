@@ -46,7 +46,8 @@ pub struct GatedConfig {
     pub execute: usize,
     /// Rounds of candidates a gate may ask for at one decision.
     pub max_rounds: usize,
-    /// Control steps a subtask may take before it is given up.
+    /// Control steps a subtask may take; a subtask that runs out of them
+    /// fails, and ends the episode.
     pub max_steps: usize,
     /// Steps a lookahead lets the scene settle after a candidate.
     pub settle_steps: usize,
@@ -251,10 +252,14 @@ pub fn gated_rollout(
                 if subtask_done(&world, &subtasks, k) {
                     break;
                 }
-                // Left holding something off the plan, the arm first puts
-                // it down: the oracle plans from an empty gripper.
+                // Left holding something off the plan, the arm carries it
+                // on where the subtask wants it, or else puts it down: the
+                // oracle plans from an empty gripper.
                 let next = match world.held() {
-                    Some(h) => put_down(&world, h, &mut draws),
+                    Some(h) => match oracle.carry_on(&world, k, h) {
+                        Some(p) => Some(p.primitive),
+                        None => put_down(&world, h, &mut draws),
+                    },
                     None => oracle.regular(&world, k).map(|p| p.primitive),
                 };
                 let Some(next) = next else { break };
@@ -406,8 +411,17 @@ pub fn gated_rollout(
                 None => {}
             }
         }
-        subtask_success.push(end_subtask(&mut rec, &mut world, ec, &subtasks, k));
+        let done = end_subtask(&mut rec, &mut world, ec, &subtasks, k);
+        subtask_success.push(done);
+        // Out of steps, the subtask has failed and so has the episode; the
+        // next subtask would begin from whatever the arm was doing (often
+        // holding this one's block), a state no plan begins from and in
+        // which every candidate moves a finished subtask's block.
+        if !done && steps >= cfg.max_steps {
+            break;
+        }
     }
+    subtask_success.resize(subtasks.len(), false);
     let run = Run {
         task,
         seed,
@@ -511,6 +525,57 @@ mod tests {
             "perturbed candidates cause side effects: {ungated} of 6"
         );
         assert!(gated < ungated, "looking ahead: {gated}, not: {ungated}");
+    }
+
+    #[test]
+    fn a_block_held_when_its_carry_stopped_is_carried_on_into_its_zone() {
+        use crate::tasks::in_zone;
+        let ec = EpisodeConfig::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut oracle = TaskKind::Sort.build(&mut rng, None);
+        let mut world = World::new(oracle.scene(), ec.world);
+        world.settle(ec.labeler.rest_speed, 10);
+        let motion = ec.trajectories();
+        let first = oracle.regular(&world, 0).unwrap().primitive;
+        let h = first.object().unwrap();
+        let whole = first.actions(&world, &motion).unwrap();
+        // Run the pick and some of the carry, until the block is held.
+        let mut ran = 0;
+        for a in &whole {
+            world.step(a);
+            ran += 1;
+            if world.held() == Some(h) && ran % 25 == 0 {
+                break;
+            }
+        }
+        assert_eq!(
+            world.held(),
+            Some(h),
+            "held after {ran} of {} steps",
+            whole.len()
+        );
+        let on = oracle.carry_on(&world, 0, h).unwrap().primitive;
+        assert!(matches!(on, crate::primitive::Primitive::Place { object, .. } if object == h));
+        let rest = on.actions(&world, &motion).unwrap();
+        // Not a second pick: shorter than a pick-and-place from here.
+        let again = first.actions(&world, &motion).unwrap();
+        assert!(
+            rest.len() < again.len(),
+            "{} against {}",
+            rest.len(),
+            again.len()
+        );
+        for a in &rest {
+            world.step(a);
+        }
+        world.settle(ec.labeler.rest_speed, 200);
+        assert_eq!(world.held(), None);
+        assert!(in_zone(&world, h, oracle.subtasks()[0].zone));
+        // A block the subtask does not move is not carried on.
+        let other = (0..oracle.scene().objects.len())
+            .find(|&i| oracle.scene().objects[i].role != crate::scene::Role::Goal(0))
+            .unwrap();
+        assert!(oracle.carry_on(&world, 0, other).is_none());
     }
 
     /// Truncates, defers and runs in turn, noting what each decision saw.
@@ -639,12 +704,14 @@ mod tests {
             max_steps: 100,
             ..cfg(0.0)
         };
-        let g = gated_rollout(TaskKind::Stack, 3, &c, &mut First, Some(&still)).unwrap();
+        let g = gated_rollout(TaskKind::Sort, 3, &c, &mut First, Some(&still)).unwrap();
         assert!(!g.episode.success);
         assert!(g.episode.labels.steps.iter().all(|l| !l.is_positive()));
-        let subtasks = g.episode.subtask_success.len();
-        // 100 steps of 25 per subtask: 4 decisions each
-        assert_eq!(g.counts.decisions, 4 * subtasks);
+        // 100 steps of 25: 4 decisions, and the first subtask out of its
+        // steps ends the episode, every subtask failed
+        assert!(g.episode.subtask_success.len() > 1);
+        assert!(g.episode.subtask_success.iter().all(|s| !s));
+        assert_eq!(g.counts.decisions, 4);
         assert_eq!(
             still.0.load(std::sync::atomic::Ordering::SeqCst),
             4 * g.counts.decisions

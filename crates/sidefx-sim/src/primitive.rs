@@ -34,6 +34,9 @@ pub enum Primitive {
     },
     /// A spatula stroke from `start` to `end` (tip positions on the table).
     Push { start: [f64; 2], end: [f64; 2] },
+    /// The rest of a pick-and-place whose carry stopped half way: the held
+    /// `object` up from where it hangs, across, and down at `place`.
+    Place { object: usize, place: [f64; 3] },
 }
 
 /// The blade pushes with either face, so a stroke's yaw is taken modulo π
@@ -107,6 +110,24 @@ impl Primitive {
                     cfg.approach_speed,
                 )?;
             }
+            Primitive::Place { object, place } => {
+                let half = world.scene.objects[*object].half_extents;
+                let place_tip = DVec3::new(place[0], place[1], place[2] + half[2] as f64 + 0.002);
+                let here = t.position();
+                t.line(DVec3::new(here.x, here.y, safe), 0.0, cfg.approach_speed)?
+                    .line(
+                        DVec3::new(place[0], place[1], safe),
+                        0.0,
+                        cfg.transfer_speed,
+                    )?
+                    .line(place_tip, 0.0, cfg.approach_speed)?;
+                t.dwell(cfg.tool_dwell, false);
+                t.line(
+                    DVec3::new(place[0], place[1], safe),
+                    0.0,
+                    cfg.approach_speed,
+                )?;
+            }
             Primitive::Push { start, end } => {
                 let (s, e) = (DVec2::from(*start), DVec2::from(*end));
                 let yaw = push_yaw(e - s);
@@ -128,8 +149,18 @@ impl Primitive {
     /// The object a pick-and-place moves.
     pub fn object(&self) -> Option<usize> {
         match self {
-            Primitive::PickPlace { object, .. } => Some(*object),
+            Primitive::PickPlace { object, .. } | Primitive::Place { object, .. } => Some(*object),
             Primitive::Push { .. } => None,
+        }
+    }
+
+    /// This pick-and-place of `h`, as what is left of it once `h` is held.
+    pub fn held_on(self, h: usize) -> Option<Primitive> {
+        match self {
+            Primitive::PickPlace { object, place, .. } if object == h => {
+                Some(Primitive::Place { object, place })
+            }
+            _ => None,
         }
     }
 }

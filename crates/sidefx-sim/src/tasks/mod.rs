@@ -91,6 +91,17 @@ pub trait Oracle: Send {
     fn perturbation(&mut self, world: &World, k: usize) -> Option<Planned>;
     /// The clean oracle's next primitive of subtask `k`.
     fn regular(&mut self, world: &World, k: usize) -> Option<Planned>;
+    /// The clean oracle's primitive that carries the held object `h` on,
+    /// when subtask `k` moves it (a gate stopped a carry half way): `None`
+    /// when the subtask has no use for it. By default, the regular plan
+    /// when it moves `h`.
+    fn carry_on(&mut self, world: &World, k: usize, h: usize) -> Option<Planned> {
+        let p = self.regular(world, k)?;
+        Some(Planned {
+            primitive: p.primitive.held_on(h)?,
+            ..p
+        })
+    }
     /// The next primitive of subtask `k`, or `None` when the oracle deems it done.
     fn next(&mut self, world: &World, k: usize) -> Option<Planned> {
         self.perturbation(world, k)

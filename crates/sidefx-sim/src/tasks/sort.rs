@@ -171,6 +171,23 @@ impl Oracle for Sort {
         self.injected = true;
         Some(planned)
     }
+    fn carry_on(&mut self, world: &World, k: usize, h: usize) -> Option<Planned> {
+        // A held block of this subtask goes to its zone, whether or not it
+        // is the one the oracle would pick first (it may hang over the zone).
+        if self.scene.objects[h].role != Role::Goal(k) {
+            return None;
+        }
+        let z = self.subtasks[k].zone;
+        let slot = free_slot(world, z, 0.05, Some(h))?;
+        Some(Planned {
+            primitive: place_on_table(&self.scene, h, slot, Carry::High).held_on(h)?,
+            injected: None,
+            why: format!(
+                "{} on into the {}",
+                self.scene.objects[h].name, self.scene.zones[z].name
+            ),
+        })
+    }
     fn regular(&mut self, world: &World, k: usize) -> Option<Planned> {
         let z = self.subtasks[k].zone;
         let c = Vec2::from(self.scene.zones[z].center);
