@@ -11,7 +11,7 @@ use sidefx_critic::curve::learning_curve;
 use sidefx_critic::data::DataSpec;
 use sidefx_critic::eval::{EvalConfig, EvalEpisodes, evaluate};
 use sidefx_critic::model::HeadKind;
-use sidefx_critic::optim::OptimConfig;
+use sidefx_critic::optim::{ClipScope, OptimConfig};
 use sidefx_critic::pi::setup::{Freeze, PiKind, PiSize};
 use sidefx_critic::scoring::FlowStart;
 use sidefx_critic::split::SplitConfig;
@@ -211,6 +211,9 @@ pub struct TrainArgs {
     pub lr: f64,
     #[arg(long, default_value_t = TrainConfig::default().optim.warmup_steps)]
     pub warmup: usize,
+    /// What the gradient clipping norm (1) bounds (default: each parameter).
+    #[arg(long, value_enum)]
+    pub clip: Option<ClipArg>,
     #[arg(long, default_value_t = TrainConfig::default().seed)]
     pub seed: u64,
     /// How validation reads the flow head.
@@ -223,6 +226,24 @@ pub struct TrainArgs {
     pub json: bool,
     #[command(flatten)]
     pub device: DeviceArg,
+}
+
+/// What the gradient clipping norm bounds.
+#[derive(Clone, Copy, ValueEnum)]
+pub enum ClipArg {
+    /// Each parameter's gradient on its own (burn's `GradientClipping::Norm`).
+    Parameter,
+    /// All gradients together, as PyTorch's `clip_grad_norm_`.
+    Global,
+}
+
+impl From<ClipArg> for ClipScope {
+    fn from(c: ClipArg) -> Self {
+        match c {
+            ClipArg::Parameter => ClipScope::PerParameter,
+            ClipArg::Global => ClipScope::Global,
+        }
+    }
 }
 
 /// Where the flow head's integration starts.
@@ -469,7 +490,8 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
         optim: OptimConfig::new()
             .with_lr(a.lr)
             .with_warmup_steps(a.warmup)
-            .with_total_steps(a.steps),
+            .with_total_steps(a.steps)
+            .with_clip_scope(a.clip.map(Into::into)),
         seed: a.seed,
         flow_start: a.flow_start.into(),
         threads: a.threads,

@@ -5,6 +5,7 @@ mod aggregate;
 mod args;
 mod baselines;
 mod bench;
+mod compare;
 mod critic;
 mod dataset;
 mod demo;
@@ -49,6 +50,8 @@ enum Command {
     Train(critic::TrainArgs),
     /// Judge a trained critic on its held-out episodes (paper Table I metrics and more).
     Eval(critic::EvalArgs),
+    /// Two evaluations of the same episodes (eval.json), compared in pairs: the MCC difference with its paired interval.
+    Compare(compare::CompareArgs),
     /// The learned policy of the baselines.
     Policy {
         #[command(subcommand)]
@@ -79,6 +82,7 @@ fn main() -> ExitCode {
         Command::Train(args) => critic::run_train(args),
         Command::Eval(args) if args.table.is_some() => baselines::run_table(table_args(args)),
         Command::Eval(args) => critic::run_eval(args),
+        Command::Compare(args) => compare::run(args),
         Command::Policy { command } => baselines::run_policy(command),
         Command::FailDetect(args) => baselines::run_fail_detect(args),
         Command::Demo(args) => demo::run(args),

@@ -197,6 +197,39 @@ mod tests {
         assert!(err.contains("scripts/setup-cuda"), "{err}");
     }
 
+    /// CI's machine has lavapipe and no second adapter: asking for one that
+    /// is not there names the device and lists those that are.
+    #[cfg(feature = "vulkan")]
+    #[test]
+    fn a_vulkan_adapter_not_there_is_refused_listing_those_that_are() {
+        let there = Device::enumerate(burn::tensor::DeviceType::Wgpu).into_vec();
+        let err = DeviceSpec::Vulkan(there.len())
+            .open()
+            .unwrap_err()
+            .to_string();
+        let spec = format!("no device vulkan:{} on this machine", there.len());
+        assert!(err.contains(&spec), "{err}");
+        if let Some(first) = there.first() {
+            let listed = format!("{} Vulkan device(s): 0: {}", there.len(), name(first));
+            assert!(err.contains(&listed), "{err}");
+        }
+    }
+
+    /// With the backend built, CUDA opens where the driver finds a GPU and
+    /// otherwise says what to check, naming the device asked for.
+    #[cfg(feature = "cuda")]
+    #[test]
+    fn cuda_opens_or_says_why() {
+        match DeviceSpec::Cuda(0).open() {
+            Ok(device) => assert!(!name(&device).is_empty()),
+            Err(e) => {
+                let err = e.to_string();
+                assert!(err.contains("no device cuda:0 on this machine"), "{err}");
+                assert!(err.contains("nvidia-smi"), "{err}");
+            }
+        }
+    }
+
     #[cfg(not(feature = "vulkan"))]
     #[test]
     fn vulkan_not_built_is_refused() {

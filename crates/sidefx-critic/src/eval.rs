@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 pub use sidefx_core::EvalEpisodes;
 use sidefx_core::metrics::{
     Bootstrap, ChoiceEvaluation, ChunkEvaluation, ChunkOutcome, ConfusionMatrix, DEFAULT_THRESHOLD,
-    ScoreIntervals, ScoredCandidate, chunk_score,
+    ScoreIntervals, ScoredCandidate, chunk_score, per_episode_confusion,
 };
 use sidefx_core::{EndPolicy, EvaluationRecord, WindowConfig};
 use sidefx_dataset::reader::Dataset;
@@ -114,6 +114,9 @@ pub struct EvalReport {
     /// draw of episodes (`None` with fewer than two).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub intervals: Option<ScoreIntervals>,
+    /// Each episode's counts at the threshold: what a paired comparison of
+    /// two methods on the same episodes resamples (`sidefx compare`).
+    pub per_episode: Vec<EpisodeConfusion>,
     pub per_task: Vec<GroupScores>,
     pub onset: OnsetError,
     /// On the episodes' candidate chunks, when the dataset has them.
@@ -127,6 +130,14 @@ pub struct EvalReport {
     /// The method, how it was read, and every scored chunk.
     #[serde(skip)]
     pub record: EvaluationRecord,
+}
+
+/// One episode's chunk counts at the evaluation's threshold.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeConfusion {
+    pub episode: u64,
+    #[serde(flatten)]
+    pub confusion: ConfusionMatrix,
 }
 
 /// The method's name in tables.
@@ -351,6 +362,10 @@ pub fn evaluate(
             ..Bootstrap::default()
         }
         .intervals(&record.chunks, record.threshold),
+        per_episode: per_episode_confusion(&record.chunks, record.threshold)
+            .into_iter()
+            .map(|(episode, confusion)| EpisodeConfusion { episode, confusion })
+            .collect(),
         evaluation,
         per_task,
         candidates,

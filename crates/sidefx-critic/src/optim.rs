@@ -1,15 +1,31 @@
 //! One optimisation step of the critic: AdamW with decoupled weight decay,
 //! gradient clipping, and a linear warm-up followed by a cosine decay of
-//! the learning rate. The clipping is burn's `GradientClipping::Norm`,
-//! which clips each parameter's gradient to the norm on its own, not the
-//! global norm over all parameters that PyTorch's `clip_grad_norm_` uses.
+//! the learning rate. Clipping bounds either each parameter's gradient on
+//! its own (burn's `GradientClipping::Norm`) or the norm of all of them
+//! together, as PyTorch's `clip_grad_norm_` does (`ClipScope`): burn has
+//! only the first, so the second is written here, over the module's own
+//! parameters in their traversal order so that it is the same at any
+//! thread count.
 
 use crate::model::{Critic, ModelInput};
 use burn::config::Config;
-use burn::module::Module;
+use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::grad_clipping::GradientClippingConfig;
 use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::Tensor;
+use serde::{Deserialize, Serialize};
+
+/// What one clipping norm bounds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ClipScope {
+    /// Each parameter's gradient to the norm on its own.
+    #[default]
+    PerParameter,
+    /// The norm of all parameters' gradients together; all are scaled by
+    /// the same factor, so the step keeps its direction.
+    Global,
+}
 
 #[derive(Config, Debug)]
 pub struct OptimConfig {
@@ -25,9 +41,17 @@ pub struct OptimConfig {
     pub min_lr_ratio: f64,
     #[config(default = 1e-4)]
     pub weight_decay: f32,
-    /// Gradient norm clipping, per parameter (0 = none).
+    /// Gradient norm clipping (0 = none), over `clip_scope`.
     #[config(default = 1.0)]
     pub clip_norm: f32,
+    /// `None` (and every run written before the field): per parameter.
+    pub clip_scope: Option<ClipScope>,
+}
+
+impl OptimConfig {
+    pub fn clip(&self) -> ClipScope {
+        self.clip_scope.unwrap_or_default()
+    }
 }
 
 impl OptimConfig {
@@ -63,10 +87,11 @@ pub struct Trainer {
 
 impl Trainer {
     pub fn new(config: OptimConfig) -> Trainer {
+        let per_parameter = config.clip_norm > 0.0 && config.clip() == ClipScope::PerParameter;
         let optim = AdamWConfig::new()
             .with_weight_decay(config.weight_decay)
             .with_grad_clipping(
-                (config.clip_norm > 0.0).then_some(GradientClippingConfig::Norm(config.clip_norm)),
+                per_parameter.then_some(GradientClippingConfig::Norm(config.clip_norm)),
             )
             .init();
         Trainer {
@@ -103,11 +128,60 @@ impl Trainer {
 
     /// One optimizer step of `module` on gradients computed elsewhere (the
     /// training loop's parts, summed).
-    pub fn apply<M: Module>(&mut self, module: M, grads: GradientsParams) -> M {
+    pub fn apply<M: Module>(&mut self, module: M, mut grads: GradientsParams) -> M {
+        if self.config.clip_norm > 0.0 && self.config.clip() == ClipScope::Global {
+            clip_global(&module, &mut grads, self.config.clip_norm);
+        }
         let lr = self.config.lr_at(self.step);
         self.step += 1;
         self.optim.step(lr, module, grads)
     }
+}
+
+/// The norm of all of `module`'s parameter gradients together (those the
+/// backward pass reached), summed in traversal order.
+pub fn global_grad_norm<M: Module>(module: &M, grads: &GradientsParams) -> f32 {
+    struct SumSquares<'a> {
+        grads: &'a GradientsParams,
+        sum: Option<Tensor<1>>,
+    }
+    impl ModuleVisitor for SumSquares<'_> {
+        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+            if let Some(g) = self.grads.get::<D>(p.id) {
+                let s = g.powi_scalar(2).sum();
+                self.sum = Some(match self.sum.take() {
+                    Some(acc) => acc + s,
+                    None => s,
+                });
+            }
+        }
+    }
+    let mut v = SumSquares { grads, sum: None };
+    module.visit(&mut v);
+    // One read back for the whole module, not one per parameter.
+    v.sum.map_or(0.0, |s| s.into_scalar::<f32>().sqrt())
+}
+
+/// Scales every gradient by `max / norm` when their global norm exceeds
+/// `max` (with PyTorch's 1e-6 beside the norm); returns the norm.
+pub fn clip_global<M: Module>(module: &M, grads: &mut GradientsParams, max: f32) -> f32 {
+    struct Scale<'a> {
+        grads: &'a mut GradientsParams,
+        factor: f32,
+    }
+    impl ModuleVisitor for Scale<'_> {
+        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+            if let Some(g) = self.grads.remove::<D>(p.id) {
+                self.grads.register(p.id, g.mul_scalar(self.factor));
+            }
+        }
+    }
+    let norm = global_grad_norm(module, grads);
+    let factor = max / (norm + 1e-6);
+    if factor < 1.0 {
+        module.visit(&mut Scale { grads, factor });
+    }
+    norm
 }
 
 impl Trainer {
@@ -130,5 +204,83 @@ impl Trainer {
             .into_bytes()
             .map(|b| b.to_vec())
             .map_err(|e| e.to_string())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::nn::{Linear, LinearConfig};
+    use burn::tensor::{Device, TensorData};
+
+    /// A linear layer's gradients of `scale · Σ layer(x)`: the weight's row
+    /// i is `scale · Σ_b x[b][i]` in both outputs, the bias `2 · scale`.
+    fn linear_grads(scale: f32) -> (Linear, GradientsParams) {
+        let device = Device::flex().autodiff();
+        let layer = crate::seeding::seeded(&device, 1, || LinearConfig::new(3, 2).init(&device));
+        let x = vec![1.0f32, -2.0, 3.0, 0.5, 0.0, -1.0];
+        let x = Tensor::<2>::from_data(TensorData::new(x, [2, 3]), &device);
+        let loss = layer.forward(x).sum().mul_scalar(scale);
+        let grads = GradientsParams::from_grads(loss.backward(), &layer);
+        (layer, grads)
+    }
+
+    fn values<const D: usize>(g: Option<Tensor<D>>) -> Vec<f32> {
+        g.unwrap().into_data().try_to_vec::<f32>().unwrap()
+    }
+
+    #[test]
+    fn the_global_norm_is_over_every_parameter_together() {
+        let (layer, grads) = linear_grads(2.0);
+        // Column sums of x: 1.5, −2, 2, each twice in the weight; bias 2, 2.
+        let want = 2.0 * (2.0 * (1.5f32 * 1.5 + 4.0 + 4.0) + 2.0 * 4.0).sqrt();
+        let norm = global_grad_norm(&layer, &grads);
+        assert!((norm - want).abs() < 1e-5 * want, "{norm} vs {want}");
+    }
+
+    #[test]
+    fn global_clipping_scales_all_gradients_by_one_factor_and_only_when_over() {
+        let (layer, grads) = linear_grads(1.0);
+        let weight = values(grads.get::<2>(layer.weight.id));
+        let bias = values(grads.get::<1>(layer.bias.as_ref().unwrap().id));
+        let norm = global_grad_norm(&layer, &grads);
+        assert!(norm > 1.0);
+
+        let mut under = grads;
+        assert_eq!(clip_global(&layer, &mut under, 2.0 * norm), norm);
+        assert_eq!(
+            values(under.get::<2>(layer.weight.id)),
+            weight,
+            "left as it was"
+        );
+
+        let mut clipped = under;
+        clip_global(&layer, &mut clipped, 1.0);
+        let after = global_grad_norm(&layer, &clipped);
+        assert!((after - 1.0).abs() < 1e-5, "{after}");
+        // The same factor everywhere, so each parameter keeps its share;
+        // per-parameter clipping would have brought the bias (norm 2.8)
+        // and the weight (norm 4.5) each to 1.
+        let factor = 1.0 / (norm + 1e-6);
+        let w2 = values(clipped.get::<2>(layer.weight.id));
+        let b2 = values(clipped.get::<1>(layer.bias.as_ref().unwrap().id));
+        for (a, b) in weight.iter().chain(&bias).zip(w2.iter().chain(&b2)) {
+            assert!((a * factor - b).abs() < 1e-6, "{a} · {factor} vs {b}");
+        }
+    }
+
+    #[test]
+    fn the_clip_scope_reads_as_written_and_defaults_to_per_parameter() {
+        let global = OptimConfig::new().with_clip_scope(Some(ClipScope::Global));
+        let json = serde_json::to_string(&global).unwrap();
+        assert!(json.contains(r#""clip_scope":"global""#), "{json}");
+        let back: OptimConfig = serde_json::from_str(&json).unwrap();
+        assert_eq!(back.clip(), ClipScope::Global);
+        // A run trained before the field existed: per-parameter, as it was.
+        let mut old: serde_json::Value = serde_json::from_str(&json).unwrap();
+        old.as_object_mut().unwrap().remove("clip_scope").unwrap();
+        let old: OptimConfig = serde_json::from_value(old).unwrap();
+        assert_eq!(old.clip(), ClipScope::PerParameter);
+        assert_eq!(OptimConfig::new().clip(), ClipScope::PerParameter);
     }
 }

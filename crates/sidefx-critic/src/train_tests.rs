@@ -1,6 +1,6 @@
 use crate::draws::flow_time;
 use crate::model::{CriticConfig, HeadKind, ModelInput, text_ids};
-use crate::optim::{OptimConfig, TrainBatch, Trainer};
+use crate::optim::{ClipScope, OptimConfig, TrainBatch, Trainer};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use rand::{RngExt, SeedableRng};
 use sidefx_core::metrics::ConfusionMatrix;
@@ -49,6 +49,14 @@ fn overfit(head: HeadKind, steps: usize) -> (ConfusionMatrix, f32, f32) {
 }
 
 fn overfit_config(cfg: CriticConfig, steps: usize) -> (ConfusionMatrix, f32, f32) {
+    overfit_clipped(cfg, steps, None)
+}
+
+fn overfit_clipped(
+    cfg: CriticConfig,
+    steps: usize,
+    clip: Option<ClipScope>,
+) -> (ConfusionMatrix, f32, f32) {
     let device = Device::flex().autodiff();
     let mut critic = crate::seeding::seeded(&device, 0, || cfg.init(&device));
     let (input, labels) = data(&cfg, &device);
@@ -58,7 +66,8 @@ fn overfit_config(cfg: CriticConfig, steps: usize) -> (ConfusionMatrix, f32, f32
         OptimConfig::new()
             .with_lr(3e-3)
             .with_warmup_steps(10)
-            .with_total_steps(steps),
+            .with_total_steps(steps)
+            .with_clip_scope(clip),
     );
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
     let mut first = None;
@@ -110,6 +119,19 @@ fn the_tiny_flow_critic_overfits_to_perfect_chunk_mcc() {
     let (cm, first, last) = overfit(HeadKind::Flow, 150);
     assert!(last < first * 0.5, "loss {first} -> {last}");
     assert_eq!(cm.mcc(), 1.0, "{cm:?}, loss {first} -> {last}");
+}
+
+#[test]
+fn the_tiny_flow_critic_overfits_under_global_clipping_too() {
+    let cfg = || CriticConfig::tiny(HeadKind::Flow);
+    let (cm, first, last) = overfit_clipped(cfg(), 150, Some(ClipScope::Global));
+    assert!(last < first * 0.5, "loss {first} -> {last}");
+    assert_eq!(cm.mcc(), 1.0, "{cm:?}, loss {first} -> {last}");
+    // The same draws with each parameter clipped on its own: the first
+    // step's loss is the same, the path after it is not.
+    let (_, first_p, last_p) = overfit_clipped(cfg(), 150, Some(ClipScope::PerParameter));
+    assert_eq!(first, first_p);
+    assert_ne!(last, last_p, "the clipping scope changed nothing");
 }
 
 #[test]

@@ -115,10 +115,12 @@ pub fn aggregate(
     }
     std::fs::create_dir_all(out).map_err(ReportError::io(out))?;
     let first = run_file(critic, BEST);
-    let meta = read_meta(&first).map_err(failed("aggregate"))?;
+    // Each round's parent: its checkpoint's meta, read once (the last
+    // round's best is the next one's parent).
+    let mut parent = read_meta(&first).map_err(failed("aggregate"))?;
     // The first critic by where it is and what it reached: a retrained
     // run at the same path reruns every round.
-    let mut k_critic = stage::key(&[&first, &meta.progress]);
+    let mut k_critic = stage::key(&[&first, &parent.progress]);
     let mut k_data = stage::key(&[&data]);
     let (mut critic, mut data) = (first, data.to_path_buf());
     let mut runner = Runner {
@@ -167,7 +169,6 @@ pub fn aggregate(
         })?;
 
         let name = format!("round-{r}-train");
-        let parent = read_meta(&critic).map_err(failed("aggregate"))?;
         let tc = fine_tune(&parent.train, &plan.fine_tune, &critic);
         let k_train = stage::key(&[&k_critic, &k_merge, &tc]);
         runner.stage(&name, &k_train, &[run.join(BEST)], || {
@@ -196,6 +197,7 @@ pub fn aggregate(
             best_step: best.progress.best_step,
             best_val_mcc: best.progress.best,
         });
+        parent = best;
         (k_critic, k_data) = (k_train, k_merge);
         (critic, data) = (run.join(BEST), merged);
     }

@@ -9,6 +9,7 @@
 
 pub mod aggregate;
 pub mod collect;
+pub mod compare;
 pub mod demo;
 pub mod gate_bench;
 pub mod proposer;

@@ -63,27 +63,7 @@ impl Bootstrap {
     /// the episodes of `chunks`; `None` with fewer than two episodes or no
     /// resamples. The same chunks and settings give the same bytes.
     pub fn intervals(&self, chunks: &[ScoredChunk], threshold: f64) -> Option<ScoreIntervals> {
-        let mut per_episode: Vec<(u64, ConfusionMatrix)> = Vec::new();
-        for c in chunks {
-            let ChunkOutcome { score, truth, .. } = c.outcome;
-            match per_episode.last_mut() {
-                Some((e, m)) if *e == c.episode => m.add(score >= threshold, truth),
-                _ => {
-                    let mut m = ConfusionMatrix::default();
-                    m.add(score >= threshold, truth);
-                    per_episode.push((c.episode, m));
-                }
-            }
-        }
-        // Chunks come in episode order; merge any episode met twice.
-        per_episode.sort_by_key(|(e, _)| *e);
-        per_episode.dedup_by(|(e, m), (keep, into)| {
-            let same = *e == *keep;
-            if same {
-                into.merge(m);
-            }
-            same
-        });
+        let per_episode = per_episode_confusion(chunks, threshold);
         let n = per_episode.len();
         if n < 2 || self.resamples == 0 {
             return None;
@@ -141,14 +121,44 @@ impl Bootstrap {
         self.paired(base, treated, &diff)
     }
 
+    /// `MCC(treated) − MCC(base)` of two methods scored on the same
+    /// episodes (`base[i]` and `treated[i]` the confusion counts of one
+    /// episode under each), each resample pooling the chunks of the drawn
+    /// episodes as the score itself pools all of them. `None` when the
+    /// arms differ in length or have fewer than two episodes.
+    pub fn paired_mcc_difference(
+        &self,
+        base: &[ConfusionMatrix],
+        treated: &[ConfusionMatrix],
+    ) -> Option<PairedChange> {
+        let diff = |idx: &mut dyn Iterator<Item = usize>| {
+            let (mut b, mut t) = (ConfusionMatrix::default(), ConfusionMatrix::default());
+            for i in idx {
+                b.merge(&base[i]);
+                t.merge(&treated[i]);
+            }
+            Some(t.mcc() - b.mcc())
+        };
+        (base.len() == treated.len()).then_some(())?;
+        self.paired_over(base.len(), &diff)
+    }
+
     fn paired(
         &self,
         base: &[bool],
         treated: &[bool],
         stat: &dyn Fn(&mut dyn Iterator<Item = usize>) -> Option<f64>,
     ) -> Option<PairedChange> {
-        let n = base.len();
-        if n != treated.len() || n < 2 || self.resamples == 0 {
+        (base.len() == treated.len()).then_some(())?;
+        self.paired_over(base.len(), stat)
+    }
+
+    fn paired_over(
+        &self,
+        n: usize,
+        stat: &dyn Fn(&mut dyn Iterator<Item = usize>) -> Option<f64>,
+    ) -> Option<PairedChange> {
+        if n < 2 || self.resamples == 0 {
             return None;
         }
         let estimate = stat(&mut (0..n))?;
@@ -183,6 +193,35 @@ impl Bootstrap {
             high: at(1.0 - tail),
         }
     }
+}
+
+/// Each episode's confusion counts at `threshold`, by episode index.
+pub fn per_episode_confusion(
+    chunks: &[ScoredChunk],
+    threshold: f64,
+) -> Vec<(u64, ConfusionMatrix)> {
+    let mut per_episode: Vec<(u64, ConfusionMatrix)> = Vec::new();
+    for c in chunks {
+        let ChunkOutcome { score, truth, .. } = c.outcome;
+        match per_episode.last_mut() {
+            Some((e, m)) if *e == c.episode => m.add(score >= threshold, truth),
+            _ => {
+                let mut m = ConfusionMatrix::default();
+                m.add(score >= threshold, truth);
+                per_episode.push((c.episode, m));
+            }
+        }
+    }
+    // Chunks come in episode order; merge any episode met twice.
+    per_episode.sort_by_key(|(e, _)| *e);
+    per_episode.dedup_by(|(e, m), (keep, into)| {
+        let same = *e == *keep;
+        if same {
+            into.merge(m);
+        }
+        same
+    });
+    per_episode
 }
 
 #[cfg(test)]
@@ -278,5 +317,48 @@ mod tests {
         // nothing to reduce, or arms of other lengths
         assert!(b.paired_reduction(&[false; 5], &[false; 5]).is_none());
         assert!(b.paired_reduction(&all, &kept[..10]).is_none());
+    }
+
+    #[test]
+    fn a_paired_mcc_difference_pools_each_arm_over_the_drawn_episodes() {
+        let b = Bootstrap::default();
+        // Per episode: 10 positive and 10 negative chunks. The base catches
+        // half the positives everywhere; the treated arm catches all of
+        // them in even episodes and half in odd ones.
+        let m = |tp: u64| ConfusionMatrix {
+            tp,
+            fn_: 10 - tp,
+            tn: 10,
+            fp: 0,
+        };
+        let base: Vec<ConfusionMatrix> = (0..20).map(|_| m(5)).collect();
+        let treated: Vec<ConfusionMatrix> = (0..20)
+            .map(|e| m(if e % 2 == 0 { 10 } else { 5 }))
+            .collect();
+        let pool = |arm: &[ConfusionMatrix]| {
+            let mut all = ConfusionMatrix::default();
+            arm.iter().for_each(|x| all.merge(x));
+            all.mcc()
+        };
+        let d = b.paired_mcc_difference(&base, &treated).unwrap();
+        assert!((d.estimate - (pool(&treated) - pool(&base))).abs() < 1e-12);
+        assert!(d.estimate > 0.0 && d.interval.low > 0.0, "{d:?}");
+        assert!(d.interval.low <= d.estimate && d.estimate <= d.interval.high);
+        // Against itself: no difference in any resample.
+        let same = b.paired_mcc_difference(&treated, &treated).unwrap();
+        assert_eq!(
+            (same.estimate, same.interval.low, same.interval.high),
+            (0.0, 0.0, 0.0)
+        );
+        assert!(b.paired_mcc_difference(&base, &treated[..5]).is_none());
+        // The per-episode counts come from the chunks, merged by episode.
+        let chunks = [
+            chunk(3, 0.9, true),
+            chunk(1, 0.1, true),
+            chunk(3, 0.2, false),
+        ];
+        let per = per_episode_confusion(&chunks, 0.5);
+        assert_eq!(per.iter().map(|(e, _)| *e).collect::<Vec<_>>(), vec![1, 3]);
+        assert_eq!((per[0].1.fn_, per[1].1.tp, per[1].1.tn), (1, 1, 1));
     }
 }

@@ -19,5 +19,5 @@ pub use chunk::{
 pub use closed_loop::{LoopCandidate, LoopDecision, LoopDiagnosis, LoopRow};
 pub use confusion::{ConfusionMatrix, Scores};
 pub use curves::{CurveError, PrCurve, RocCurve};
-pub use interval::{Bootstrap, Interval, PairedChange, ScoreIntervals};
+pub use interval::{Bootstrap, Interval, PairedChange, ScoreIntervals, per_episode_confusion};
 pub use sweep::{SweepPoint, best_by_mcc, sweep, unit_thresholds};
