@@ -138,6 +138,26 @@ impl Trainer {
     }
 }
 
+/// The same burnpack with its tensors sorted by name (scalars and
+/// metadata are maps already in key order).
+fn canonical_burnpack(
+    bytes: burn::tensor::Bytes,
+) -> Result<Vec<u8>, burn::store::burn_pack::Error> {
+    use burn::store::burn_pack::{Reader, Writer};
+    let reader = Reader::from_bytes(bytes)?;
+    let (scalars, metadata) = (reader.scalars().clone(), reader.metadata().clone());
+    let mut tensors = reader.into_tensors()?;
+    tensors.sort_by(|a, b| a.name.cmp(&b.name));
+    let mut writer = Writer::new(tensors);
+    for (key, value) in &scalars {
+        writer = writer.with_scalar(key, *value);
+    }
+    for (key, value) in &metadata {
+        writer = writer.with_metadata(key, value);
+    }
+    Ok(writer.into_bytes()?.to_vec())
+}
+
 /// The norm of all of `module`'s parameter gradients together (those the
 /// backward pass reached), summed in traversal order.
 pub fn global_grad_norm<M: Module>(module: &M, grads: &GradientsParams) -> f32 {
@@ -198,12 +218,13 @@ impl Trainer {
         Ok(t)
     }
 
-    /// The optimizer state as burnpack bytes.
+    /// The optimizer state as burnpack bytes, its tensors in name order:
+    /// burn lists them in the order of a `HashMap` over parameter ids,
+    /// which differs between processes, and with it every tensor's offset
+    /// — the same state must give the same bytes.
     pub fn state_bytes(&self) -> Result<Vec<u8>, String> {
-        self.optim
-            .into_bytes()
-            .map(|b| b.to_vec())
-            .map_err(|e| e.to_string())
+        let bytes = self.optim.into_bytes().map_err(|e| e.to_string())?;
+        canonical_burnpack(bytes).map_err(|e| e.to_string())
     }
 }
 
@@ -282,5 +303,35 @@ mod tests {
         let old: OptimConfig = serde_json::from_value(old).unwrap();
         assert_eq!(old.clip(), ClipScope::PerParameter);
         assert_eq!(OptimConfig::new().clip(), ClipScope::PerParameter);
+    }
+
+    /// Two optimizers in the same state (the same steps on the same
+    /// gradients) write the same bytes, though burn keeps each one's
+    /// states in a `HashMap` of its own order; and the bytes load back.
+    #[test]
+    fn the_same_optimizer_state_gives_the_same_bytes() {
+        let config = OptimConfig::new().with_lr(1e-2).with_warmup_steps(0);
+        let stepped = || {
+            let device = Device::flex().autodiff();
+            // Parameters numbered in traversal order, as training does.
+            let layer =
+                crate::checkpoint::number_params(crate::seeding::seeded(&device, 1, || {
+                    LinearConfig::new(3, 2).init(&device)
+                }));
+            let x = vec![1.0f32, -2.0, 3.0, 0.5, 0.0, -1.0];
+            let x = Tensor::<2>::from_data(TensorData::new(x, [2, 3]), &device);
+            let mut trainer = Trainer::new(config.clone());
+            let loss = layer.forward(x).sum();
+            let (layer, _) = trainer.step_module(layer, loss);
+            (layer, trainer)
+        };
+        let first = stepped().1.state_bytes().unwrap();
+        for _ in 0..8 {
+            assert_eq!(stepped().1.state_bytes().unwrap(), first);
+        }
+        let state = burn::tensor::Bytes::from_bytes_vec(first.clone());
+        let resumed = Trainer::resume(config.clone(), 1, state).unwrap();
+        assert_eq!(resumed.state_bytes().unwrap(), first);
+        assert_eq!(resumed.steps(), 1);
     }
 }
