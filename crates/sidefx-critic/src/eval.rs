@@ -344,6 +344,7 @@ pub fn evaluate(
         .take(6)
         .map(|e| timeline(&set, e, &record))
         .collect();
+    let per_episode = per_episode_confusion(&record.chunks, record.threshold);
     Ok(EvalReport {
         run: run_file.to_path_buf(),
         dataset: ds.root().to_path_buf(),
@@ -361,8 +362,8 @@ pub fn evaluate(
             seed: ec.seed,
             ..Bootstrap::default()
         }
-        .intervals(&record.chunks, record.threshold),
-        per_episode: per_episode_confusion(&record.chunks, record.threshold)
+        .episode_intervals(&per_episode),
+        per_episode: per_episode
             .into_iter()
             .map(|(episode, confusion)| EpisodeConfusion { episode, confusion })
             .collect(),

@@ -52,8 +52,8 @@ fn read(path: &Path) -> Result<(PathBuf, EvalFile, Vec<EpisodeConfusion>), Repor
         path: file.clone(),
         problem,
     };
-    let eval: EvalFile = serde_json::from_slice(&bytes).map_err(|e| invalid(e.to_string()))?;
-    let per_episode = eval.per_episode.clone().ok_or_else(|| {
+    let mut eval: EvalFile = serde_json::from_slice(&bytes).map_err(|e| invalid(e.to_string()))?;
+    let per_episode = eval.per_episode.take().ok_or_else(|| {
         invalid("no per_episode counts (written before they were): run sidefx eval again".into())
     })?;
     Ok((file, eval, per_episode))
@@ -108,11 +108,7 @@ pub fn compare_evals(
             bc.len()
         ))
     })?;
-    let pooled = |v: &[ConfusionMatrix]| {
-        let mut all = ConfusionMatrix::default();
-        v.iter().for_each(|m| all.merge(m));
-        all.mcc()
-    };
+    let pooled = |v: &[ConfusionMatrix]| v.iter().sum::<ConfusionMatrix>().mcc();
     Ok(EvalComparison {
         base: ComparedEval {
             eval: base_file,

@@ -146,6 +146,15 @@ pub struct Scores {
     pub accuracy: f64,
 }
 
+/// The counts of several groups pooled, as one evaluation of all of them.
+impl<'a> std::iter::Sum<&'a ConfusionMatrix> for ConfusionMatrix {
+    fn sum<I: Iterator<Item = &'a ConfusionMatrix>>(iter: I) -> Self {
+        let mut all = ConfusionMatrix::default();
+        iter.for_each(|m| all.merge(m));
+        all
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -63,7 +63,15 @@ impl Bootstrap {
     /// the episodes of `chunks`; `None` with fewer than two episodes or no
     /// resamples. The same chunks and settings give the same bytes.
     pub fn intervals(&self, chunks: &[ScoredChunk], threshold: f64) -> Option<ScoreIntervals> {
-        let per_episode = per_episode_confusion(chunks, threshold);
+        self.episode_intervals(&per_episode_confusion(chunks, threshold))
+    }
+
+    /// [`Bootstrap::intervals`] from each episode's counts
+    /// ([`per_episode_confusion`]), for a caller that keeps them too.
+    pub fn episode_intervals(
+        &self,
+        per_episode: &[(u64, ConfusionMatrix)],
+    ) -> Option<ScoreIntervals> {
         let n = per_episode.len();
         if n < 2 || self.resamples == 0 {
             return None;
@@ -132,12 +140,10 @@ impl Bootstrap {
         treated: &[ConfusionMatrix],
     ) -> Option<PairedChange> {
         let diff = |idx: &mut dyn Iterator<Item = usize>| {
-            let (mut b, mut t) = (ConfusionMatrix::default(), ConfusionMatrix::default());
-            for i in idx {
-                b.merge(&base[i]);
-                t.merge(&treated[i]);
-            }
-            Some(t.mcc() - b.mcc())
+            let idx: Vec<usize> = idx.collect();
+            let pooled =
+                |arm: &[ConfusionMatrix]| idx.iter().map(|&i| &arm[i]).sum::<ConfusionMatrix>();
+            Some(pooled(treated).mcc() - pooled(base).mcc())
         };
         (base.len() == treated.len()).then_some(())?;
         self.paired_over(base.len(), &diff)
@@ -335,11 +341,7 @@ mod tests {
         let treated: Vec<ConfusionMatrix> = (0..20)
             .map(|e| m(if e % 2 == 0 { 10 } else { 5 }))
             .collect();
-        let pool = |arm: &[ConfusionMatrix]| {
-            let mut all = ConfusionMatrix::default();
-            arm.iter().for_each(|x| all.merge(x));
-            all.mcc()
-        };
+        let pool = |arm: &[ConfusionMatrix]| arm.iter().sum::<ConfusionMatrix>().mcc();
         let d = b.paired_mcc_difference(&base, &treated).unwrap();
         assert!((d.estimate - (pool(&treated) - pool(&base))).abs() < 1e-12);
         assert!(d.estimate > 0.0 && d.interval.low > 0.0, "{d:?}");
