@@ -138,17 +138,16 @@ impl Trainer {
     }
 }
 
-/// The same burnpack with its tensors sorted by name (scalars and
-/// metadata are maps already in key order).
+/// The same burnpack with its tensors in name order: a burnpack's reader
+/// lists them by name (its index is a `BTreeMap`), as it does scalars and
+/// metadata, so writing back what it read is canonical.
 fn canonical_burnpack(
     bytes: burn::tensor::Bytes,
 ) -> Result<Vec<u8>, burn::store::burn_pack::Error> {
     use burn::store::burn_pack::{Reader, Writer};
     let reader = Reader::from_bytes(bytes)?;
     let (scalars, metadata) = (reader.scalars().clone(), reader.metadata().clone());
-    let mut tensors = reader.into_tensors()?;
-    tensors.sort_by(|a, b| a.name.cmp(&b.name));
-    let mut writer = Writer::new(tensors);
+    let mut writer = Writer::new(reader.into_tensors()?);
     for (key, value) in &scalars {
         writer = writer.with_scalar(key, *value);
     }
@@ -305,32 +304,72 @@ mod tests {
         assert_eq!(OptimConfig::new().clip(), ClipScope::PerParameter);
     }
 
-    /// Two optimizers in the same state (the same steps on the same
-    /// gradients) write the same bytes, though burn keeps each one's
-    /// states in a `HashMap` of its own order; and the bytes load back.
+    /// burn lists an optimizer's states in the order of a `HashMap` whose
+    /// seed differs per process (the same in one, so a test cannot get two
+    /// orders from two optimizers): written in either order, the same
+    /// tensors give the same bytes once made canonical.
     #[test]
-    fn the_same_optimizer_state_gives_the_same_bytes() {
-        let config = OptimConfig::new().with_lr(1e-2).with_warmup_steps(0);
-        let stepped = || {
-            let device = Device::flex().autodiff();
-            // Parameters numbered in traversal order, as training does.
-            let layer =
-                crate::checkpoint::number_params(crate::seeding::seeded(&device, 1, || {
-                    LinearConfig::new(3, 2).init(&device)
-                }));
-            let x = vec![1.0f32, -2.0, 3.0, 0.5, 0.0, -1.0];
-            let x = Tensor::<2>::from_data(TensorData::new(x, [2, 3]), &device);
-            let mut trainer = Trainer::new(config.clone());
-            let loss = layer.forward(x).sum();
-            let (layer, _) = trainer.step_module(layer, loss);
-            (layer, trainer)
+    fn an_optimizer_state_in_any_order_gives_the_same_bytes() {
+        use burn::store::burn_pack::{DType, Reader, Tensor as PackTensor, Writer};
+        let tensor = |id: u64, values: [f32; 3]| {
+            let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+            let name = format!("{id}.moment_1");
+            PackTensor::new(
+                name,
+                DType::F32,
+                [3],
+                Some(id),
+                burn::tensor::Bytes::from_bytes_vec(bytes),
+            )
         };
-        let first = stepped().1.state_bytes().unwrap();
-        for _ in 0..8 {
-            assert_eq!(stepped().1.state_bytes().unwrap(), first);
-        }
+        let pack = |order: [u64; 3]| {
+            let tensors = order
+                .iter()
+                .map(|&id| tensor(id, [id as f32, 0.5, -1.0]))
+                .collect();
+            Writer::new(tensors)
+                .with_scalar("0.__rank", 1u64.into())
+                .with_metadata("0", "layer.weight")
+                .into_bytes()
+                .unwrap()
+        };
+        let (a, b) = (pack([2, 0, 1]), pack([1, 2, 0]));
+        assert_ne!(a.to_vec(), b.to_vec(), "the order shows in the bytes");
+        let (ca, cb) = (
+            canonical_burnpack(a).unwrap(),
+            canonical_burnpack(b).unwrap(),
+        );
+        assert_eq!(ca, cb);
+        let read = Reader::from_bytes(burn::tensor::Bytes::from_bytes_vec(ca)).unwrap();
+        assert_eq!(
+            read.tensor_names(),
+            ["0.moment_1", "1.moment_1", "2.moment_1"]
+        );
+        assert_eq!(
+            read.metadata().get("0").map(String::as_str),
+            Some("layer.weight")
+        );
+        assert_eq!(read.scalars().len(), 1);
+    }
+
+    /// The canonical bytes load back into the optimizer and write again
+    /// the same.
+    #[test]
+    fn a_canonical_optimizer_state_loads_back() {
+        let config = OptimConfig::new().with_lr(1e-2).with_warmup_steps(0);
+        let device = Device::flex().autodiff();
+        // Parameters numbered in traversal order, as training does.
+        let layer = crate::checkpoint::number_params(crate::seeding::seeded(&device, 1, || {
+            LinearConfig::new(3, 2).init(&device)
+        }));
+        let x = vec![1.0f32, -2.0, 3.0, 0.5, 0.0, -1.0];
+        let x = Tensor::<2>::from_data(TensorData::new(x, [2, 3]), &device);
+        let mut trainer = Trainer::new(config.clone());
+        let loss = layer.forward(x).sum();
+        let _ = trainer.step_module(layer, loss);
+        let first = trainer.state_bytes().unwrap();
         let state = burn::tensor::Bytes::from_bytes_vec(first.clone());
-        let resumed = Trainer::resume(config.clone(), 1, state).unwrap();
+        let resumed = Trainer::resume(config, 1, state).unwrap();
         assert_eq!(resumed.state_bytes().unwrap(), first);
         assert_eq!(resumed.steps(), 1);
     }

@@ -49,13 +49,14 @@ fn overfit(head: HeadKind, steps: usize) -> (ConfusionMatrix, f32, f32) {
 }
 
 fn overfit_config(cfg: CriticConfig, steps: usize) -> (ConfusionMatrix, f32, f32) {
-    overfit_clipped(cfg, steps, None)
+    overfit_clipped(cfg, steps, None, 1.0)
 }
 
 fn overfit_clipped(
     cfg: CriticConfig,
     steps: usize,
     clip: Option<ClipScope>,
+    clip_norm: f32,
 ) -> (ConfusionMatrix, f32, f32) {
     let device = Device::flex().autodiff();
     let mut critic = crate::seeding::seeded(&device, 0, || cfg.init(&device));
@@ -67,7 +68,8 @@ fn overfit_clipped(
             .with_lr(3e-3)
             .with_warmup_steps(10)
             .with_total_steps(steps)
-            .with_clip_scope(clip),
+            .with_clip_scope(clip)
+            .with_clip_norm(clip_norm),
     );
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
     let mut first = None;
@@ -124,14 +126,17 @@ fn the_tiny_flow_critic_overfits_to_perfect_chunk_mcc() {
 #[test]
 fn the_tiny_flow_critic_overfits_under_global_clipping_too() {
     let cfg = || CriticConfig::tiny(HeadKind::Flow);
-    let (cm, first, last) = overfit_clipped(cfg(), 150, Some(ClipScope::Global));
+    let global = Some(ClipScope::Global);
+    let (cm, first, last) = overfit_clipped(cfg(), 150, global, 1.0);
     assert!(last < first * 0.5, "loss {first} -> {last}");
     assert_eq!(cm.mcc(), 1.0, "{cm:?}, loss {first} -> {last}");
-    // The same draws with each parameter clipped on its own: the first
-    // step's loss is the same, the path after it is not.
-    let (_, first_p, last_p) = overfit_clipped(cfg(), 150, Some(ClipScope::PerParameter));
-    assert_eq!(first, first_p);
-    assert_ne!(last, last_p, "the clipping scope changed nothing");
+    // Against no clipping on the same draws: a bound no gradient reaches
+    // changes nothing, the bound of 1 changes the path after the first step.
+    let (_, first_none, last_none) = overfit_clipped(cfg(), 150, None, 0.0);
+    let (_, _, last_unreached) = overfit_clipped(cfg(), 150, global, 1e9);
+    assert_eq!(first, first_none);
+    assert_eq!(last_unreached, last_none, "a bound never reached clipped");
+    assert_ne!(last, last_none, "global clipping changed nothing");
 }
 
 #[test]
