@@ -15,7 +15,7 @@ use sidefx_core::metrics::{
     Bootstrap, ChunkEvaluation, ConfusionMatrix, DEFAULT_THRESHOLD, Interval, ScoredChunk,
 };
 use sidefx_critic::checkpoint::{self, CheckpointMeta};
-use sidefx_critic::eval::{EvalConfig, EvalEpisodes, evaluate};
+use sidefx_critic::eval::{EvalConfig, EvalEpisodes, EvalReport, evaluate};
 use sidefx_critic::pi::critic::PiInit;
 use sidefx_critic::train::BEST;
 use sidefx_critic::train::TrainConfig;
@@ -159,6 +159,25 @@ fn row(e: &ChunkEvaluation, record: EvaluationRecord) -> TableRow {
     }
 }
 
+/// One dataset's section with the whole evaluation of each critic in it:
+/// what the table keeps of one (its record) and what it does not (its
+/// choice among candidate chunks, per-task scores, timelines), so a caller
+/// wanting those does not judge the held-out episodes a second time.
+#[derive(Debug, Clone)]
+pub struct EvaluatedSection {
+    pub section: TableSection,
+    /// The critics' evaluations, in the order of their rows (FAIL-Detect's
+    /// rows have none); each record's method is its row's.
+    pub reports: Vec<EvalReport>,
+}
+
+impl EvaluatedSection {
+    /// The evaluation of the row named `method` (one of [`METHODS`]).
+    pub fn report(&self, method: &str) -> Option<&EvalReport> {
+        self.reports.iter().find(|r| r.record.method == method)
+    }
+}
+
 /// Judges every given run of one dataset at chunk stride `stride`.
 pub fn section(
     inputs: &TableInputs,
@@ -166,6 +185,16 @@ pub fn section(
     device: &Device,
     obs: &dyn Progress,
 ) -> Result<TableSection, BaselineError> {
+    evaluated_section(inputs, stride, device, obs).map(|s| s.section)
+}
+
+/// [`section`], keeping each critic's whole evaluation.
+pub fn evaluated_section(
+    inputs: &TableInputs,
+    stride: usize,
+    device: &Device,
+    obs: &dyn Progress,
+) -> Result<EvaluatedSection, BaselineError> {
     let ds = Dataset::open(&inputs.data)?;
     let ec = EvalConfig {
         stride,
@@ -173,6 +202,7 @@ pub fn section(
         ..EvalConfig::default()
     };
     let mut rows = Vec::new();
+    let mut reports = Vec::new();
     let mut held_out: Option<(Vec<u64>, PathBuf)> = None;
     let mut same_split = |eps: &[u64], run: &Path| -> Result<(), BaselineError> {
         match &held_out {
@@ -219,14 +249,14 @@ pub fn section(
         same_split(&meta.split.test, &file)?;
         same_horizon(meta.config.horizon, &file)?;
         // `flow_start: None`: a flow critic is read the way its training validated it
-        let r = evaluate(&ds, &file, &ec, device, &|what, done, total| {
+        let mut r = evaluate(&ds, &file, &ec, device, &|what, done, total| {
             obs.progress(&format!("{method}: {what}"), done, total)
         })
         .map_err(|e| BaselineError::Config(e.to_string()))?;
         chunks = r.evaluation.chunks;
-        let mut record = r.record;
-        record.method = method.to_string();
-        rows.push(row(&r.evaluation, record));
+        r.record.method = method.to_string();
+        rows.push(row(&r.evaluation, r.record.clone()));
+        reports.push(r);
         Ok(())
     };
     for (method, run) in critics {
@@ -293,7 +323,7 @@ pub fn section(
             rows.push(row(&e, record));
         }
     }
-    Ok(TableSection {
+    let section = TableSection {
         name: inputs.name.clone(),
         data: inputs.data.clone(),
         held_out_episodes: held_out.map_or(0, |(h, _)| h.len()),
@@ -301,7 +331,8 @@ pub fn section(
         horizon: horizon.unwrap_or(sidefx_core::DEFAULT_HORIZON),
         stride,
         rows,
-    })
+    };
+    Ok(EvaluatedSection { section, reports })
 }
 
 pub fn build(

@@ -32,7 +32,7 @@ pub struct ServeArgs {
     /// Seconds to wait for one upstream reply.
     #[arg(long, default_value_t = UpstreamConfig::new("").timeout.as_secs())]
     pub upstream_timeout: u64,
-    /// The robot's key map (JSON; see the README). Default: the model's own names.
+    /// The robot's key map (JSON; see docs/serving.md). Default: the model's own names.
     #[arg(long)]
     pub keys: Option<PathBuf>,
     /// Address to listen on; loopback unless you choose otherwise.

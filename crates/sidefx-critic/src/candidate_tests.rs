@@ -115,3 +115,34 @@ fn candidates_train_only_on_training_episodes_and_are_judged_by_choice() {
     assert_eq!(c.random_safe_rate, Some(0.5));
     assert!(c.ranking.is_some() && c.safe_choice_rate.is_some());
 }
+
+#[test]
+fn a_critic_blind_to_the_actions_has_no_choice_among_candidates() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("data");
+    let ds = super::privileged_tests::dataset(&root);
+    candidates(12, 60).write(&root).unwrap();
+    let spec = DataSpec::standard(&ds, 0).unwrap().privileged();
+    let device = Device::flex();
+    let eval = |scene_only: bool| {
+        let mut cfg = spec.size(&ds, CriticConfig::tiny(HeadKind::Flow)).unwrap();
+        cfg.action_conditioning = !scene_only;
+        let run = dir.path().join(format!("run-{scene_only}"));
+        let tc = super::privileged_tests::quick_train(3, 0.5);
+        train_on(&ds, Some(&spec), cfg, tc, &run, false, &device, &Quiet).unwrap();
+        evaluate(
+            &ds,
+            &run.join(BEST),
+            &EvalConfig::default(),
+            &device,
+            &|_, _, _| {},
+        )
+        .unwrap()
+    };
+    let (full, scene) = (eval(false), eval(true));
+    assert!(full.candidates.is_some());
+    // Every candidate of one scene would score the same: none is judged.
+    assert!(scene.candidates.is_none());
+    // The held-out chunks themselves are judged all the same.
+    assert_eq!(scene.evaluation.chunks, full.evaluation.chunks);
+}

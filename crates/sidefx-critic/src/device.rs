@@ -90,7 +90,7 @@ fn open_cuda(spec: DeviceSpec, _index: usize) -> Result<Device, DeviceError> {
     Err(DeviceError::NotBuilt {
         spec,
         backend: "cuda",
-        hint: " after scripts/setup-cuda (README, GPU)",
+        hint: " after scripts/setup-cuda (docs/gpu.md)",
     })
 }
 

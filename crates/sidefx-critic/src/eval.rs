@@ -257,7 +257,11 @@ pub fn evaluate(
         progress("reading", n, episodes.len());
     })?;
     let mut set = set;
-    set.load_candidates(ds, &spec, &config)?;
+    // A critic that does not see the actions gives every candidate of one
+    // scene the same score: it has no choice among them to evaluate.
+    if config.action_conditioning {
+        set.load_candidates(ds, &spec, &config)?;
+    }
     let idx: Vec<usize> = (0..set.samples.len()).collect();
     let scored_at = std::time::Instant::now();
     let critic = loaded.critic;

@@ -17,9 +17,9 @@ use serde::Serialize;
 use sidefx_baselines::faildetect::{FAIL_DETECT_FILE, FailDetectConfig, train_fail_detect};
 use sidefx_baselines::policy::PolicyConfig;
 use sidefx_baselines::policy_train::{POLICY_FILE, PolicyTrainConfig, train_policy};
-use sidefx_baselines::table::{self, Table, TableInputs};
+use sidefx_baselines::table::{self, Table, TableInputs, TableKind};
 use sidefx_critic::curve::learning_curve;
-use sidefx_critic::eval::{EvalConfig, evaluate};
+use sidefx_critic::eval::{EvalConfig, EvalReport};
 use sidefx_critic::model::{CriticConfig, HeadKind};
 use sidefx_critic::optim::OptimConfig;
 use sidefx_critic::scoring::FlowStart;
@@ -300,10 +300,15 @@ pub fn run(
             fail_detect: Some(fd.join(FAIL_DETECT_FILE)),
             vlm: None,
         };
-        let t =
-            table::build(&[inputs], cfg.eval_stride, device, obs).map_err(failed(EVALUATION))?;
+        let judged = table::evaluated_section(&inputs, cfg.eval_stride, device, obs)
+            .map_err(failed(EVALUATION))?;
+        let flow_report = judged.report(table::METHODS[0]).cloned();
+        let t = Table {
+            kind: TableKind::Methods,
+            sections: vec![judged.section],
+        };
         sidefx_draw::table::write_all(&t, &eval).map_err(|e| ReportError::io(&eval)(e))?;
-        critic_extras(&ds, &flow, &eval, cfg, device, obs)
+        critic_extras(&ds, &flow, flow_report, &eval, cfg, device, obs)
     })?;
     let k_gates = stage::key(&[&k_flow, &cfg.gates]);
     let gates_file = eval.join(sidefx_draw::gates::GATES);
@@ -335,11 +340,13 @@ pub fn run(
     })
 }
 
-/// The flow critic's choice among the held-out candidates and its learning
-/// curve on the held-out episodes, beside Table I for the report.
+/// The flow critic's choice among the held-out candidates (from its
+/// evaluation for Table I) and its learning curve on the held-out
+/// episodes, beside Table I for the report.
 fn critic_extras(
     ds: &Dataset,
     run: &Path,
+    flow: Option<EvalReport>,
     eval: &Path,
     cfg: &DemoConfig,
     device: &Device,
@@ -349,13 +356,16 @@ fn critic_extras(
         stride: cfg.eval_stride,
         ..EvalConfig::default()
     };
-    let progress = |part: &str, done: usize, total: usize| obs.progress(part, done, total);
-    let r = evaluate(ds, &run.join(BEST), &ec, device, &progress).map_err(failed(EVALUATION))?;
     let write = |name: &str, json: Vec<u8>| crate::write_atomic(&eval.join(name), &json);
-    if let Some(choice) = r.candidates {
+    if let Some(EvalReport {
+        candidates: Some(choice),
+        run: file,
+        ..
+    }) = flow
+    {
         let ranking = CandidateRanking {
-            method: r.record.method.clone(),
-            run: run.join(BEST),
+            method: table::METHODS[0].to_string(),
+            run: file,
             choice,
         };
         write(report::CANDIDATES, to_json(&ranking))?;

@@ -2,7 +2,7 @@
 //! which input of a model. Robots keep their own names (openpi's LIBERO
 //! client sends `observation/image`, its ALOHA client nests cameras under
 //! `images`); models keep the dataset's (`observation.images.top`). A key
-//! map is a small JSON file (see `examples/keys/` and the README):
+//! map is a small JSON file (see `examples/keys/` and docs/serving.md):
 //!
 //! ```json
 //! { "cameras": { "observation.images.top": "observation/image",
