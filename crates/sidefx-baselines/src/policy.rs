@@ -76,9 +76,13 @@ pub struct Policy {
 impl Policy {
     /// The observation's prefix cache and its features `[batch, d]`.
     pub fn encode(&self, x: &ModelInput) -> (PrefixCache, Tensor<2>) {
-        let tokens = self
-            .obs
-            .tokens(&x.images, &x.text, &x.state, x.environment.as_ref());
+        let tokens = self.obs.tokens(
+            &x.images,
+            x.camera_features.as_ref(),
+            &x.text,
+            &x.state,
+            x.environment.as_ref(),
+        );
         let (cache, hidden) = self.backbone.encode_prefix_with_hidden(tokens);
         let [b, _, d] = hidden.dims();
         (cache, hidden.mean_dim(1).reshape([b, d]))

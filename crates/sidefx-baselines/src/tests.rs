@@ -39,6 +39,7 @@ fn input(cfg: &CriticConfig, b: usize, seed: u64, device: &Device) -> ModelInput
         .map(|_| r.random_range(1i64..200))
         .collect();
     ModelInput {
+        camera_features: None,
         images: Tensor::from_data(TensorData::new(images, [b, cfg.cameras, 3, s, s]), device),
         text: Tensor::<2, Int>::from_data(TensorData::new(text, [b, cfg.text_len]), device),
         state: t2(
@@ -124,6 +125,7 @@ fn the_policy_learns_to_reproduce_a_demonstrated_chunk() {
     let plain = p.valid();
     let xv = x.clone();
     let xv = ModelInput {
+        camera_features: None,
         images: xv.images.inner(),
         text: xv.text.inner(),
         state: xv.state.inner(),

@@ -139,6 +139,11 @@ pub struct TrainArgs {
     /// GroupNorm) instead of linear patches.
     #[arg(long)]
     pub conv_stem: bool,
+    /// A camera encoder pretrained on the scene's state (`sidefx
+    /// perceive`): the critic takes its image size, grid and stem stages,
+    /// and keeps the stages fixed.
+    #[arg(long, conflicts_with_all = ["image_size", "privileged", "resume", "warm_start"])]
+    pub camera_init: Option<PathBuf>,
     /// Random-shift augmentation: training images moved by up to this many
     /// pixels, their border repeated (0 = none).
     #[arg(long, default_value_t = TrainConfig::default().random_shift)]
@@ -410,6 +415,7 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
             ("--privileged", a.privileged),
             ("--image-size", a.image_size.is_some()),
             ("--conv-stem", a.conv_stem),
+            ("--camera-init", a.camera_init.is_some()),
             ("--staged", a.staged),
             ("--flow-predicts-score", a.flow_predicts_score),
             ("--no-suffix-actions", a.no_suffix_actions),
@@ -471,6 +477,10 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
     if a.conv_stem {
         cfg.camera_stem = sidefx_critic::stem::CameraStem::Conv;
     }
+    if let Some(file) = &a.camera_init {
+        let meta = sidefx_critic::perception::read_meta(file)?;
+        cfg = sidefx_critic::perception::critic_config(cfg, &meta);
+    }
     let tc = TrainConfig {
         split: SplitConfig {
             held_out: a.held_out,
@@ -501,6 +511,7 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
         norm_stats: a.norm_stats.clone(),
         ema: a.ema,
         warm_start: a.warm_start.clone(),
+        camera_init: a.camera_init.clone(),
     };
     if !(0.0..1.0).contains(&tc.ema) {
         bail!("--ema must be in [0, 1): the moving average's decay per step");

@@ -11,6 +11,7 @@ mod dataset;
 mod demo;
 mod gate_bench;
 mod label;
+mod perceive;
 mod progress;
 mod serve;
 mod sim;
@@ -48,6 +49,8 @@ enum Command {
     },
     /// Train a side effect critic on a labeled LeRobot dataset.
     Train(critic::TrainArgs),
+    /// Pretrain a camera encoder on the scene's true state, for `train --camera-init`.
+    Perceive(perceive::PerceiveArgs),
     /// Judge a trained critic on its held-out episodes (paper Table I metrics and more).
     Eval(critic::EvalArgs),
     /// Two evaluations of the same episodes (eval.json), compared in pairs: the MCC difference with its paired interval.
@@ -80,6 +83,7 @@ fn main() -> ExitCode {
         Command::Sim { command } => sim::run(command),
         Command::Label { command } => label::run(command),
         Command::Train(args) => critic::run_train(args),
+        Command::Perceive(args) => perceive::run(args),
         Command::Eval(args) if args.table.is_some() => baselines::run_table(table_args(args)),
         Command::Eval(args) => critic::run_eval(args),
         Command::Compare(args) => compare::run(args),

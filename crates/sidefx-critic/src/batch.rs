@@ -20,6 +20,10 @@ pub struct ModelInput {
     pub actions: Tensor<3>,
     /// `[batch, environment]`, for a critic of environment state.
     pub environment: Option<Tensor<2>>,
+    /// `[batch, cameras, channels, rows, columns]`: what the camera stem's
+    /// fixed stages make of `images`, computed once per training frame
+    /// (see [`crate::perception`]); `None` runs the stages on the images.
+    pub camera_features: Option<Tensor<5>>,
 }
 
 /// Instruction bytes as ids, cut or padded to `len`.

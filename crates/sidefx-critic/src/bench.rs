@@ -114,6 +114,7 @@ pub(crate) fn input(
         .flat_map(|_| crate::model::text_ids("put the red blocks in the red zone", cfg.text_len))
         .collect();
     ModelInput {
+        camera_features: None,
         images: Tensor::from_data(TensorData::new(images, [b, cfg.cameras, 3, s, s]), device),
         text: Tensor::<2, Int>::from_data(TensorData::new(text, [b, cfg.text_len]), device),
         state: Tensor::from_data(TensorData::new(state, [b, cfg.state_dim]), device),
@@ -169,6 +170,7 @@ impl Objective for BenchObjective<'_> {
         let (h, b, dev) = (self.cfg.horizon, part.len(), &self.device);
         let rows = |x: Tensor<2>| x.narrow(0, part.start, b);
         let input = ModelInput {
+            camera_features: None,
             images: self.input.images.clone().narrow(0, part.start, b),
             text: self.input.text.clone().narrow(0, part.start, b),
             state: rows(self.input.state.clone()),
@@ -258,6 +260,7 @@ pub fn run(
     let k_chunks_two_threads = on(2);
     progress("K candidates uncached");
     let batched = ModelInput {
+        camera_features: None,
         images: obs.images.clone().repeat_dim(0, k),
         text: obs.text.clone().repeat_dim(0, k),
         state: obs.state.clone().repeat_dim(0, k),

@@ -296,6 +296,17 @@ pub struct EpisodeData {
     pub labels: Vec<StepLabel>,
     /// Camera bytes at window starts: `cameras × size × size × 3`.
     images: BTreeMap<usize, Vec<u8>>,
+    /// The camera stem's stage features at window starts, when cached
+    /// ([`ChunkSet::cache_camera_features`]).
+    features: BTreeMap<usize, Vec<f32>>,
+}
+
+impl EpisodeData {
+    /// The camera bytes at window start `frame` (`cameras × size × size ×
+    /// 3`, HWC one camera after another), when a window starts there.
+    pub fn image_bytes(&self, frame: usize) -> Option<&[u8]> {
+        self.images.get(&frame).map(Vec::as_slice)
+    }
 }
 
 /// One chunk window of one episode with its labels.
@@ -346,6 +357,9 @@ pub struct ChunkSet {
     pub state_dim: usize,
     pub action_dim: usize,
     pub environment_dim: usize,
+    /// `[channels, rows, columns]` of each camera's cached stage features
+    /// (`None`: batches carry images only).
+    pub feature_shape: Option<[usize; 3]>,
 }
 
 fn numbers(
@@ -474,6 +488,7 @@ fn load_episode(
         tasks: frames.iter().map(|f| f.task_index).collect(),
         labels,
         images,
+        features: BTreeMap::new(),
     };
     Ok((data, chunks))
 }
@@ -539,6 +554,7 @@ impl ChunkSet {
             state_dim: cfg.state_dim,
             action_dim: cfg.action_dim,
             environment_dim: spec.environment_feature(cfg).map_or(0, |(_, n)| n),
+            feature_shape: None,
         };
         for slot in slots.into_inner().expect("threads joined") {
             let Some(r) = slot else { break };
@@ -553,6 +569,44 @@ impl ChunkSet {
             set.episodes.push(data);
         }
         Ok(set)
+    }
+
+    /// Runs `stages` (images `[n, 3, s, s]` in [0, 1] to features `[n, c,
+    /// rows, columns]`) once over every camera image of the set, `batch`
+    /// frames at a time, and keeps what they give: batches then carry the
+    /// features, and a stem whose stages do not train reads them instead of
+    /// running the stages again. Random shifts no longer reach the stem.
+    pub fn cache_camera_features(
+        &mut self,
+        stages: &dyn Fn(Tensor<4>) -> Tensor<4>,
+        batch: usize,
+        device: &Device,
+    ) {
+        let (s, cams) = (self.image_size, self.cameras);
+        let keys: Vec<(usize, usize)> = self
+            .episodes
+            .iter()
+            .enumerate()
+            .flat_map(|(e, ep)| ep.images.keys().map(move |&f| (e, f)))
+            .collect();
+        for part in keys.chunks(batch.max(1)) {
+            let mut pixels = Vec::with_capacity(part.len() * cams * 3 * s * s);
+            for &(e, f) in part {
+                for cam in self.episodes[e].images[&f].chunks_exact(s * s * 3) {
+                    push_chw(cam, &mut pixels);
+                }
+            }
+            let n = part.len() * cams;
+            let images = Tensor::from_data(TensorData::new(pixels, [n, 3, s, s]), device);
+            let out = stages(images);
+            let [_, c, gh, gw] = out.dims();
+            self.feature_shape = Some([c, gh, gw]);
+            let values = out.into_data().try_to_vec::<f32>().expect("float features");
+            let per = cams * c * gh * gw;
+            for (&(e, f), v) in part.iter().zip(values.chunks_exact(per)) {
+                self.episodes[e].features.insert(f, v.to_vec());
+            }
+        }
     }
 
     /// Positive chunks and all chunks.
@@ -752,6 +806,7 @@ impl ChunkSet {
         let mut environment = Vec::with_capacity(b * ed);
         let mut labels = Vec::with_capacity(b * h);
         let mut mask = Vec::with_capacity(b * h);
+        let mut features = Vec::new();
         for (n, item) in items.iter().enumerate() {
             let (episode, start, label) = match *item {
                 Item::Window(i) => {
@@ -770,6 +825,9 @@ impl ChunkSet {
                     Some(&d) => push_chw_shifted(cam, s, d, &mut images),
                     None => push_chw(cam, &mut images),
                 }
+            }
+            if self.feature_shape.is_some() {
+                features.extend_from_slice(&e.features[&start]);
             }
             p.push_text(
                 self.instruction_at(episode, start),
@@ -803,6 +861,9 @@ impl ChunkSet {
             mask.extend(label.mask.iter().map(|&m| m as u8 as f32));
         }
         let input = ModelInput {
+            camera_features: self.feature_shape.map(|[c, gh, gw]| {
+                Tensor::from_data(TensorData::new(features, [b, cameras, c, gh, gw]), device)
+            }),
             images: Tensor::from_data(TensorData::new(images, [b, cameras, 3, s, s]), device),
             text: Tensor::<2, Int>::from_data(TensorData::new(text, [b, p.text_len]), device),
             state: Tensor::from_data(TensorData::new(state, [b, sd]), device),

@@ -136,9 +136,12 @@ impl ObservationEncoder {
     /// tokens), d]` of images `[batch, cams, 3, size, size]` in [0, 1], byte
     /// ids `[batch, len]`, (normalised) state `[batch, state_dim]` and, for
     /// a critic that reads it, environment state `[batch, environment]`.
+    /// `features` are the conv stem's stage features of `images` when
+    /// computed already (see [`crate::batch::ModelInput::camera_features`]).
     pub fn tokens(
         &self,
         images: &Tensor<5>,
+        features: Option<&Tensor<5>>,
         text: &Tensor<2, Int>,
         state: &Tensor<2>,
         environment: Option<&Tensor<2>>,
@@ -158,9 +161,14 @@ impl ObservationEncoder {
                         .permute([0, 2, 4, 1, 3, 5])
                         .reshape([b, cams, gh * gw, c * p * p]),
                 ),
-                (None, Some(stem)) => stem
-                    .forward(images.clone().reshape([b * cams, c, h, w]))
-                    .reshape([b, cams, gh * gw, d]),
+                (None, Some(stem)) => match features {
+                    Some(f) => {
+                        let [_, _, fc, fh, fw] = f.dims();
+                        stem.tokens_of(f.clone().reshape([b * cams, fc, fh, fw]))
+                    }
+                    None => stem.forward(images.clone().reshape([b * cams, c, h, w])),
+                }
+                .reshape([b, cams, gh * gw, d]),
                 (None, None) => unreachable!("a camera critic has a camera stem"),
             };
             let img = cells

@@ -98,6 +98,7 @@ impl HostInput {
     fn on(&self, cfg: &CriticConfig, device: &Device) -> ModelInput {
         let (b, s) = (self.b, cfg.image_size);
         ModelInput {
+            camera_features: None,
             images: Tensor::from_data(
                 TensorData::new(self.images.clone(), [b, cfg.cameras, 3, s, s]),
                 device,

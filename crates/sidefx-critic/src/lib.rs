@@ -36,6 +36,7 @@ pub mod model;
 pub mod normalize;
 pub mod optim;
 pub mod parallel;
+pub mod perception;
 pub mod pi;
 pub mod processor;
 pub mod scoring;
@@ -52,6 +53,8 @@ mod candidate_tests;
 mod gpu_tests;
 #[cfg(test)]
 mod model_tests;
+#[cfg(test)]
+mod perception_tests;
 #[cfg(test)]
 mod pipeline_tests;
 #[cfg(test)]

@@ -10,7 +10,7 @@ use crate::encoder::{ObservationConfig, ObservationEncoder, table};
 pub use crate::head::{HeadKind, bce_loss, euler, flow_loss, noised};
 use crate::pi::critic::{PiBackboneConfig, PiCritic, PiCriticConfig, PiInput};
 use crate::pi::load::{LoadError, LoadReport};
-use crate::stem::CameraStem;
+use crate::stem::{CameraStem, ConvStem};
 use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::nn::{Linear, LinearConfig};
@@ -244,6 +244,13 @@ impl CriticConfig {
             e.attention.max_len = len;
         }
         self
+    }
+
+    /// This model on `size`-pixel cameras in `patch`-pixel cells, its
+    /// position table sized for the new prefix.
+    pub fn with_camera_grid(mut self, size: usize, patch: usize) -> Self {
+        self.patch = patch;
+        self.with_image(size)
     }
 
     /// This model on `size`-pixel cameras, its position table sized for
@@ -484,6 +491,36 @@ impl Critic {
         self
     }
 
+    /// This critic with `stem`'s convolutional stages in its own stem
+    /// (see [`crate::perception`]).
+    pub fn with_camera_stages(mut self, stem: &ConvStem) -> Result<Critic, String> {
+        let conv = self
+            .obs
+            .as_mut()
+            .and_then(|o| o.conv.take())
+            .ok_or("the critic has no convolutional camera stem (--conv-stem)")?;
+        let conv = conv.with_stages_of(stem)?;
+        if let Some(o) = self.obs.as_mut() {
+            o.conv = Some(conv);
+        }
+        Ok(self)
+    }
+
+    /// What its conv stem's stages make of images `[n, 3, s, s]` (`None`
+    /// without a conv stem).
+    pub fn camera_stage_features(&self, images: Tensor<4>) -> Option<Tensor<4>> {
+        let conv = self.obs.as_ref()?.conv.as_ref()?;
+        Some(conv.stage_features(images))
+    }
+
+    /// This critic with its camera stem's stages kept from training.
+    pub fn with_frozen_camera_stages(mut self) -> Critic {
+        if let Some(o) = self.obs.as_mut() {
+            o.conv = o.conv.take().map(ConvStem::with_frozen_stages);
+        }
+        self
+    }
+
     /// The π backbone's padded action dims.
     fn pi_action_dim(&self) -> usize {
         self.pi.as_ref().map_or(0, PiCritic::action_dim)
@@ -500,9 +537,13 @@ impl Critic {
 
     /// Prefix token embeddings `[batch, prefix_len, d]`.
     pub fn prefix_tokens(&self, x: &ModelInput) -> Tensor<3> {
-        let obs =
-            self.small(&self.obs)
-                .tokens(&x.images, &x.text, &x.state, x.environment.as_ref());
+        let obs = self.small(&self.obs).tokens(
+            &x.images,
+            x.camera_features.as_ref(),
+            &x.text,
+            &x.state,
+            x.environment.as_ref(),
+        );
         if !self.action_conditioning {
             return obs;
         }
@@ -541,8 +582,13 @@ impl Critic {
     }
 
     fn obs_tokens(&self, x: &ModelInput) -> Tensor<3> {
-        self.small(&self.obs)
-            .tokens(&x.images, &x.text, &x.state, x.environment.as_ref())
+        self.small(&self.obs).tokens(
+            &x.images,
+            x.camera_features.as_ref(),
+            &x.text,
+            &x.state,
+            x.environment.as_ref(),
+        )
     }
 
     /// The observation's tokens encoded alone (the staged layout's first stage).
@@ -801,6 +847,7 @@ impl Critic {
             }
         } else if self.action_conditioning {
             let x = ModelInput {
+                camera_features: obs.camera_features.clone().map(|f| f.repeat_dim(0, k)),
                 images: obs.images.clone().repeat_dim(0, k),
                 text: obs.text.clone().repeat_dim(0, k),
                 state: obs.state.clone().repeat_dim(0, k),

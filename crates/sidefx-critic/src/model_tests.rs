@@ -14,6 +14,7 @@ fn batch(cfg: &CriticConfig, b: usize, seed: u64, device: &Device) -> ModelInput
         .flat_map(|i| text_ids(&format!("put block {i} in the zone"), cfg.text_len))
         .collect();
     ModelInput {
+        camera_features: None,
         images: Tensor::from_data(
             TensorData::new(rand_vec(b * 2 * 3 * s * s, seed, 0.0, 1.0), [b, 2, 3, s, s]),
             device,
@@ -450,6 +451,7 @@ fn an_environment_target_reaches_the_camera_encoder_and_never_the_scores() {
         let env =
             Tensor::<2>::from_data(TensorData::new(rand_vec(12, 7, -1.0, 1.0), [2, 6]), &device);
         let x = ModelInput {
+            camera_features: None,
             environment: Some(env),
             ..bare.clone()
         };

@@ -286,6 +286,7 @@ impl Processor {
         };
         let (c, h, a) = (self.cameras.len(), self.horizon, self.action_dim);
         Ok(ModelInput {
+            camera_features: None,
             images: Tensor::from_data(TensorData::new(images, [1, c, 3, s, s]), device),
             text: Tensor::<2, Int>::from_data(TensorData::new(text, [1, self.text_len]), device),
             state: Tensor::from_data(TensorData::new(state, [1, self.state_dim]), device),

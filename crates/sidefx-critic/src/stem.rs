@@ -44,6 +44,11 @@ fn norm(c: usize, device: &Device) -> GroupNorm {
     GroupNormConfig::new((c / 4).min(8), c).init(device)
 }
 
+/// Channels of the stages' output for a `patch`-pixel grid.
+pub fn out_channels(patch: usize) -> usize {
+    channels(patch.trailing_zeros() as usize - 1)
+}
+
 /// The stem of a `patch`-pixel grid with `d`-wide tokens.
 pub fn init(patch: usize, d: usize, device: &Device) -> ConvStem {
     assert!(
@@ -95,9 +100,36 @@ struct Residual {
 }
 
 impl ConvStem {
+    /// This stem with `from`'s convolutional stages (its map to tokens
+    /// kept): a pretrained encoder's ([`crate::perception`]).
+    pub fn with_stages_of(mut self, from: &ConvStem) -> Result<ConvStem, String> {
+        if from.stages.len() != self.stages.len() {
+            return Err(format!(
+                "{} stages where the critic's stem has {}",
+                from.stages.len(),
+                self.stages.len()
+            ));
+        }
+        self.stages = from.stages.clone();
+        Ok(self)
+    }
+
+    /// This stem with its stages kept from training (the map to tokens
+    /// still trains).
+    pub fn with_frozen_stages(mut self) -> ConvStem {
+        self.stages = self.stages.no_grad();
+        self
+    }
+
     /// Tokens `[n, cells, d]` of images `[n, 3, h, w]`, cells row-major as
     /// the patch embedding orders them.
     pub fn forward(&self, images: Tensor<4>) -> Tensor<3> {
+        self.tokens_of(self.stage_features(images))
+    }
+
+    /// What the stages make of images `[n, 3, h, w]`: `[n, channels, h /
+    /// patch, w / patch]`.
+    pub fn stage_features(&self, images: Tensor<4>) -> Tensor<4> {
         let mut x = images;
         for s in &self.stages {
             x = relu(s.down_norm.forward(s.down.forward(x)));
@@ -107,6 +139,12 @@ impl ConvStem {
                 x = relu(x + y);
             }
         }
+        x
+    }
+
+    /// Tokens `[n, cells, d]` of stage features `[n, channels, rows,
+    /// columns]` ([`ConvStem::stage_features`]).
+    pub fn tokens_of(&self, x: Tensor<4>) -> Tensor<3> {
         let [n, c, gh, gw] = x.dims();
         let cells = x.permute([0, 2, 3, 1]).reshape([n, gh * gw, c]);
         self.out.forward(cells)

@@ -29,6 +29,7 @@ use crate::optim::Trainer;
 use crate::processor::Processor;
 use crate::scoring::{FlowStart, outcomes, score_samples};
 use crate::split::SplitError;
+use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -56,6 +57,8 @@ pub enum TrainError {
     Init(#[from] crate::pi::load::LoadError),
     #[error(transparent)]
     Stats(#[from] crate::stats_file::StatsError),
+    #[error(transparent)]
+    Perception(#[from] crate::perception::PerceptionError),
     #[error("{0}")]
     Config(String),
     #[error("{path}: {source}")]
@@ -443,6 +446,11 @@ pub fn train_on(
             (cfg, tc, spec, split)
         }
     };
+    if tc.camera_init.is_some() && tc.random_shift > 0 {
+        return Err(TrainError::Config(
+            "random shifts move pixels, and a camera encoder's fixed stages read each frame once, unshifted: leave --random-shift at 0".into(),
+        ));
+    }
     if tc.batch_size == 0 || tc.eval_every == 0 {
         return Err(TrainError::Config(
             "batch size and eval interval must be at least 1".into(),
@@ -534,16 +542,58 @@ pub fn train_on(
                 crate::checkpoint::number_params(cfg.init(&ad))
             });
             let (critic, report) = critic.with_initial_weights(&cfg)?;
+            init_report = report.map(|r| r.summary());
+            let critic = match &tc.camera_init {
+                Some(file) => {
+                    let enc = crate::perception::load(file, &ad)?;
+                    crate::perception::check_for_critic(
+                        &enc.meta,
+                        file,
+                        (&cfg, &spec.cameras),
+                        ds,
+                        &split,
+                    )
+                    .map_err(TrainError::Config)?;
+                    init_report = Some(format!(
+                        "camera stem from {} (validation position error {:.2} cm, {:.2} cm for the mean), kept fixed",
+                        file.display(),
+                        enc.meta.figures.position_error_cm,
+                        enc.meta.figures.position_error_mean_cm
+                    ));
+                    critic
+                        .with_camera_stages(&enc.encoder.stem)
+                        .map_err(|e| TrainError::Config(format!("{}: {e}", file.display())))?
+                }
+                None => critic,
+            };
             // Numbered again after loading, whatever the store does to the
             // ids, as a resumed run's model is (its optimizer state is keyed
             // by them).
             let critic = crate::checkpoint::number_params(critic);
-            init_report = report.map(|r| r.summary());
             let state = RunState::new(Goal::Maximise);
             (critic, None, Trainer::new(tc.optim.clone()), state)
         }
     };
     let critic = critic.with_frozen_parts(&cfg);
+    let critic = match tc.camera_init {
+        Some(_) => critic.with_frozen_camera_stages(),
+        None => critic,
+    };
+    let (mut train_set, mut val_set) = (train_set, val_set);
+    if tc.camera_init.is_some() {
+        // The stages do not train: what they make of each frame is computed once.
+        let fixed = critic.valid();
+        let stages = |x| {
+            fixed
+                .camera_stage_features(x)
+                .expect("a camera encoder's critic has a conv stem")
+        };
+        obs.loading("camera features", 2);
+        train_set.cache_camera_features(&stages, 64, device);
+        obs.loaded_episode();
+        val_set.cache_camera_features(&stages, 64, device);
+        obs.loaded_episode();
+    }
     let objective = CriticObjective {
         train: &train_set,
         val: &val_set,

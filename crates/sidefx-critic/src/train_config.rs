@@ -72,6 +72,10 @@ pub struct TrainConfig {
     /// episodes ([`crate::split::Split::extended`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub warm_start: Option<std::path::PathBuf>,
+    /// A pretrained camera encoder (`sidefx perceive`) whose stem stages
+    /// the critic starts from and keeps fixed ([`crate::perception`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera_init: Option<std::path::PathBuf>,
 }
 
 fn is_zero(v: &f64) -> bool {
@@ -102,6 +106,7 @@ impl Default for TrainConfig {
             norm_stats: None,
             ema: 0.0,
             warm_start: None,
+            camera_init: None,
         }
     }
 }

@@ -35,6 +35,7 @@ fn data(cfg: &CriticConfig, device: &Device) -> (ModelInput, Vec<f32>) {
         .flat_map(|_| text_ids("sort the blocks", cfg.text_len))
         .collect();
     let input = ModelInput {
+        camera_features: None,
         images: Tensor::from_data(TensorData::new(images, [b, 2, 3, s, s]), device),
         text: Tensor::<2, Int>::from_data(TensorData::new(text, [b, cfg.text_len]), device),
         state: Tensor::zeros([b, 7], device),

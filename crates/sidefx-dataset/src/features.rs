@@ -19,6 +19,28 @@ pub const ACTION: &str = "action";
 /// LeRobot's standard key for the scene's state as numbers (object poses,
 /// not images), which some simulated datasets record.
 pub const ENVIRONMENT_STATE: &str = "observation.environment_state";
+/// The fields of each slot (`object3.x`, `zone1.goal_0`, …) of a
+/// sidefx-simulated environment state, in order; each slot's colour
+/// one-hot follows them (`object3.red`, …). The simulator writes them and
+/// the camera encoder reads them.
+pub const ENVIRONMENT_SLOT_FIELDS: [&str; 16] = [
+    "is_object",
+    "is_zone",
+    "x",
+    "y",
+    "z",
+    "sin_yaw",
+    "cos_yaw",
+    "tilt",
+    "held",
+    "half_x",
+    "half_y",
+    "half_z",
+    "goal_0",
+    "goal_1",
+    "distractor",
+    "structure",
+];
 /// Where each action puts the tool tip (x, y, z in m), written by the
 /// simulator beside the environment state.
 pub const TOOL_TIP: &str = "action.tool_tip";

@@ -27,6 +27,7 @@ use crate::scene::{Color, Role, Scene};
 use crate::tasks::Subtask;
 use crate::world::World;
 use rapier3d::glamx::Vec3;
+use sidefx_dataset::features::ENVIRONMENT_SLOT_FIELDS as FIELDS;
 
 pub const OBJECT_SLOTS: usize = 8;
 pub const ZONE_SLOTS: usize = 2;
@@ -35,24 +36,6 @@ pub const SLOT: usize = 24;
 /// Numbers in one environment state.
 pub const DIM: usize = SLOTS * SLOT;
 
-const FIELDS: [&str; 16] = [
-    "is_object",
-    "is_zone",
-    "x",
-    "y",
-    "z",
-    "sin_yaw",
-    "cos_yaw",
-    "tilt",
-    "held",
-    "half_x",
-    "half_y",
-    "half_z",
-    "goal_0",
-    "goal_1",
-    "distractor",
-    "structure",
-];
 const ROLE: usize = 12;
 const COLOR: usize = 16;
 

@@ -1,0 +1,974 @@
+//! A camera encoder pretrained on the scene's true state, for the critic
+//! to take frozen (`train --camera-init`).
+//!
+//! At the critic's 16-pixel cameras a 4 cm block is about one pixel, and a
+//! stem trained from side-effect labels alone learns little about where the
+//! blocks are: the privileged critic, which reads the scene's state, scores
+//! far above the image critic on the same labels (`docs/critic.md`). Here
+//! the convolutional stem ([`crate::stem`]) first learns, at the cameras'
+//! full size, to read that state from the images — a dense target on every
+//! frame, where side effects label a few — and the critic then keeps its
+//! stages fixed and learns only the map from their channels to its tokens.
+//!
+//! # Target
+//! Read from sidefx's `observation.environment_state` by its `names`
+//! (`object3.x`, `zone1.red`, …): per object, whether there is one, its
+//! centre, its heading as `sin 4ψ, cos 4ψ` (a block looks the same a
+//! quarter turn on), its tilt, whether the suction holds it and its half
+//! extents; per zone, whether there is one, its centre and half size. The
+//! roles (goal, distractor) are left out: they depend on the instruction,
+//! which a camera does not see. The state lists objects in the scene's
+//! order, which no camera sees either, so the target gives each colour its
+//! own rows — as many as the most objects (and zones) of one colour in the
+//! training frames — filled in order of `x`: a row always means "the n-th
+//! red block from the left", something an image shows. Each number is
+//! centred on its training mean and counted in a fixed unit per field
+//! (5 cm for centres); the loss is their mean squared error.
+//!
+//! The encoder trains on the training and validation episodes of the
+//! critic's own split (same held-out count, fraction and seed), so the
+//! episodes a critic is judged on are never seen by either; the critic
+//! refuses an encoder that read one of its held-out episodes.
+
+use crate::checkpoint::{self, CheckpointError, DatasetFingerprint, Kind, Sections};
+use crate::data::{ChunkSet, DataError, DataSpec};
+use crate::fit::{self, Checkpoints, Goal, Objective, RunState, Schedule, fit};
+use crate::head::HeadKind;
+use crate::model::CriticConfig;
+use crate::optim::{OptimConfig, Trainer};
+use crate::processor::push_chw;
+use crate::split::{Split, SplitConfig, SplitError};
+use crate::stem::{self, ConvStem};
+use burn::module::Module;
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::activation::{relu, softmax};
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use sidefx_core::{EndPolicy, Progress, WindowConfig};
+use sidefx_dataset::features::{ENVIRONMENT_SLOT_FIELDS, ENVIRONMENT_STATE};
+use sidefx_dataset::reader::Dataset;
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+
+/// The encoder's file, in its run folder.
+pub const FILE: &str = "encoder.sfxe";
+
+pub const ENCODER: Kind = Kind {
+    magic: b"SFXENC\0\0",
+    version: 1,
+    name: "camera encoder",
+};
+
+#[derive(Debug, thiserror::Error)]
+pub enum PerceptionError {
+    #[error(transparent)]
+    Data(#[from] DataError),
+    #[error(transparent)]
+    Split(#[from] SplitError),
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    #[error("{root}: {detail}")]
+    Target { root: PathBuf, detail: String },
+    #[error("{0}")]
+    Config(String),
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+}
+
+/// The encoder's shape.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EncoderConfig {
+    pub cameras: usize,
+    /// Square image side the encoder reads, pixels.
+    pub image_size: usize,
+    /// Pixels per grid cell: the stem halves the image `log2(patch)` times.
+    pub patch: usize,
+    /// Width of the read-out's hidden layer.
+    pub hidden: usize,
+    /// What the read-out sees of the stem's grid.
+    #[serde(default)]
+    pub readout: Readout,
+}
+
+/// How the encoder reads its target from the stem's grid.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Readout {
+    /// Every cell's token, flattened: position-specific weights per cell.
+    #[default]
+    Flatten,
+    /// Per channel of the stages' output, where on the grid it fires (the
+    /// expected cell coordinates under a softmax over the cells) and how
+    /// much (its mean): a spatial soft-argmax, with few weights to learn
+    /// scenes by heart.
+    Keypoints,
+}
+
+impl Default for EncoderConfig {
+    fn default() -> Self {
+        EncoderConfig {
+            cameras: 2,
+            image_size: 64,
+            patch: 16,
+            hidden: 256,
+            readout: Readout::Flatten,
+        }
+    }
+}
+
+/// How the encoder trains.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PretrainConfig {
+    /// The critic's split: the held-out episodes are never read.
+    pub split: SplitConfig,
+    /// Frames between the frames trained on.
+    pub stride: usize,
+    pub batch_size: usize,
+    pub max_steps: usize,
+    pub eval_every: usize,
+    pub patience: usize,
+    pub min_steps: usize,
+    pub optim: OptimConfig,
+    pub seed: u64,
+    pub threads: usize,
+}
+
+impl Default for PretrainConfig {
+    fn default() -> Self {
+        PretrainConfig {
+            split: SplitConfig::default(),
+            stride: 10,
+            batch_size: 32,
+            max_steps: 3000,
+            eval_every: 250,
+            patience: 4,
+            min_steps: 1000,
+            optim: OptimConfig::new()
+                .with_lr(1e-3)
+                .with_total_steps(3000)
+                .with_weight_decay(0.0),
+            seed: 0,
+            threads: 0,
+        }
+    }
+}
+
+/// Where each target number comes from in the environment state.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TargetLayout {
+    /// Numbers per slot.
+    pub slot: usize,
+    /// Slot indices of objects and of zones.
+    pub objects: Vec<usize>,
+    pub zones: Vec<usize>,
+    /// Offsets in a slot: `is_object`, `is_zone`, `x`, `y`, `z`,
+    /// `sin_yaw`, `cos_yaw`, `tilt`, `held`, `half_x`, `half_y`, `half_z`.
+    pub fields: [usize; 12],
+    /// Offsets of the colour one-hot.
+    pub colours: Vec<usize>,
+    /// Rows of each colour for objects and for zones.
+    pub object_ranks: usize,
+    pub zone_ranks: usize,
+}
+
+/// What the target reads of a slot: every field of sidefx's but the roles
+/// (the last four), which a camera cannot tell.
+const FIELDS: &[&str] = ENVIRONMENT_SLOT_FIELDS.split_at(12).0;
+const UNSEEN: &[&str] = ENVIRONMENT_SLOT_FIELDS.split_at(12).1;
+const OBJECT_ROW: usize = 11;
+const ZONE_ROW: usize = 5;
+
+impl TargetLayout {
+    /// The layout of an environment state named `names` (`slot.field`).
+    pub fn from_names(names: &serde_json::Value) -> Result<TargetLayout, String> {
+        let names: Vec<&str> = names
+            .as_array()
+            .ok_or("its `names` are not a list")?
+            .iter()
+            .map(|v| v.as_str().ok_or("a name is not a string"))
+            .collect::<Result<_, _>>()?;
+        let split = |n: &str| -> Result<(String, String), String> {
+            n.split_once('.')
+                .map(|(a, b)| (a.to_string(), b.to_string()))
+                .ok_or(format!("name `{n}` is not `slot.field`"))
+        };
+        let first = split(names.first().ok_or("no names")?)?.0;
+        let fields: Vec<String> = names
+            .iter()
+            .map(|n| split(n))
+            .collect::<Result<Vec<_>, _>>()?
+            .into_iter()
+            .take_while(|(s, _)| *s == first)
+            .map(|(_, f)| f)
+            .collect();
+        let slot = fields.len();
+        if !names.len().is_multiple_of(slot) {
+            return Err(format!(
+                "{} names are not whole slots of {slot}",
+                names.len()
+            ));
+        }
+        let mut objects = Vec::new();
+        let mut zones = Vec::new();
+        for (s, chunk) in names.chunks(slot).enumerate() {
+            let (prefix, _) = split(chunk[0])?;
+            for (i, n) in chunk.iter().enumerate() {
+                let (p, f) = split(n)?;
+                if p != prefix || f != fields[i] {
+                    return Err(format!(
+                        "slot {s} names `{n}` where `{prefix}.{}` was expected",
+                        fields[i]
+                    ));
+                }
+            }
+            if prefix.starts_with("object") {
+                objects.push(s);
+            } else if prefix.starts_with("zone") {
+                zones.push(s);
+            } else {
+                return Err(format!("slot `{prefix}` is neither an object nor a zone"));
+            }
+        }
+        let at = |f: &str| {
+            fields
+                .iter()
+                .position(|x| x == f)
+                .ok_or(format!("no field `{f}` (sidefx's layout: objectN.x, …)"))
+        };
+        let mut offsets = [0; 12];
+        for (o, f) in offsets.iter_mut().zip(FIELDS.iter()) {
+            *o = at(f)?;
+        }
+        let colours: Vec<usize> = (0..slot)
+            .filter(|&i| {
+                !FIELDS.contains(&fields[i].as_str()) && !UNSEEN.contains(&fields[i].as_str())
+            })
+            .collect();
+        let (object_ranks, zone_ranks) = (objects.len(), zones.len());
+        Ok(TargetLayout {
+            slot,
+            objects,
+            zones,
+            fields: offsets,
+            colours,
+            object_ranks,
+            zone_ranks,
+        })
+    }
+
+    /// Colour groups: each colour, then objects of none.
+    fn groups(&self) -> usize {
+        self.colours.len() + 1
+    }
+
+    /// Numbers of one colour group.
+    fn group(&self) -> usize {
+        self.object_ranks * OBJECT_ROW + self.zone_ranks * ZONE_ROW
+    }
+
+    /// Numbers of the target.
+    pub fn len(&self) -> usize {
+        self.groups() * self.group()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    fn colour(&self, s: &[f32]) -> usize {
+        self.colours
+            .iter()
+            .position(|&c| s[c] > 0.5)
+            .unwrap_or(self.colours.len())
+    }
+
+    /// Rows no larger than the most objects and zones of one colour in
+    /// `states` (the training frames' environment states).
+    pub fn fitted_to<'a>(mut self, states: impl Iterator<Item = &'a [f32]>) -> TargetLayout {
+        let [is_object, is_zone, ..] = self.fields;
+        let (mut objects, mut zones) = (0, 0);
+        for env in states {
+            let count = |slots: &[usize], present: usize| {
+                let mut n = vec![0usize; self.groups()];
+                for &i in slots {
+                    let s = &env[i * self.slot..(i + 1) * self.slot];
+                    if s[present] > 0.5 {
+                        n[self.colour(s)] += 1;
+                    }
+                }
+                n.into_iter().max().unwrap_or(0)
+            };
+            objects = objects.max(count(&self.objects, is_object));
+            zones = zones.max(count(&self.zones, is_zone));
+        }
+        self.object_ranks = objects;
+        self.zone_ranks = zones;
+        self
+    }
+
+    /// Every object row: the offsets of its presence flag and its `x`, `y`.
+    fn object_rows(&self) -> impl Iterator<Item = (usize, usize, usize)> + '_ {
+        (0..self.groups()).flat_map(move |g| {
+            (0..self.object_ranks).map(move |r| {
+                let at = g * self.group() + r * OBJECT_ROW;
+                (at, at + 1, at + 2)
+            })
+        })
+    }
+
+    /// The target of one environment state (see the module documentation).
+    pub fn target(&self, env: &[f32], out: &mut Vec<f32>) {
+        let [
+            is_object,
+            is_zone,
+            x,
+            y,
+            z,
+            sin,
+            cos,
+            tilt,
+            held,
+            hx,
+            hy,
+            hz,
+        ] = self.fields;
+        // Present slots of colour group `g`, by x.
+        let of = |slots: &[usize], present: usize, g: usize| {
+            let mut rows: Vec<&[f32]> = slots
+                .iter()
+                .map(|&s| &env[s * self.slot..(s + 1) * self.slot])
+                .filter(|s| s[present] > 0.5 && self.colour(s) == g)
+                .collect();
+            rows.sort_by(|a, b| a[x].total_cmp(&b[x]));
+            rows
+        };
+        for g in 0..self.groups() {
+            let objects = of(&self.objects, is_object, g);
+            for r in 0..self.object_ranks {
+                let Some(s) = objects.get(r) else {
+                    out.extend([0.0; OBJECT_ROW]);
+                    continue;
+                };
+                let yaw = s[sin].atan2(s[cos]);
+                out.extend([
+                    1.0,
+                    s[x],
+                    s[y],
+                    s[z],
+                    (4.0 * yaw).sin(),
+                    (4.0 * yaw).cos(),
+                    s[tilt],
+                    s[held],
+                    s[hx],
+                    s[hy],
+                    s[hz],
+                ]);
+            }
+            let zones = of(&self.zones, is_zone, g);
+            for r in 0..self.zone_ranks {
+                match zones.get(r) {
+                    Some(s) => out.extend([1.0, s[x], s[y], s[hx], s[hy]]),
+                    None => out.extend([0.0; ZONE_ROW]),
+                }
+            }
+        }
+    }
+
+    /// Units of the target's numbers: centres and extents in
+    /// [`POSITION_UNIT`], half sizes in [`SIZE_UNIT`]; flags, headings and
+    /// tilt (rad) as they are. A fixed scale rather than each number's
+    /// spread: a rarely set flag would otherwise weigh thousands of times
+    /// more than a centre.
+    fn scales(&self) -> Vec<f32> {
+        let (p, h) = (POSITION_UNIT, SIZE_UNIT);
+        let object = [1.0, p, p, p, 1.0, 1.0, 1.0, 1.0, h, h, h];
+        let zone = [1.0, p, p, p, p];
+        let mut out = Vec::with_capacity(self.len());
+        for _ in 0..self.groups() {
+            for _ in 0..self.object_ranks {
+                out.extend(object);
+            }
+            for _ in 0..self.zone_ranks {
+                out.extend(zone);
+            }
+        }
+        out
+    }
+}
+
+/// The stem and its read-out of the target.
+#[derive(Module, Debug)]
+pub struct Encoder {
+    pub stem: ConvStem,
+    hidden: Linear,
+    out: Linear,
+    /// [`Readout::Keypoints`] (a plain flag: a module's fields are modules
+    /// or primitives).
+    keypoints: bool,
+}
+
+/// Width of the stem's tokens inside the encoder (the critic maps the
+/// stages' channels to its own width).
+const TOKEN: usize = 32;
+
+impl EncoderConfig {
+    fn cells(&self) -> usize {
+        (self.image_size / self.patch).pow(2)
+    }
+
+    pub fn check(&self) -> Result<(), String> {
+        if !self.patch.is_power_of_two()
+            || self.patch < 2
+            || !self.image_size.is_multiple_of(self.patch)
+            || self.cameras == 0
+        {
+            return Err(format!(
+                "a camera encoder of {} cameras at {} px in {}-px cells: the cell must be a power of two dividing the image, and there must be a camera",
+                self.cameras, self.image_size, self.patch
+            ));
+        }
+        Ok(())
+    }
+
+    fn readout_width(&self) -> usize {
+        match self.readout {
+            Readout::Flatten => self.cameras * self.cells() * TOKEN,
+            Readout::Keypoints => self.cameras * stem::out_channels(self.patch) * 3,
+        }
+    }
+
+    pub fn init(&self, targets: usize, device: &Device) -> Encoder {
+        let _hold = crate::seeding::hold();
+        crate::seeding::eager(Encoder {
+            keypoints: self.readout == Readout::Keypoints,
+            stem: stem::init(self.patch, TOKEN, device),
+            hidden: LinearConfig::new(self.readout_width(), self.hidden).init(device),
+            out: LinearConfig::new(self.hidden, targets).init(device),
+        })
+    }
+}
+
+impl Encoder {
+    /// Standardised targets `[b, targets]` of images `[b, cams, 3, s, s]`
+    /// in [0, 1].
+    pub fn forward(&self, images: Tensor<5>) -> Tensor<2> {
+        let [b, cams, c, h, w] = images.dims();
+        let images = images.reshape([b * cams, c, h, w]);
+        let seen = match self.keypoints {
+            false => {
+                let tokens = self.stem.forward(images);
+                let [_, cells, d] = tokens.dims();
+                tokens.reshape([b, cams * cells * d])
+            }
+            true => {
+                let f = self.stem.stage_features(images);
+                let [n, ch, gh, gw] = f.dims();
+                let flat = f.reshape([n, ch, gh * gw]);
+                let weights = softmax(flat.clone(), 2);
+                let device = flat.device();
+                // Cell centres in [-1, 1], row-major as the grid.
+                let grid = |i: usize, across: usize| (2 * i + 1) as f32 / across as f32 - 1.0;
+                let u: Vec<f32> = (0..gh * gw).map(|k| grid(k % gw, gw)).collect();
+                let v: Vec<f32> = (0..gh * gw).map(|k| grid(k / gw, gh)).collect();
+                let at = |c: Vec<f32>| {
+                    Tensor::<3>::from_data(TensorData::new(c, [1, 1, gh * gw]), &device)
+                };
+                let eu = (weights.clone() * at(u)).sum_dim(2);
+                let ev = (weights * at(v)).sum_dim(2);
+                let mean = flat.mean_dim(2);
+                Tensor::cat(vec![eu, ev, mean], 2).reshape([b, cams * ch * 3])
+            }
+        };
+        self.out.forward(relu(self.hidden.forward(seen)))
+    }
+}
+
+/// Everything a trained encoder's file holds besides its weights.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EncoderMeta {
+    pub config: EncoderConfig,
+    pub layout: TargetLayout,
+    /// Per target number: its mean over the training frames and its unit.
+    pub mean: Vec<f32>,
+    pub std: Vec<f32>,
+    pub cameras: Vec<String>,
+    pub dataset: DatasetFingerprint,
+    pub split: Split,
+    pub train: PretrainConfig,
+    pub progress: RunState,
+    /// On the validation episodes, with the best weights.
+    pub figures: EncoderFigures,
+}
+
+/// How well the encoder reads the scene, on the validation frames.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct EncoderFigures {
+    pub frames: usize,
+    /// Mean squared error of the standardised target.
+    pub loss: f64,
+    /// Mean distance in the table's plane between each present object's
+    /// centre and its prediction, cm.
+    pub position_error_cm: f64,
+    /// The same for an encoder that always says the training mean: what
+    /// the images add.
+    pub position_error_mean_cm: f64,
+}
+
+/// A trained encoder and what it was trained on.
+pub struct Loaded {
+    pub meta: EncoderMeta,
+    pub encoder: Encoder,
+}
+
+/// The encoder file of `path`: the file itself, or [`FILE`] in a folder.
+pub fn encoder_file(path: &Path) -> PathBuf {
+    match path.is_dir() {
+        true => path.join(FILE),
+        false => path.to_path_buf(),
+    }
+}
+
+fn read(path: &Path) -> Result<(PathBuf, Vec<u8>), PerceptionError> {
+    let file = encoder_file(path);
+    let bytes = std::fs::read(&file).map_err(|source| PerceptionError::Io {
+        path: file.clone(),
+        source,
+    })?;
+    Ok((file, bytes))
+}
+
+fn meta_of(file: &Path, json: &[u8]) -> Result<EncoderMeta, PerceptionError> {
+    Ok(
+        serde_json::from_slice(json).map_err(|e| CheckpointError::Corrupt {
+            path: file.to_path_buf(),
+            detail: format!("meta section: {e}"),
+        })?,
+    )
+}
+
+/// What the encoder of `path` is, without its weights.
+pub fn read_meta(path: &Path) -> Result<EncoderMeta, PerceptionError> {
+    let (file, bytes) = read(path)?;
+    let Sections { json, .. } = checkpoint::read_container(&file, ENCODER, &bytes)?;
+    meta_of(&file, json)
+}
+
+/// The encoder of `path` (a file, or a run folder holding [`FILE`]).
+pub fn load(path: &Path, device: &Device) -> Result<Loaded, PerceptionError> {
+    let (file, bytes) = read(path)?;
+    let Sections { json, weights, .. } = checkpoint::read_container(&file, ENCODER, &bytes)?;
+    let meta = meta_of(&file, json)?;
+    let init = meta.config.init(meta.layout.len(), device);
+    let encoder = checkpoint::load_weights(&file, init, weights)?;
+    Ok(Loaded { meta, encoder })
+}
+
+/// `cfg` on the encoder's cameras: its image size and grid, a
+/// convolutional stem.
+pub fn critic_config(cfg: CriticConfig, meta: &EncoderMeta) -> CriticConfig {
+    let mut cfg = cfg.with_camera_grid(meta.config.image_size, meta.config.patch);
+    cfg.camera_stem = crate::stem::CameraStem::Conv;
+    cfg
+}
+
+/// Frames the encoder reads: the images and targets at window starts.
+struct Frames {
+    set: ChunkSet,
+    /// Standardised targets, one row per sample of `set`.
+    targets: Vec<f32>,
+    /// Raw targets, for the position error.
+    raw: Vec<f32>,
+}
+
+impl Frames {
+    fn load(
+        ds: &Dataset,
+        spec: &DataSpec,
+        cfg: &CriticConfig,
+        (episodes, stride, threads): (&[u64], usize, usize),
+        progress: &dyn Progress,
+        part: &str,
+    ) -> Result<Frames, PerceptionError> {
+        let window = WindowConfig::new(cfg.horizon, stride, EndPolicy::Pad)
+            .map_err(|e| PerceptionError::Config(e.to_string()))?;
+        progress.loading(part, episodes.len());
+        let set = ChunkSet::load(ds, spec, cfg, window, episodes, threads, &|| {
+            progress.loaded_episode()
+        })?;
+        Ok(Frames {
+            set,
+            targets: Vec::new(),
+            raw: Vec::new(),
+        })
+    }
+
+    /// The environment state at each sample's frame.
+    fn states(&self) -> impl Iterator<Item = &[f32]> {
+        let n = self.set.environment_dim;
+        self.set.samples.iter().map(move |s| {
+            let e = &self.set.episodes[s.episode];
+            &e.environment[s.window.start * n..(s.window.start + 1) * n]
+        })
+    }
+
+    fn with_targets(mut self, layout: &TargetLayout) -> Frames {
+        let mut raw = Vec::with_capacity(self.set.samples.len() * layout.len());
+        for env in self.states() {
+            layout.target(env, &mut raw);
+        }
+        self.raw = raw;
+        self
+    }
+
+    fn standardise(&mut self, mean: &[f32], std: &[f32]) {
+        self.targets = self
+            .raw
+            .chunks_exact(mean.len())
+            .flat_map(|row| row.iter().zip(mean).zip(std).map(|((v, m), s)| (v - m) / s))
+            .collect();
+    }
+
+    /// Images `[b, cams, 3, s, s]` and standardised targets of samples `idx`.
+    fn batch(&self, idx: &[usize], n: usize, device: &Device) -> (Tensor<5>, Tensor<2>) {
+        let (s, cams) = (self.set.image_size, self.set.cameras);
+        let mut images = Vec::with_capacity(idx.len() * cams * 3 * s * s);
+        let mut targets = Vec::with_capacity(idx.len() * n);
+        for &i in idx {
+            let smp = &self.set.samples[i];
+            let bytes = self.set.episodes[smp.episode]
+                .image_bytes(smp.window.start)
+                .expect("images are kept at every window start");
+            for cam in bytes.chunks_exact(s * s * 3) {
+                push_chw(cam, &mut images);
+            }
+            targets.extend_from_slice(&self.targets[i * n..(i + 1) * n]);
+        }
+        let b = idx.len();
+        (
+            Tensor::from_data(TensorData::new(images, [b, cams, 3, s, s]), device),
+            Tensor::from_data(TensorData::new(targets, [b, n]), device),
+        )
+    }
+}
+
+/// Mean of each column of `rows`.
+fn means(rows: &[f32], n: usize) -> Vec<f32> {
+    let count = (rows.len() / n).max(1) as f64;
+    let mut mean = vec![0.0f64; n];
+    for row in rows.chunks_exact(n) {
+        for (m, v) in mean.iter_mut().zip(row) {
+            *m += *v as f64;
+        }
+    }
+    mean.into_iter().map(|m| (m / count) as f32).collect()
+}
+
+/// 5 cm: a centre 1 cm off costs 0.04, a wrong colour 1.
+pub const POSITION_UNIT: f32 = 0.05;
+/// 2 cm.
+pub const SIZE_UNIT: f32 = 0.02;
+
+struct EncoderObjective<'a> {
+    train: &'a Frames,
+    val: &'a Frames,
+    targets: usize,
+    tc: &'a PretrainConfig,
+    autodiff: Device,
+    plain: Device,
+}
+
+impl Objective for EncoderObjective<'_> {
+    type Model = Encoder;
+    type Draw = Vec<usize>;
+
+    fn batch_size(&self) -> usize {
+        self.tc.batch_size
+    }
+
+    fn draw(&self, step: usize) -> Vec<usize> {
+        let mut rng = ChaCha8Rng::seed_from_u64(fit::step_seed(self.tc.seed, step));
+        let n = self.train.set.samples.len();
+        (0..self.tc.batch_size)
+            .map(|_| rng.random_range(0..n))
+            .collect()
+    }
+
+    fn loss(&self, model: &Encoder, draw: &Vec<usize>, part: Range<usize>) -> Tensor<1> {
+        let (images, targets) = self.train.batch(&draw[part], self.targets, &self.autodiff);
+        (model.forward(images) - targets).powf_scalar(2.0).mean()
+    }
+
+    fn measures(&self) -> Option<(&'static str, Goal)> {
+        Some(("loss", Goal::Minimise))
+    }
+
+    fn validate(&self, model: &Encoder) -> f64 {
+        predict(model, self.val, self.targets, &self.plain).0
+    }
+}
+
+/// Validation loss and standardised predictions of every sample of `frames`.
+fn predict(model: &Encoder, frames: &Frames, n: usize, device: &Device) -> (f64, Vec<f32>) {
+    let all: Vec<usize> = (0..frames.set.samples.len()).collect();
+    let mut out = Vec::with_capacity(all.len() * n);
+    let mut sum = 0.0;
+    for idx in all.chunks(64) {
+        let (images, targets) = frames.batch(idx, n, device);
+        let pred = model.forward(images);
+        sum += (pred.clone() - targets)
+            .powf_scalar(2.0)
+            .sum()
+            .into_scalar::<f32>() as f64;
+        out.extend(
+            pred.into_data()
+                .try_to_vec::<f32>()
+                .expect("f32 predictions"),
+        );
+    }
+    (sum / (all.len() * n).max(1) as f64, out)
+}
+
+/// Mean planar distance, cm, between present objects and `pred` (raw units).
+fn position_error_cm(layout: &TargetLayout, raw: &[f32], pred: &[f32]) -> f64 {
+    let n = layout.len();
+    let (mut sum, mut count) = (0.0, 0usize);
+    for (t, p) in raw.chunks_exact(n).zip(pred.chunks_exact(n)) {
+        for (present, x, y) in layout.object_rows() {
+            if t[present] > 0.5 {
+                sum += ((t[x] - p[x]) as f64).hypot((t[y] - p[y]) as f64);
+                count += 1;
+            }
+        }
+    }
+    100.0 * sum / count.max(1) as f64
+}
+
+/// The best encoder so far, kept in memory: the file is written once, with
+/// its figures, when training ends.
+struct KeepBest(Option<Encoder>);
+
+impl Checkpoints<Encoder> for KeepBest {
+    type Error = std::convert::Infallible;
+    fn best(&mut self, model: &Encoder, _: &RunState) -> Result<(), Self::Error> {
+        self.0 = Some(model.clone());
+        Ok(())
+    }
+    fn last(
+        &mut self,
+        _: &Encoder,
+        _: Option<&Encoder>,
+        _: &Trainer,
+        _: &RunState,
+    ) -> Result<(), Self::Error> {
+        Ok(())
+    }
+}
+
+/// What a pretraining run did.
+#[derive(Debug, Clone, Serialize)]
+pub struct PretrainSummary {
+    pub file: PathBuf,
+    pub steps: usize,
+    pub best_step: usize,
+    pub train_frames: usize,
+    pub targets: usize,
+    pub figures: EncoderFigures,
+    pub seconds: f64,
+}
+
+/// Trains an encoder of `cfg` on `ds`'s cameras against its environment
+/// state and writes it to `out/encoder.sfxe`.
+pub fn pretrain(
+    ds: &Dataset,
+    mut cfg: EncoderConfig,
+    tc: PretrainConfig,
+    out: &Path,
+    device: &Device,
+    progress: &dyn Progress,
+) -> Result<PretrainSummary, PerceptionError> {
+    let started = std::time::Instant::now();
+    let root = ds.root().to_path_buf();
+    let feature = ds
+        .features()
+        .get(ENVIRONMENT_STATE)
+        .ok_or_else(|| PerceptionError::Target {
+            root: root.clone(),
+            detail: format!(
+                "no `{ENVIRONMENT_STATE}` feature: the camera encoder learns to read the scene's true state (`sidefx sim generate --environment-state`); without it a critic trains its own stem"
+            ),
+        })?;
+    let layout =
+        TargetLayout::from_names(&feature.names).map_err(|detail| PerceptionError::Target {
+            root: root.clone(),
+            detail: format!("feature `{ENVIRONMENT_STATE}`: {detail}"),
+        })?;
+    if layout.slot * (layout.objects.len() + layout.zones.len()) != feature.numel() {
+        return Err(PerceptionError::Target {
+            root,
+            detail: format!(
+                "feature `{ENVIRONMENT_STATE}`: {} numbers, its names cover {}",
+                feature.numel(),
+                layout.slot * (layout.objects.len() + layout.zones.len())
+            ),
+        });
+    }
+    let spec = DataSpec::standard(ds, cfg.cameras)?.with_environment_target();
+    cfg.cameras = spec.cameras.len();
+    cfg.check().map_err(PerceptionError::Config)?;
+    let mut critic = spec.size(ds, CriticConfig::tiny(HeadKind::Flow))?;
+    critic.image_size = cfg.image_size;
+    let split = tc.split.split(ds.num_episodes())?;
+    let train = Frames::load(
+        ds,
+        &spec,
+        &critic,
+        (&split.train, tc.stride, tc.threads),
+        progress,
+        "training",
+    )?;
+    let val = Frames::load(
+        ds,
+        &spec,
+        &critic,
+        (&split.val, tc.stride, tc.threads),
+        progress,
+        "validation",
+    )?;
+    let layout = layout.fitted_to(train.states());
+    let (mut train, mut val) = (train.with_targets(&layout), val.with_targets(&layout));
+    let n = layout.len();
+    let (mean, std) = (means(&train.raw, n), layout.scales());
+    train.standardise(&mean, &std);
+    val.standardise(&mean, &std);
+    let ad = device.clone().autodiff();
+    let model =
+        crate::seeding::seeded(&ad, tc.seed, || checkpoint::number_params(cfg.init(n, &ad)));
+    let objective = EncoderObjective {
+        train: &train,
+        val: &val,
+        targets: n,
+        tc: &tc,
+        autodiff: ad.clone(),
+        plain: device.clone(),
+    };
+    let schedule = Schedule {
+        max_steps: tc.max_steps,
+        eval_every: tc.eval_every,
+        patience: tc.patience,
+        min_steps: tc.min_steps,
+        threads: tc.threads,
+        ema: 0.0,
+    };
+    let mut trainer = Trainer::new(tc.optim.clone());
+    let mut best = KeepBest(None);
+    let fitted = match fit(
+        &objective,
+        model,
+        None,
+        &mut trainer,
+        RunState::new(Goal::Minimise),
+        &schedule,
+        &mut best,
+        &ad,
+        progress,
+    ) {
+        Ok(f) => f,
+        Err(never) => match never {},
+    };
+    let encoder = best.0.unwrap_or_else(|| fitted.model.valid());
+    let encoder = checkpoint::number_params(encoder);
+    let (loss, pred) = predict(&encoder, &val, n, device);
+    let unstandardise = |rows: &[f32]| -> Vec<f32> {
+        rows.chunks_exact(n)
+            .flat_map(|r| r.iter().zip(&mean).zip(&std).map(|((v, m), s)| v * s + m))
+            .collect()
+    };
+    let frames = val.set.samples.len();
+    let figures = EncoderFigures {
+        frames,
+        loss,
+        position_error_cm: position_error_cm(&layout, &val.raw, &unstandardise(&pred)),
+        position_error_mean_cm: position_error_cm(&layout, &val.raw, &mean.repeat(frames)),
+    };
+    let meta = EncoderMeta {
+        config: cfg,
+        layout,
+        mean,
+        std,
+        cameras: spec.cameras.clone(),
+        dataset: DatasetFingerprint::of(ds),
+        split,
+        train: tc,
+        progress: fitted.state,
+        figures: figures.clone(),
+    };
+    std::fs::create_dir_all(out).map_err(|source| PerceptionError::Io {
+        path: out.to_path_buf(),
+        source,
+    })?;
+    let file = out.join(FILE);
+    let json =
+        serde_json::to_vec_pretty(&meta).map_err(|e| PerceptionError::Config(e.to_string()))?;
+    let weights = checkpoint::weights_of(&file, &encoder)?;
+    checkpoint::write_container(&file, ENCODER, &json, &weights, &[])?;
+    Ok(PretrainSummary {
+        file,
+        steps: meta.progress.step,
+        best_step: meta.progress.best_step,
+        train_frames: train.set.samples.len(),
+        targets: n,
+        figures,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// Why the critic of `cfg`, split `split`, on `ds` cannot take `enc`'s
+/// stem: another size or cameras, or an encoder pretrained on `ds` that
+/// saw one of the critic's held-out episodes. (An encoder pretrained on
+/// another dataset saw none of `ds`'s episodes.)
+pub fn check_for_critic(
+    enc: &EncoderMeta,
+    file: &Path,
+    (cfg, cameras): (&CriticConfig, &[String]),
+    ds: &Dataset,
+    split: &Split,
+) -> Result<(), String> {
+    let f = file.display();
+    if cfg.camera_stem != crate::stem::CameraStem::Conv {
+        return Err(format!(
+            "{f}: a camera encoder is a convolutional stem; pass --conv-stem"
+        ));
+    }
+    if (cfg.image_size, cfg.patch) != (enc.config.image_size, enc.config.patch) {
+        return Err(format!(
+            "{f}: the encoder reads {} px in {}-px cells, the critic {} px in {}-px patches (--image-size {} --patch {})",
+            enc.config.image_size,
+            enc.config.patch,
+            cfg.image_size,
+            cfg.patch,
+            enc.config.image_size,
+            enc.config.patch
+        ));
+    }
+    if cameras != enc.cameras.as_slice() {
+        return Err(format!(
+            "{f}: the encoder read cameras {:?}, the critic reads {:?}",
+            enc.cameras, cameras
+        ));
+    }
+    if enc.dataset.check(ds).is_err() {
+        return Ok(());
+    }
+    let seen = enc.split.train.iter().chain(&enc.split.val);
+    if let Some(e) = seen.into_iter().find(|e| split.test.contains(e)) {
+        return Err(format!(
+            "{f}: the encoder trained on episode {e}, which the critic holds out; pretrain it with the critic's split (--held-out, --val-fraction, --split-seed)"
+        ));
+    }
+    Ok(())
+}
