@@ -45,6 +45,10 @@ pub struct PerceiveArgs {
     /// spatial soft-argmax) instead of every cell's token.
     #[arg(long)]
     pub keypoints: bool,
+    /// Two coordinate channels (each pixel's column and row) beside the
+    /// colours, as CoordConv.
+    #[arg(long)]
+    pub coords: bool,
     /// Frames between the frames trained on.
     #[arg(long, default_value_t = PretrainConfig::default().stride)]
     pub stride: usize,
@@ -84,6 +88,7 @@ pub fn run(a: PerceiveArgs) -> Result<ExitCode> {
             true => sidefx_critic::perception::Readout::Keypoints,
             false => sidefx_critic::perception::Readout::Flatten,
         },
+        coords: a.coords,
     };
     let base = PretrainConfig::default();
     let tc = PretrainConfig {

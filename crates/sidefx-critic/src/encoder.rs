@@ -86,11 +86,13 @@ impl ObservationConfig {
         let d = self.d_model;
         let cams = self.cameras > 0;
         let env = self.environment > 0;
-        let conv = cams && self.stem == CameraStem::Conv;
+        let conv = cams && self.stem.is_conv();
         ObservationEncoder {
             patch: (cams && !conv)
                 .then(|| LinearConfig::new(3 * self.patch * self.patch, d).init(device)),
-            conv: conv.then(|| crate::stem::init(self.patch, d, device)),
+            conv: conv.then(|| {
+                crate::stem::init(self.patch, d, self.stem == CameraStem::ConvCoords, device)
+            }),
             camera: cams.then(|| table(self.cameras, d, device)),
             patch_pos: cams.then(|| table(self.patches_per_camera(), d, device)),
             text: EmbeddingConfig::new(257, d).init(device),

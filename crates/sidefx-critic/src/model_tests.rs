@@ -97,7 +97,11 @@ fn a_scene_only_critic_ignores_the_actions_and_the_full_one_does_not() {
 
 #[test]
 fn every_critic_parameter_receives_a_gradient_from_the_flow_loss() {
-    for stem in [CameraStem::Patches, CameraStem::Conv] {
+    for stem in [
+        CameraStem::Patches,
+        CameraStem::Conv,
+        CameraStem::ConvCoords,
+    ] {
         every_parameter_gets_a_gradient(CriticConfig::tiny(HeadKind::Flow).with_camera_stem(stem));
     }
     every_parameter_gets_a_gradient(
@@ -105,6 +109,28 @@ fn every_critic_parameter_receives_a_gradient_from_the_flow_loss() {
             .with_action_patch(5)
             .with_suffix_patch(5),
     );
+}
+
+#[test]
+fn a_stem_with_coordinates_sees_each_pixels_column_and_row() {
+    let device = Device::flex();
+    let pixels: Vec<f32> = (0..2 * 3 * 4 * 8).map(|i| i as f32 / 100.0).collect();
+    let images = Tensor::<4>::from_data(TensorData::new(pixels.clone(), [2, 3, 4, 8]), &device);
+    let x = crate::stem::with_coordinates(images);
+    assert_eq!(x.dims(), [2, 5, 4, 8]);
+    let v = vals2(x);
+    let at = |n: usize, c: usize, r: usize, col: usize| v[((n * 5 + c) * 4 + r) * 8 + col];
+    // The colours untouched; then the column and the row, in [-1, 1] at
+    // the pixels' centres, the same for every image.
+    assert_eq!(at(1, 2, 3, 7), pixels[((3 + 2) * 4 + 3) * 8 + 7]);
+    for n in 0..2 {
+        assert_eq!((at(n, 3, 2, 0), at(n, 3, 2, 7)), (-0.875, 0.875));
+        assert_eq!((at(n, 4, 0, 5), at(n, 4, 3, 5)), (-0.75, 0.75));
+    }
+    // A stem with them takes five channels in and has more to train.
+    let count =
+        |coords: bool| burn::module::Module::num_params(&crate::stem::init(8, 16, coords, &device));
+    assert_eq!(count(true) - count(false), 2 * 16 * 3 * 3);
 }
 
 #[test]

@@ -93,6 +93,9 @@ pub struct EncoderConfig {
     /// What the read-out sees of the stem's grid.
     #[serde(default)]
     pub readout: Readout,
+    /// Coordinate channels beside the colours ([`crate::stem::CameraStem::ConvCoords`]).
+    #[serde(default)]
+    pub coords: bool,
 }
 
 /// How the encoder reads its target from the stem's grid.
@@ -117,6 +120,7 @@ impl Default for EncoderConfig {
             patch: 16,
             hidden: 256,
             readout: Readout::Flatten,
+            coords: false,
         }
     }
 }
@@ -446,7 +450,7 @@ impl EncoderConfig {
         let _hold = crate::seeding::hold();
         crate::seeding::eager(Encoder {
             keypoints: self.readout == Readout::Keypoints,
-            stem: stem::init(self.patch, TOKEN, device),
+            stem: stem::init(self.patch, TOKEN, self.coords, device),
             hidden: LinearConfig::new(self.readout_width(), self.hidden).init(device),
             out: LinearConfig::new(self.hidden, targets).init(device),
         })
@@ -572,7 +576,10 @@ pub fn load(path: &Path, device: &Device) -> Result<Loaded, PerceptionError> {
 /// convolutional stem.
 pub fn critic_config(cfg: CriticConfig, meta: &EncoderMeta) -> CriticConfig {
     let mut cfg = cfg.with_camera_grid(meta.config.image_size, meta.config.patch);
-    cfg.camera_stem = crate::stem::CameraStem::Conv;
+    cfg.camera_stem = match meta.config.coords {
+        true => crate::stem::CameraStem::ConvCoords,
+        false => crate::stem::CameraStem::Conv,
+    };
     cfg
 }
 
@@ -939,7 +946,7 @@ pub fn check_for_critic(
     split: &Split,
 ) -> Result<(), String> {
     let f = file.display();
-    if cfg.camera_stem != crate::stem::CameraStem::Conv {
+    if !cfg.camera_stem.is_conv() {
         return Err(format!(
             "{f}: a camera encoder is a convolutional stem; pass --conv-stem"
         ));

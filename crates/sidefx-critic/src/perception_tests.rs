@@ -232,6 +232,7 @@ fn encoder_config() -> EncoderConfig {
         patch: 16,
         hidden: 32,
         readout: perception::Readout::Flatten,
+        coords: false,
     }
 }
 

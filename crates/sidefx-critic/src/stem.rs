@@ -25,6 +25,18 @@ pub enum CameraStem {
     Patches,
     /// Strided residual convolutions down to the same grid ([`ConvStem`]).
     Conv,
+    /// The same with two coordinate channels (each pixel's column and row
+    /// in [-1, 1]) beside the colour ones, as CoordConv: a convolution
+    /// cannot otherwise tell where on the image it is, which regressing
+    /// positions needs.
+    ConvCoords,
+}
+
+impl CameraStem {
+    /// Whether this is a convolutional stem, with or without coordinates.
+    pub fn is_conv(self) -> bool {
+        matches!(self, CameraStem::Conv | CameraStem::ConvCoords)
+    }
 }
 
 /// Channels of stage `i`.
@@ -49,8 +61,9 @@ pub fn out_channels(patch: usize) -> usize {
     channels(patch.trailing_zeros() as usize - 1)
 }
 
-/// The stem of a `patch`-pixel grid with `d`-wide tokens.
-pub fn init(patch: usize, d: usize, device: &Device) -> ConvStem {
+/// The stem of a `patch`-pixel grid with `d`-wide tokens; `coords` adds
+/// the coordinate channels ([`CameraStem::ConvCoords`]).
+pub fn init(patch: usize, d: usize, coords: bool, device: &Device) -> ConvStem {
     assert!(
         patch.is_power_of_two() && patch >= 2,
         "a convolutional stem halves the image down to the patch grid: the patch ({patch}) must be a power of two"
@@ -58,7 +71,10 @@ pub fn init(patch: usize, d: usize, device: &Device) -> ConvStem {
     let n = patch.trailing_zeros() as usize;
     let mut stages = Vec::with_capacity(n);
     for i in 0..n {
-        let c_in = if i == 0 { 3 } else { channels(i - 1) };
+        let c_in = match i {
+            0 => 3 + 2 * coords as usize,
+            _ => channels(i - 1),
+        };
         let c = channels(i);
         stages.push(Stage {
             down: conv(c_in, c, 2, device),
@@ -74,6 +90,7 @@ pub fn init(patch: usize, d: usize, device: &Device) -> ConvStem {
     ConvStem {
         stages,
         out: LinearConfig::new(channels(n - 1), d).init(device),
+        coords,
     }
 }
 
@@ -82,6 +99,8 @@ pub struct ConvStem {
     stages: Vec<Stage>,
     /// Channels of a grid cell to its token.
     out: Linear,
+    /// Coordinate channels beside the colours.
+    coords: bool,
 }
 
 #[derive(Module, Debug)]
@@ -103,11 +122,13 @@ impl ConvStem {
     /// This stem with `from`'s convolutional stages (its map to tokens
     /// kept): a pretrained encoder's ([`crate::perception`]).
     pub fn with_stages_of(mut self, from: &ConvStem) -> Result<ConvStem, String> {
-        if from.stages.len() != self.stages.len() {
+        if from.stages.len() != self.stages.len() || from.coords != self.coords {
             return Err(format!(
-                "{} stages where the critic's stem has {}",
+                "{} stages{} where the critic's stem has {}{}",
                 from.stages.len(),
-                self.stages.len()
+                if from.coords { " with coordinates" } else { "" },
+                self.stages.len(),
+                if self.coords { " with coordinates" } else { "" },
             ));
         }
         self.stages = from.stages.clone();
@@ -130,7 +151,10 @@ impl ConvStem {
     /// What the stages make of images `[n, 3, h, w]`: `[n, channels, h /
     /// patch, w / patch]`.
     pub fn stage_features(&self, images: Tensor<4>) -> Tensor<4> {
-        let mut x = images;
+        let mut x = match self.coords {
+            true => with_coordinates(images),
+            false => images,
+        };
         for s in &self.stages {
             x = relu(s.down_norm.forward(s.down.forward(x)));
             if let Some(r) = &s.residual {
@@ -149,4 +173,17 @@ impl ConvStem {
         let cells = x.permute([0, 2, 3, 1]).reshape([n, gh * gw, c]);
         self.out.forward(cells)
     }
+}
+
+/// Images `[n, 3, h, w]` with each pixel's column and row in [-1, 1] as
+/// two more channels.
+pub(crate) fn with_coordinates(images: Tensor<4>) -> Tensor<4> {
+    let [n, _, h, w] = images.dims();
+    let device = images.device();
+    let at = |i: usize, across: usize| (2 * i + 1) as f32 / across as f32 - 1.0;
+    let mut grid = Vec::with_capacity(2 * h * w);
+    grid.extend((0..h * w).map(|k| at(k % w, w)));
+    grid.extend((0..h * w).map(|k| at(k / w, h)));
+    let grid = Tensor::<4>::from_data(burn::tensor::TensorData::new(grid, [1, 2, h, w]), &device);
+    Tensor::cat(vec![images, grid.repeat_dim(0, n)], 1)
 }
