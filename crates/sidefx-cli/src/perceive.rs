@@ -6,7 +6,7 @@ use crate::progress::Bars;
 use anyhow::{Context, Result};
 use clap::Args;
 use sidefx_critic::optim::OptimConfig;
-use sidefx_critic::perception::{EncoderConfig, PretrainConfig, pretrain};
+use sidefx_critic::perception::{EncoderConfig, PretrainConfig, evaluate, pretrain};
 use sidefx_critic::split::SplitConfig;
 use sidefx_dataset::Dataset;
 use std::path::PathBuf;
@@ -21,6 +21,11 @@ pub struct PerceiveArgs {
     /// Folder for `encoder.sfxe`.
     #[arg(long, default_value = "sidefx-encoder")]
     pub out: PathBuf,
+    /// Judge this encoder (a folder or `encoder.sfxe`) on --data instead of
+    /// training one: its validation episodes when --data is what it trained
+    /// on, else every episode, every --stride frames.
+    #[arg(long)]
+    pub evaluate: Option<PathBuf>,
     /// The critic's split, so its held-out episodes stay unseen: the same
     /// flags and defaults as `sidefx train`.
     #[arg(long, default_value_t = SplitConfig::default().held_out)]
@@ -79,6 +84,32 @@ pub struct PerceiveArgs {
 
 pub fn run(a: PerceiveArgs) -> Result<ExitCode> {
     let ds = Dataset::open(&a.data).with_context(|| format!("opening {}", a.data.display()))?;
+    if let Some(file) = &a.evaluate {
+        let bars = Bars::new();
+        let f = evaluate(&ds, file, a.stride, &a.device.open()?, &bars)?;
+        bars.finish();
+        if a.json {
+            println!("{}", serde_json::to_string_pretty(&f)?);
+            return Ok(ExitCode::SUCCESS);
+        }
+        println!(
+            "{} frames: loss {:.4}; object centres {:.2} cm off (the training mean: {:.2} cm)",
+            f.frames, f.loss, f.position_error_cm, f.position_error_mean_cm
+        );
+        println!("| colour | from the left | frames | error, cm | the mean's, cm |");
+        println!("|---|---|---|---|---|");
+        for r in &f.rows {
+            println!(
+                "| {} | {} | {} | {:.2} | {:.2} |",
+                r.colour,
+                r.rank + 1,
+                r.frames,
+                r.error_cm,
+                r.mean_cm
+            );
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
     let cfg = EncoderConfig {
         cameras: a.cameras,
         image_size: a.image_size,

@@ -178,6 +178,9 @@ pub struct TargetLayout {
     /// Rows of each colour for objects and for zones.
     pub object_ranks: usize,
     pub zone_ranks: usize,
+    /// The colours' field names (`red`, …), for reports.
+    #[serde(default)]
+    pub colour_names: Vec<String>,
 }
 
 /// What the target reads of a slot: every field of sidefx's but the roles
@@ -254,7 +257,9 @@ impl TargetLayout {
             })
             .collect();
         let (object_ranks, zone_ranks) = (objects.len(), zones.len());
+        let colour_names = colours.iter().map(|&i| fields[i].clone()).collect();
         Ok(TargetLayout {
+            colour_names,
             slot,
             objects,
             zones,
@@ -315,14 +320,22 @@ impl TargetLayout {
         self
     }
 
-    /// Every object row: the offsets of its presence flag and its `x`, `y`.
-    fn object_rows(&self) -> impl Iterator<Item = (usize, usize, usize)> + '_ {
+    /// Every object row: its colour group and rank, and the offsets of its
+    /// presence flag and its `x`, `y`.
+    fn object_rows(&self) -> impl Iterator<Item = ((usize, usize), (usize, usize, usize))> + '_ {
         (0..self.groups()).flat_map(move |g| {
             (0..self.object_ranks).map(move |r| {
                 let at = g * self.group() + r * OBJECT_ROW;
-                (at, at + 1, at + 2)
+                ((g, r), (at, at + 1, at + 2))
             })
         })
+    }
+
+    fn group_name(&self, g: usize) -> String {
+        self.colour_names
+            .get(g)
+            .cloned()
+            .unwrap_or_else(|| "none".into())
     }
 
     /// The target of one environment state (see the module documentation).
@@ -521,6 +534,24 @@ pub struct EncoderFigures {
     /// The same for an encoder that always says the training mean: what
     /// the images add.
     pub position_error_mean_cm: f64,
+    /// The position error of each object row that holds an object on some
+    /// frame: where the error is.
+    #[serde(default)]
+    pub rows: Vec<RowError>,
+}
+
+/// The position error of one row of the target.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RowError {
+    /// Its colour (`none`: objects without one).
+    pub colour: String,
+    /// Its place among that colour's objects, from the left.
+    pub rank: usize,
+    /// Frames on which it holds an object.
+    pub frames: usize,
+    pub error_cm: f64,
+    /// Always answering the training mean.
+    pub mean_cm: f64,
 }
 
 /// A trained encoder and what it was trained on.
@@ -740,19 +771,112 @@ fn predict(model: &Encoder, frames: &Frames, n: usize, device: &Device) -> (f64,
     (sum / (all.len() * n).max(1) as f64, out)
 }
 
-/// Mean planar distance, cm, between present objects and `pred` (raw units).
-fn position_error_cm(layout: &TargetLayout, raw: &[f32], pred: &[f32]) -> f64 {
+/// Planar distance, cm, between present objects and `pred` (raw units):
+/// summed and counted per object row.
+fn position_errors(layout: &TargetLayout, raw: &[f32], pred: &[f32]) -> Vec<(f64, usize)> {
     let n = layout.len();
-    let (mut sum, mut count) = (0.0, 0usize);
+    let rows: Vec<_> = layout.object_rows().collect();
+    let mut out = vec![(0.0, 0usize); rows.len()];
     for (t, p) in raw.chunks_exact(n).zip(pred.chunks_exact(n)) {
-        for (present, x, y) in layout.object_rows() {
-            if t[present] > 0.5 {
-                sum += ((t[x] - p[x]) as f64).hypot((t[y] - p[y]) as f64);
-                count += 1;
+        for (o, (_, (present, x, y))) in out.iter_mut().zip(&rows) {
+            if t[*present] > 0.5 {
+                o.0 += ((t[*x] - p[*x]) as f64).hypot((t[*y] - p[*y]) as f64);
+                o.1 += 1;
             }
         }
     }
-    100.0 * sum / count.max(1) as f64
+    out
+}
+
+/// The figures of standardised predictions `pred` against raw targets.
+fn figures(
+    layout: &TargetLayout,
+    (mean, std): (&[f32], &[f32]),
+    raw: &[f32],
+    pred: &[f32],
+    loss: f64,
+) -> EncoderFigures {
+    let n = layout.len();
+    let frames = raw.len() / n.max(1);
+    let pred: Vec<f32> = pred
+        .chunks_exact(n)
+        .flat_map(|r| r.iter().zip(mean).zip(std).map(|((v, m), s)| v * s + m))
+        .collect();
+    let errors = position_errors(layout, raw, &pred);
+    let baseline = position_errors(layout, raw, &mean.repeat(frames));
+    let cm = |sum: f64, count: usize| 100.0 * sum / count.max(1) as f64;
+    let total = |e: &[(f64, usize)]| {
+        let (s, c) = e.iter().fold((0.0, 0), |(s, c), x| (s + x.0, c + x.1));
+        cm(s, c)
+    };
+    let rows = layout
+        .object_rows()
+        .zip(errors.iter().zip(&baseline))
+        .filter(|(_, (e, _))| e.1 > 0)
+        .map(|(((g, r), _), (e, b))| RowError {
+            colour: layout.group_name(g),
+            rank: r,
+            frames: e.1,
+            error_cm: cm(e.0, e.1),
+            mean_cm: cm(b.0, b.1),
+        })
+        .collect();
+    EncoderFigures {
+        frames,
+        loss,
+        position_error_cm: total(&errors),
+        position_error_mean_cm: total(&baseline),
+        rows,
+    }
+}
+
+/// The figures of the encoder of `path` on `ds`: on its validation
+/// episodes when `ds` is the dataset it trained on, else on every episode,
+/// frames `stride` apart.
+pub fn evaluate(
+    ds: &Dataset,
+    path: &Path,
+    stride: usize,
+    device: &Device,
+    progress: &dyn Progress,
+) -> Result<EncoderFigures, PerceptionError> {
+    let enc = load(path, device)?;
+    let meta = &enc.meta;
+    let spec = DataSpec::standard(ds, meta.config.cameras)?.with_environment_target();
+    if spec.cameras != meta.cameras {
+        return Err(PerceptionError::Config(format!(
+            "{}: the encoder reads cameras {:?}, {} has {:?}",
+            encoder_file(path).display(),
+            meta.cameras,
+            ds.root().display(),
+            spec.cameras
+        )));
+    }
+    let episodes: Vec<u64> = match meta.dataset.check(ds) {
+        Ok(()) => meta.split.val.clone(),
+        Err(_) => (0..ds.num_episodes() as u64).collect(),
+    };
+    let mut critic = spec.size(ds, CriticConfig::tiny(HeadKind::Flow))?;
+    critic.image_size = meta.config.image_size;
+    let mut frames = Frames::load(
+        ds,
+        &spec,
+        &critic,
+        (&episodes, stride, 0),
+        progress,
+        "frames",
+    )?
+    .with_targets(&meta.layout);
+    frames.standardise(&meta.mean, &meta.std);
+    let n = meta.layout.len();
+    let (loss, pred) = predict(&enc.encoder, &frames, n, device);
+    Ok(figures(
+        &meta.layout,
+        (&meta.mean, &meta.std),
+        &frames.raw,
+        &pred,
+        loss,
+    ))
 }
 
 /// The best encoder so far, kept in memory: the file is written once, with
@@ -890,18 +1014,7 @@ pub fn pretrain(
     let encoder = best.0.unwrap_or_else(|| fitted.model.valid());
     let encoder = checkpoint::number_params(encoder);
     let (loss, pred) = predict(&encoder, &val, n, device);
-    let unstandardise = |rows: &[f32]| -> Vec<f32> {
-        rows.chunks_exact(n)
-            .flat_map(|r| r.iter().zip(&mean).zip(&std).map(|((v, m), s)| v * s + m))
-            .collect()
-    };
-    let frames = val.set.samples.len();
-    let figures = EncoderFigures {
-        frames,
-        loss,
-        position_error_cm: position_error_cm(&layout, &val.raw, &unstandardise(&pred)),
-        position_error_mean_cm: position_error_cm(&layout, &val.raw, &mean.repeat(frames)),
-    };
+    let figures = figures(&layout, (&mean, &std), &val.raw, &pred, loss);
     let meta = EncoderMeta {
         config: cfg,
         layout,

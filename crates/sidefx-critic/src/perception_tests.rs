@@ -256,6 +256,15 @@ fn an_encoder_learns_where_the_block_is_and_a_critic_keeps_its_stages_fixed() {
         "the images place the block: {:?}",
         s.figures
     );
+    // Judged again from its file, on its validation frames: the same figures.
+    let again = perception::evaluate(&ds, &enc_dir, 3, &device, &Quiet).unwrap();
+    assert_eq!(again.frames, s.figures.frames);
+    assert!((again.position_error_cm - s.figures.position_error_cm).abs() < 1e-6);
+    assert_eq!(again.rows.len(), 1, "{:?}", again.rows);
+    assert_eq!(
+        (again.rows[0].colour.as_str(), again.rows[0].rank),
+        ("red", 0)
+    );
     // Same seed, same bytes.
     let again = dir.path().join("enc2");
     perception::pretrain(
