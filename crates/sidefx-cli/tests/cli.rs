@@ -269,6 +269,7 @@ fn bench_prints_a_markdown_table() {
 fn every_model_command_takes_one_device_switch() {
     for cmd in [
         &["train"][..],
+        &["perceive"],
         &["eval"],
         &["policy", "train"],
         &["policy", "rollout"],
@@ -435,6 +436,16 @@ fn train_then_eval_a_tiny_critic() {
     assert_eq!(v["steps"], 6);
     assert_eq!(v["held_out_episodes"], 2);
     assert!(run.join("critic.sfxc").exists() && run.join("last.sfxc").exists());
+    // A camera encoder needs the scene's state, which this dataset lacks.
+    let enc = dir.path().join("enc");
+    let out = sidefx(&["perceive", "--data", p(&ds), "--out", p(&enc)]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("no `observation.environment_state` feature"),
+        "{err}"
+    );
+    assert!(!enc.join("encoder.sfxe").exists());
     // The same folder again without --resume is refused, naming the flag.
     let again = sidefx(&train);
     assert!(!again.status.success());
