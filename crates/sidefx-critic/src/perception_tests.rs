@@ -265,22 +265,6 @@ fn an_encoder_learns_where_the_block_is_and_a_critic_keeps_its_stages_fixed() {
         (again.rows[0].colour.as_str(), again.rows[0].rank),
         ("red", 0)
     );
-    // Same seed, same bytes.
-    let again = dir.path().join("enc2");
-    perception::pretrain(
-        &ds,
-        encoder_config(),
-        pretrain_config(2),
-        &again,
-        &device,
-        &Quiet,
-    )
-    .unwrap();
-    assert_eq!(
-        std::fs::read(enc_dir.join(perception::FILE)).unwrap(),
-        std::fs::read(again.join(perception::FILE)).unwrap()
-    );
-
     let spec = DataSpec::standard(&ds, 1).unwrap();
     let meta = perception::read_meta(&enc_dir).unwrap();
     let cfg = perception::critic_config(
@@ -397,16 +381,22 @@ fn an_encoder_learns_where_the_block_is_and_a_critic_keeps_its_stages_fixed() {
     assert!(e.contains("--random-shift"), "{e}");
 
     // An encoder that read one of the critic's held-out episodes is refused.
+    // (A few steps: only its split matters. Made twice: same seed, same
+    // bytes.)
+    let short = || PretrainConfig {
+        max_steps: 10,
+        eval_every: 5,
+        ..pretrain_config(0)
+    };
     let peeked = dir.path().join("peeked");
-    perception::pretrain(
-        &ds,
-        encoder_config(),
-        pretrain_config(0),
-        &peeked,
-        &device,
-        &Quiet,
-    )
-    .unwrap();
+    let again = dir.path().join("again");
+    for out in [&peeked, &again] {
+        perception::pretrain(&ds, encoder_config(), short(), out, &device, &Quiet).unwrap();
+    }
+    assert_eq!(
+        std::fs::read(peeked.join(perception::FILE)).unwrap(),
+        std::fs::read(again.join(perception::FILE)).unwrap()
+    );
     tc.camera_init = Some(peeked);
     let e = train_on(
         &ds,
