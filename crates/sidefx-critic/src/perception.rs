@@ -23,7 +23,8 @@
 //! training frames — filled in order of `x`: a row always means "the n-th
 //! red block from the left", something an image shows. Each number is
 //! centred on its training mean and counted in a fixed unit per field
-//! (5 cm for centres); the loss is their mean squared error.
+//! (5 cm for centres); the loss is their mean squared error, an empty
+//! row's numbers but its presence flag left out.
 //!
 //! The encoder trains on the training and validation episodes of the
 //! critic's own split (same held-out count, fraction and seed), so the
@@ -396,6 +397,24 @@ impl TargetLayout {
         }
     }
 
+    /// The weight of each number of `row` (a raw target) in the loss: a
+    /// row's presence flag always, its other numbers where it holds an
+    /// object — an empty row's zeros are no centre to learn, and learning
+    /// them pulls an unsure row's centre off the table.
+    pub fn mask(&self, row: &[f32], out: &mut Vec<f32>) {
+        let mut at = 0;
+        for _ in 0..self.groups() {
+            for width in std::iter::repeat_n(OBJECT_ROW, self.object_ranks)
+                .chain(std::iter::repeat_n(ZONE_ROW, self.zone_ranks))
+            {
+                let present = (row[at] > 0.5) as u8 as f32;
+                out.push(1.0);
+                out.extend(std::iter::repeat_n(present, width - 1));
+                at += width;
+            }
+        }
+    }
+
     /// Units of the target's numbers: centres and extents in
     /// [`POSITION_UNIT`], half sizes in [`SIZE_UNIT`]; flags, headings and
     /// tilt (rad) as they are. A fixed scale rather than each number's
@@ -526,7 +545,8 @@ pub struct EncoderMeta {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct EncoderFigures {
     pub frames: usize,
-    /// Mean squared error of the standardised target.
+    /// Mean squared error of the standardised target, each number weighted
+    /// as training weighs it ([`TargetLayout::mask`]).
     pub loss: f64,
     /// Mean distance in the table's plane between each present object's
     /// centre and its prediction, cm.
@@ -621,6 +641,8 @@ struct Frames {
     targets: Vec<f32>,
     /// Raw targets, for the position error.
     raw: Vec<f32>,
+    /// Each target number's weight in the loss ([`TargetLayout::mask`]).
+    mask: Vec<f32>,
 }
 
 impl Frames {
@@ -642,6 +664,7 @@ impl Frames {
             set,
             targets: Vec::new(),
             raw: Vec::new(),
+            mask: Vec::new(),
         })
     }
 
@@ -659,7 +682,12 @@ impl Frames {
         for env in self.states() {
             layout.target(env, &mut raw);
         }
+        let mut mask = Vec::with_capacity(raw.len());
+        for row in raw.chunks_exact(layout.len().max(1)) {
+            layout.mask(row, &mut mask);
+        }
         self.raw = raw;
+        self.mask = mask;
         self
     }
 
@@ -671,11 +699,13 @@ impl Frames {
             .collect();
     }
 
-    /// Images `[b, cams, 3, s, s]` and standardised targets of samples `idx`.
-    fn batch(&self, idx: &[usize], n: usize, device: &Device) -> (Tensor<5>, Tensor<2>) {
+    /// Images `[b, cams, 3, s, s]`, standardised targets and their loss
+    /// weights `[b, n]` of samples `idx`.
+    fn batch(&self, idx: &[usize], n: usize, device: &Device) -> (Tensor<5>, Tensor<2>, Tensor<2>) {
         let (s, cams) = (self.set.image_size, self.set.cameras);
         let mut images = Vec::with_capacity(idx.len() * cams * 3 * s * s);
         let mut targets = Vec::with_capacity(idx.len() * n);
+        let mut mask = Vec::with_capacity(idx.len() * n);
         for &i in idx {
             let smp = &self.set.samples[i];
             let bytes = self.set.episodes[smp.episode]
@@ -685,11 +715,13 @@ impl Frames {
                 push_chw(cam, &mut images);
             }
             targets.extend_from_slice(&self.targets[i * n..(i + 1) * n]);
+            mask.extend_from_slice(&self.mask[i * n..(i + 1) * n]);
         }
         let b = idx.len();
         (
             Tensor::from_data(TensorData::new(images, [b, cams, 3, s, s]), device),
             Tensor::from_data(TensorData::new(targets, [b, n]), device),
+            Tensor::from_data(TensorData::new(mask, [b, n]), device),
         )
     }
 }
@@ -737,8 +769,8 @@ impl Objective for EncoderObjective<'_> {
     }
 
     fn loss(&self, model: &Encoder, draw: &Vec<usize>, part: Range<usize>) -> Tensor<1> {
-        let (images, targets) = self.train.batch(&draw[part], self.targets, &self.autodiff);
-        (model.forward(images) - targets).powf_scalar(2.0).mean()
+        let (images, targets, mask) = self.train.batch(&draw[part], self.targets, &self.autodiff);
+        ((model.forward(images) - targets).powf_scalar(2.0) * mask).mean()
     }
 
     fn measures(&self) -> Option<(&'static str, Goal)> {
@@ -756,10 +788,9 @@ fn predict(model: &Encoder, frames: &Frames, n: usize, device: &Device) -> (f64,
     let mut out = Vec::with_capacity(all.len() * n);
     let mut sum = 0.0;
     for idx in all.chunks(64) {
-        let (images, targets) = frames.batch(idx, n, device);
+        let (images, targets, mask) = frames.batch(idx, n, device);
         let pred = model.forward(images);
-        sum += (pred.clone() - targets)
-            .powf_scalar(2.0)
+        sum += ((pred.clone() - targets).powf_scalar(2.0) * mask)
             .sum()
             .into_scalar::<f32>() as f64;
         out.extend(

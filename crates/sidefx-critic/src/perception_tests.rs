@@ -101,6 +101,24 @@ fn the_target_gives_each_colour_its_rows_in_x_order_and_leaves_out_what_a_camera
     // Blue's: its block, no zone; nothing without a colour.
     assert_eq!(&a[16..20], &[1.0, 0.1, 0.2, 0.02]);
     assert!(a[27..].iter().all(|&v| v == 0.0));
+    // An empty row's numbers are not learnt, its presence flag is.
+    let mut mask = Vec::new();
+    layout.mask(&a, &mut mask);
+    let row = |present: bool, width: usize| {
+        std::iter::once(1.0)
+            .chain(std::iter::repeat_n(present as u8 as f32, width - 1))
+            .collect::<Vec<f32>>()
+    };
+    let want = [
+        row(true, 11),
+        row(true, 5),
+        row(true, 11),
+        row(false, 5),
+        row(false, 11),
+        row(false, 5),
+    ]
+    .concat();
+    assert_eq!(mask, want);
     // Roles are not part of it; a quarter turn is not either.
     let mut other_role = red.clone();
     other_role[12] = 1.0;
