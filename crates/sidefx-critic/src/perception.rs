@@ -646,14 +646,19 @@ struct Frames {
 }
 
 impl Frames {
+    /// The frames of `episodes`, every `stride`, cameras at `image_size`.
     fn load(
         ds: &Dataset,
         spec: &DataSpec,
-        cfg: &CriticConfig,
+        image_size: usize,
         (episodes, stride, threads): (&[u64], usize, usize),
         progress: &dyn Progress,
         part: &str,
     ) -> Result<Frames, PerceptionError> {
+        // The loader is the critic's: a config of the dataset's sizes.
+        let mut cfg = spec.size(ds, CriticConfig::tiny(HeadKind::Flow))?;
+        cfg.image_size = image_size;
+        let cfg = &cfg;
         let window = WindowConfig::new(cfg.horizon, stride, EndPolicy::Pad)
             .map_err(|e| PerceptionError::Config(e.to_string()))?;
         progress.loading(part, episodes.len());
@@ -887,12 +892,10 @@ pub fn evaluate(
         Ok(()) => meta.split.val.clone(),
         Err(_) => (0..ds.num_episodes() as u64).collect(),
     };
-    let mut critic = spec.size(ds, CriticConfig::tiny(HeadKind::Flow))?;
-    critic.image_size = meta.config.image_size;
     let mut frames = Frames::load(
         ds,
         &spec,
-        &critic,
+        meta.config.image_size,
         (&episodes, stride, 0),
         progress,
         "frames",
@@ -982,13 +985,11 @@ pub fn pretrain(
     let spec = DataSpec::standard(ds, cfg.cameras)?.with_environment_target();
     cfg.cameras = spec.cameras.len();
     cfg.check().map_err(PerceptionError::Config)?;
-    let mut critic = spec.size(ds, CriticConfig::tiny(HeadKind::Flow))?;
-    critic.image_size = cfg.image_size;
     let split = tc.split.split(ds.num_episodes())?;
     let train = Frames::load(
         ds,
         &spec,
-        &critic,
+        cfg.image_size,
         (&split.train, tc.stride, tc.threads),
         progress,
         "training",
@@ -996,7 +997,7 @@ pub fn pretrain(
     let val = Frames::load(
         ds,
         &spec,
-        &critic,
+        cfg.image_size,
         (&split.val, tc.stride, tc.threads),
         progress,
         "validation",

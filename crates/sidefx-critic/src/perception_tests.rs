@@ -336,6 +336,67 @@ fn an_encoder_learns_where_the_block_is_and_a_critic_keeps_its_stages_fixed() {
         fresh_conv[fresh_conv.len() - outs..]
     );
 
+    // Freezing keeps the stages from training and leaves the token map
+    // training. (Training itself never reaches the stages either way:
+    // their features are computed once.)
+    let ad = device.clone().autodiff();
+    let trainable = |c: &crate::model::Critic| -> Vec<bool> {
+        struct Grads(Vec<bool>);
+        impl burn::module::ModuleVisitor for Grads {
+            fn visit_float<const D: usize>(
+                &mut self,
+                p: &burn::module::Param<burn::tensor::Tensor<D>>,
+            ) {
+                self.0
+                    .push(burn::module::Parameter::is_require_grad(&p.val()));
+            }
+        }
+        let mut g = Grads(Vec::new());
+        c.obs.as_ref().unwrap().conv.as_ref().unwrap().visit(&mut g);
+        g.0
+    };
+    let on_ad = checkpoint::load(&run.join(BEST), &ad).unwrap().critic;
+    assert!(trainable(&on_ad).iter().all(|&t| t));
+    let frozen = trainable(&on_ad.with_frozen_camera_stages());
+    assert!(
+        frozen[..frozen.len() - outs].iter().all(|&t| !t),
+        "{frozen:?}"
+    );
+    assert!(
+        frozen[frozen.len() - outs..].iter().all(|&t| t),
+        "{frozen:?}"
+    );
+
+    // Each window's cached features are its own frame's: a batch of two
+    // windows of different episodes carries what the stages make of its
+    // images.
+    let window = sidefx_core::WindowConfig::new(50, 10, sidefx_core::EndPolicy::Pad).unwrap();
+    let mut set =
+        crate::data::ChunkSet::load(&ds, &spec, &cfg, window, &[0, 3], 1, &|| {}).unwrap();
+    let stages = |x| critic.camera_stage_features(x).unwrap();
+    set.cache_camera_features(&stages, 3, &device);
+    let loaded = checkpoint::load(&run.join(BEST), &device).unwrap();
+    let p = loaded.meta.processor();
+    let last = set.samples.len() - 1;
+    let (x, _, _) = set.batch(&[1, last], &p, &device);
+    let cached = x.camera_features.clone().unwrap();
+    let fresh = critic
+        .camera_stage_features(x.images.clone().reshape([2, 3, SIZE, SIZE]))
+        .unwrap();
+    let [_, c, gh, gw] = fresh.dims();
+    let (cached, fresh) = (
+        cached.into_data().try_to_vec::<f32>().unwrap(),
+        fresh
+            .reshape([2, 1, c, gh, gw])
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap(),
+    );
+    assert_eq!(cached.len(), fresh.len());
+    for (p, q) in cached.iter().zip(&fresh) {
+        assert!((p - q).abs() < 1e-5, "{p} against {q}");
+    }
+
     // Scoring from images equals what training's cached features gave.
     let trained = TrainedCritic::load(&run.join(BEST), &device).unwrap();
     let mut obs = Observation {
