@@ -3,10 +3,12 @@
 
 use crate::args::DeviceArg;
 use crate::progress::Bars;
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use clap::Args;
 use sidefx_critic::optim::OptimConfig;
-use sidefx_critic::perception::{EncoderConfig, PretrainConfig, evaluate, pretrain};
+use sidefx_critic::perception::{
+    EncoderConfig, PretrainConfig, evaluate, pretrain, write_perceived,
+};
 use sidefx_critic::split::SplitConfig;
 use sidefx_dataset::Dataset;
 use std::path::PathBuf;
@@ -18,14 +20,24 @@ pub struct PerceiveArgs {
     /// generate --environment-state`).
     #[arg(long)]
     pub data: PathBuf,
-    /// Folder for `encoder.sfxe`.
-    #[arg(long, default_value = "sidefx-encoder")]
-    pub out: PathBuf,
+    /// Folder for `encoder.sfxe` (default `sidefx-encoder`); with
+    /// --state-from, the dataset copy.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
     /// Judge this encoder (a folder or `encoder.sfxe`) on --data instead of
     /// training one: its validation episodes when --data is what it trained
     /// on, else every episode, every --stride frames.
     #[arg(long)]
     pub evaluate: Option<PathBuf>,
+    /// Write --out, a copy of --data whose `observation.environment_state`
+    /// is what this encoder reads from the cameras, every --stride frames
+    /// (the frames between hold the last): a privileged critic trained on
+    /// it (`train --privileged`) reads the scene as the cameras show it.
+    #[arg(long, conflicts_with = "evaluate")]
+    pub state_from: Option<PathBuf>,
+    /// With --state-from: replace an existing --out.
+    #[arg(long)]
+    pub overwrite: bool,
     /// The critic's split, so its held-out episodes stay unseen: the same
     /// flags and defaults as `sidefx train`.
     #[arg(long, default_value_t = SplitConfig::default().held_out)]
@@ -84,6 +96,34 @@ pub struct PerceiveArgs {
 
 pub fn run(a: PerceiveArgs) -> Result<ExitCode> {
     let ds = Dataset::open(&a.data).with_context(|| format!("opening {}", a.data.display()))?;
+    if let Some(enc) = &a.state_from {
+        let Some(out) = &a.out else {
+            bail!("--state-from writes a dataset copy: name it with --out");
+        };
+        let bars = Bars::new();
+        let s = write_perceived(
+            &ds,
+            enc,
+            (a.stride, a.threads),
+            (out, a.overwrite),
+            &a.device.open()?,
+            &bars,
+        )?;
+        bars.finish();
+        if a.json {
+            println!("{}", serde_json::to_string_pretty(&s)?);
+        } else {
+            println!(
+                "wrote {}: {} episodes, the state read at {} frames, {} data files rewritten, in {:.0} s",
+                s.out.display(),
+                s.episodes,
+                s.frames_read,
+                s.data_files,
+                s.seconds
+            );
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
     if let Some(file) = &a.evaluate {
         let bars = Bars::new();
         let f = evaluate(&ds, file, a.stride, &a.device.open()?, &bars)?;
@@ -143,7 +183,8 @@ pub fn run(a: PerceiveArgs) -> Result<ExitCode> {
         threads: a.threads,
     };
     let bars = Bars::new();
-    let s = pretrain(&ds, cfg, tc, &a.out, &a.device.open()?, &bars)?;
+    let out = a.out.unwrap_or_else(|| PathBuf::from("sidefx-encoder"));
+    let s = pretrain(&ds, cfg, tc, &out, &a.device.open()?, &bars)?;
     bars.finish();
     if a.json {
         println!("{}", serde_json::to_string_pretty(&s)?);
@@ -160,7 +201,7 @@ pub fn run(a: PerceiveArgs) -> Result<ExitCode> {
         println!(
             "  use it: sidefx train --data {} --camera-init {} …",
             a.data.display(),
-            a.out.display()
+            out.display()
         );
     }
     Ok(ExitCode::SUCCESS)

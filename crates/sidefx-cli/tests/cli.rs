@@ -446,6 +446,27 @@ fn train_then_eval_a_tiny_critic() {
         "{err}"
     );
     assert!(!enc.join("encoder.sfxe").exists());
+    // Reading the state into a copy needs the copy's name, and an encoder.
+    let copy = dir.path().join("perceived");
+    let out = sidefx(&["perceive", "--data", p(&ds), "--state-from", p(&enc)]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--out"));
+    let out = sidefx(&[
+        "perceive",
+        "--data",
+        p(&ds),
+        "--state-from",
+        p(&enc),
+        "--out",
+        p(&copy),
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains(p(&enc)) && err.contains("No such file"),
+        "{err}"
+    );
+    assert!(!copy.exists());
     // The same folder again without --resume is refused, naming the flag.
     let again = sidefx(&train);
     assert!(!again.status.success());

@@ -79,6 +79,8 @@ pub enum PerceptionError {
         path: PathBuf,
         source: std::io::Error,
     },
+    #[error(transparent)]
+    Dataset(#[from] sidefx_dataset::DatasetError),
 }
 
 /// The encoder's shape.
@@ -415,6 +417,76 @@ impl TargetLayout {
         }
     }
 
+    /// Numbers of one environment state in the dataset's slot layout.
+    pub fn state_len(&self) -> usize {
+        self.slot * (self.objects.len() + self.zones.len())
+    }
+
+    /// The environment state, in the dataset's own slot layout, that the
+    /// raw target `row` describes: the inverse of [`TargetLayout::target`]
+    /// up to what the target leaves out. Each row whose presence flag
+    /// exceeds one half fills the next free object (or zone) slot, colour
+    /// group by colour group, with its colour, centre, heading (the one of
+    /// `4ψ`'s four that lies in (−45°, 45°]), tilt, hold and extents; the
+    /// roles stay 0, and so does a zone's height. Rows beyond the
+    /// dataset's slots are dropped.
+    pub fn state_of(&self, row: &[f32], out: &mut Vec<f32>) {
+        let start = out.len();
+        out.resize(start + self.state_len(), 0.0);
+        let state = &mut out[start..];
+        let [
+            is_object,
+            is_zone,
+            x,
+            y,
+            z,
+            sin,
+            cos,
+            tilt,
+            held,
+            hx,
+            hy,
+            hz,
+        ] = self.fields;
+        let (mut objects, mut zones) = (self.objects.iter(), self.zones.iter());
+        let mut at = 0;
+        for g in 0..self.groups() {
+            for _ in 0..self.object_ranks {
+                let r = &row[at..at + OBJECT_ROW];
+                at += OBJECT_ROW;
+                if r[0] <= 0.5 {
+                    continue;
+                }
+                let Some(&i) = objects.next() else { continue };
+                let s = &mut state[i * self.slot..(i + 1) * self.slot];
+                let yaw = r[4].atan2(r[5]) / 4.0;
+                s[is_object] = 1.0;
+                [s[x], s[y], s[z]] = [r[1], r[2], r[3]];
+                [s[sin], s[cos]] = [yaw.sin(), yaw.cos()];
+                [s[tilt], s[held]] = [r[6], r[7]];
+                [s[hx], s[hy], s[hz]] = [r[8], r[9], r[10]];
+                if let Some(&c) = self.colours.get(g) {
+                    s[c] = 1.0;
+                }
+            }
+            for _ in 0..self.zone_ranks {
+                let r = &row[at..at + ZONE_ROW];
+                at += ZONE_ROW;
+                if r[0] <= 0.5 {
+                    continue;
+                }
+                let Some(&i) = zones.next() else { continue };
+                let s = &mut state[i * self.slot..(i + 1) * self.slot];
+                s[is_zone] = 1.0;
+                [s[x], s[y]] = [r[1], r[2]];
+                [s[hx], s[hy]] = [r[3], r[4]];
+                if let Some(&c) = self.colours.get(g) {
+                    s[c] = 1.0;
+                }
+            }
+        }
+    }
+
     /// Units of the target's numbers: centres and extents in
     /// [`POSITION_UNIT`], half sizes in [`SIZE_UNIT`]; flags, headings and
     /// tilt (rad) as they are. A fixed scale rather than each number's
@@ -707,10 +779,24 @@ impl Frames {
     /// Images `[b, cams, 3, s, s]`, standardised targets and their loss
     /// weights `[b, n]` of samples `idx`.
     fn batch(&self, idx: &[usize], n: usize, device: &Device) -> (Tensor<5>, Tensor<2>, Tensor<2>) {
-        let (s, cams) = (self.set.image_size, self.set.cameras);
-        let mut images = Vec::with_capacity(idx.len() * cams * 3 * s * s);
         let mut targets = Vec::with_capacity(idx.len() * n);
         let mut mask = Vec::with_capacity(idx.len() * n);
+        for &i in idx {
+            targets.extend_from_slice(&self.targets[i * n..(i + 1) * n]);
+            mask.extend_from_slice(&self.mask[i * n..(i + 1) * n]);
+        }
+        let b = idx.len();
+        (
+            self.images(idx, device),
+            Tensor::from_data(TensorData::new(targets, [b, n]), device),
+            Tensor::from_data(TensorData::new(mask, [b, n]), device),
+        )
+    }
+
+    /// Images `[b, cams, 3, s, s]` of samples `idx`.
+    fn images(&self, idx: &[usize], device: &Device) -> Tensor<5> {
+        let (s, cams) = (self.set.image_size, self.set.cameras);
+        let mut images = Vec::with_capacity(idx.len() * cams * 3 * s * s);
         for &i in idx {
             let smp = &self.set.samples[i];
             let bytes = self.set.episodes[smp.episode]
@@ -719,15 +805,8 @@ impl Frames {
             for cam in bytes.chunks_exact(s * s * 3) {
                 push_chw(cam, &mut images);
             }
-            targets.extend_from_slice(&self.targets[i * n..(i + 1) * n]);
-            mask.extend_from_slice(&self.mask[i * n..(i + 1) * n]);
         }
-        let b = idx.len();
-        (
-            Tensor::from_data(TensorData::new(images, [b, cams, 3, s, s]), device),
-            Tensor::from_data(TensorData::new(targets, [b, n]), device),
-            Tensor::from_data(TensorData::new(mask, [b, n]), device),
-        )
+        Tensor::from_data(TensorData::new(images, [idx.len(), cams, 3, s, s]), device)
     }
 }
 
@@ -878,16 +957,7 @@ pub fn evaluate(
 ) -> Result<EncoderFigures, PerceptionError> {
     let enc = load(path, device)?;
     let meta = &enc.meta;
-    let spec = DataSpec::standard(ds, meta.config.cameras)?.with_environment_target();
-    if spec.cameras != meta.cameras {
-        return Err(PerceptionError::Config(format!(
-            "{}: the encoder reads cameras {:?}, {} has {:?}",
-            encoder_file(path).display(),
-            meta.cameras,
-            ds.root().display(),
-            spec.cameras
-        )));
-    }
+    let spec = cameras_of(ds, path, meta)?.with_environment_target();
     let episodes: Vec<u64> = match meta.dataset.check(ds) {
         Ok(()) => meta.split.val.clone(),
         Err(_) => (0..ds.num_episodes() as u64).collect(),
@@ -911,6 +981,160 @@ pub fn evaluate(
         &pred,
         loss,
     ))
+}
+
+/// The loading spec of `ds`'s cameras, which must be those the encoder of
+/// `path` reads.
+fn cameras_of(ds: &Dataset, path: &Path, meta: &EncoderMeta) -> Result<DataSpec, PerceptionError> {
+    let spec = DataSpec::standard(ds, meta.config.cameras)?;
+    if spec.cameras != meta.cameras {
+        return Err(PerceptionError::Config(format!(
+            "{}: the encoder reads cameras {:?}, {} has {:?}",
+            encoder_file(path).display(),
+            meta.cameras,
+            ds.root().display(),
+            spec.cameras
+        )));
+    }
+    Ok(spec)
+}
+
+/// The scene's state as an encoder reads it from a dataset's cameras, in
+/// the slot layout of the dataset the encoder was trained on.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Perceived {
+    /// Numbers per state.
+    pub width: usize,
+    /// The frames read, in episode and frame order.
+    pub frames: Vec<(u64, usize)>,
+    /// `frames.len() × width`.
+    pub states: Vec<f32>,
+}
+
+impl Perceived {
+    /// The state read at `frame` of `episode`, or at the last frame read
+    /// before it; `None` before the episode's first.
+    pub fn at(&self, episode: u64, frame: usize) -> Option<&[f32]> {
+        let i = self.frames.partition_point(|&k| k <= (episode, frame));
+        let &(e, _) = self.frames.get(i.checked_sub(1)?)?;
+        (e == episode).then(|| &self.states[(i - 1) * self.width..i * self.width])
+    }
+}
+
+/// What the encoder of `path` reads of every episode of `ds`, frames
+/// `stride` apart from each episode's first. Needs the cameras and the
+/// labels the critic's loader reads, not the environment state.
+pub fn perceive(
+    ds: &Dataset,
+    path: &Path,
+    (stride, threads): (usize, usize),
+    device: &Device,
+    progress: &dyn Progress,
+) -> Result<Perceived, PerceptionError> {
+    let enc = load(path, device)?;
+    let meta = &enc.meta;
+    let spec = cameras_of(ds, path, meta)?;
+    let episodes: Vec<u64> = (0..ds.num_episodes() as u64).collect();
+    let frames = Frames::load(
+        ds,
+        &spec,
+        meta.config.image_size,
+        (&episodes, stride, threads),
+        progress,
+        "frames",
+    )?;
+    let (n, width) = (meta.layout.len(), meta.layout.state_len());
+    let samples = &frames.set.samples;
+    let mut out = Perceived {
+        width,
+        frames: Vec::with_capacity(samples.len()),
+        states: Vec::with_capacity(samples.len() * width),
+    };
+    let all: Vec<usize> = (0..samples.len()).collect();
+    for idx in all.chunks(64) {
+        let pred = enc.encoder.forward(frames.images(idx, device));
+        let pred = pred
+            .into_data()
+            .try_to_vec::<f32>()
+            .expect("f32 predictions");
+        for (&i, row) in idx.iter().zip(pred.chunks_exact(n)) {
+            let raw: Vec<f32> = row
+                .iter()
+                .zip(&meta.mean)
+                .zip(&meta.std)
+                .map(|((v, m), s)| v * s + m)
+                .collect();
+            meta.layout.state_of(&raw, &mut out.states);
+            let s = &samples[i];
+            out.frames
+                .push((frames.set.episodes[s.episode].index, s.window.start));
+        }
+    }
+    Ok(out)
+}
+
+/// What [`write_perceived`] wrote.
+#[derive(Debug, Clone, Serialize)]
+pub struct PerceivedCopy {
+    pub out: PathBuf,
+    pub episodes: usize,
+    /// Frames the encoder read (the others hold the last read state).
+    pub frames_read: usize,
+    pub data_files: u64,
+    pub seconds: f64,
+}
+
+/// Writes `out`, a copy of `ds` whose `observation.environment_state` is
+/// what the encoder of `path` reads from its cameras ([`perceive`]): every
+/// `stride` frames, each frame between holding the last state read. A
+/// privileged critic trained on the copy (`train --privileged`) reads the
+/// scene as the cameras show it, through a perception trained on dense
+/// state rather than on side-effect labels. `ds` must declare the feature
+/// in the encoder's layout; everything else is carried over.
+pub fn write_perceived(
+    ds: &Dataset,
+    path: &Path,
+    (stride, threads): (usize, usize),
+    (out, overwrite): (&Path, bool),
+    device: &Device,
+    progress: &dyn Progress,
+) -> Result<PerceivedCopy, PerceptionError> {
+    let started = std::time::Instant::now();
+    let width = read_meta(path)?.layout.state_len();
+    let declared = ds.features().get(ENVIRONMENT_STATE).map(|f| f.numel());
+    if declared != Some(width) {
+        return Err(PerceptionError::Target {
+            root: ds.root().to_path_buf(),
+            detail: format!(
+                "the perceived state takes a `{ENVIRONMENT_STATE}` feature of {width} numbers (the layout of the encoder's dataset); this one has {}",
+                declared.map_or("none".to_string(), |n| n.to_string())
+            ),
+        });
+    }
+    let seen = perceive(ds, path, (stride, threads), device, progress)?;
+    let mut values = Vec::with_capacity(ds.num_episodes());
+    for ep in ds.episodes() {
+        let mut v = Vec::with_capacity(ep.length as usize * width);
+        for f in 0..ep.length as usize {
+            let state = seen
+                .at(ep.index, f)
+                .ok_or_else(|| PerceptionError::Target {
+                    root: ds.root().to_path_buf(),
+                    detail: format!("episode {}: no frame read before frame {f}", ep.index),
+                })?;
+            v.extend_from_slice(state);
+        }
+        values.push(sidefx_dataset::NumericVec::Float32(v));
+    }
+    let copied =
+        sidefx_dataset::rewrite::replace_feature(ds, ENVIRONMENT_STATE, values, out, overwrite)?;
+    Ok(PerceivedCopy {
+        out: out.to_path_buf(),
+        episodes: ds.num_episodes(),
+        frames_read: seen.frames.len(),
+        data_files: copied.data_files,
+        seconds: started.elapsed().as_secs_f64(),
+    })
 }
 
 /// The best encoder so far, kept in memory: the file is written once, with

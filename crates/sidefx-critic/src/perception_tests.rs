@@ -243,6 +243,11 @@ fn pretrain_config(held_out: usize) -> PretrainConfig {
     }
 }
 
+/// The frame read last at or before `frame`, every third.
+fn read_before(frame: u64) -> usize {
+    frame as usize / 3 * 3
+}
+
 fn encoder_config() -> EncoderConfig {
     EncoderConfig {
         cameras: 1,
@@ -282,6 +287,44 @@ fn an_encoder_learns_where_the_block_is_and_a_critic_keeps_its_stages_fixed() {
     assert_eq!(
         (again.rows[0].colour.as_str(), again.rows[0].rank),
         ("red", 0)
+    );
+    // The state it reads, written into a copy every third frame, each
+    // frame between holding the last; the red block where it is.
+    let seen = perception::perceive(&ds, &enc_dir, (3, 1), &device, &Quiet).unwrap();
+    assert_eq!(seen.frames.len(), 14 * 20);
+    let copy_dir = dir.path().join("perceived");
+    let c = perception::write_perceived(&ds, &enc_dir, (3, 1), (&copy_dir, false), &device, &Quiet)
+        .unwrap();
+    assert_eq!((c.episodes, c.frames_read), (14, 14 * 20));
+    let copy = Dataset::open(&copy_dir).unwrap();
+    let cols = sidefx_dataset::Columns::Only(vec![ENVIRONMENT_STATE.to_string()]);
+    let (mut off, mut count) = (0.0, 0);
+    for e in [0u64, 5] {
+        let truth = ds.episode_frames(e, &cols).unwrap();
+        let read = copy.episode_frames(e, &cols).unwrap();
+        for (t, r) in truth.iter().zip(&read) {
+            let r = r.values[ENVIRONMENT_STATE].as_f32().unwrap();
+            let f = read_before(t.frame_index);
+            assert_eq!(
+                r,
+                seen.at(e, f).unwrap(),
+                "episode {e} frame {}",
+                t.frame_index
+            );
+            assert_eq!(seen.at(e, t.frame_index as usize), seen.at(e, f));
+            let t = t.values[ENVIRONMENT_STATE].as_f32().unwrap();
+            // The object slot: present, red, no role; the zone's slot.
+            assert_eq!((r[0], r[16], r[12], r[14]), (1.0, 1.0, 0.0, 0.0));
+            assert_eq!(r[2 * SLOT + 1], 1.0);
+            off += ((r[2] - t[2]) as f64).hypot((r[3] - t[3]) as f64);
+            count += 1;
+        }
+    }
+    assert!(
+        100.0 * off / count as f64 <= 2.0 * s.figures.position_error_cm.max(1.0),
+        "{} cm off against {:?}",
+        100.0 * off / count as f64,
+        s.figures
     );
     let spec = DataSpec::standard(&ds, 1).unwrap();
     let meta = perception::read_meta(&enc_dir).unwrap();
@@ -514,5 +557,46 @@ fn a_dataset_without_the_scene_state_is_refused_by_name() {
     assert!(
         e.contains(ENVIRONMENT_STATE) && e.contains("no field `is_object`"),
         "{e}"
+    );
+}
+
+#[test]
+fn a_target_turns_back_into_a_state_in_the_datasets_slots() {
+    let names = serde_json::json!(names(&["object0", "object1", "object2", "zone0"]));
+    let blue = object(0.1, 0.2, 0.3, 1, true);
+    let red = object(0.4, -0.1, 1.0, 0, false);
+    let left = object(-0.2, 0.0, -0.2, 0, true);
+    let scene = [blue.clone(), red.clone(), left.clone(), zone(0.3, 0.3)].concat();
+    let layout = TargetLayout::from_names(&names)
+        .unwrap()
+        .fitted_to(std::iter::once(scene.as_slice()));
+    assert_eq!(layout.state_len(), scene.len());
+    let mut target = Vec::new();
+    layout.target(&scene, &mut target);
+    let mut state = Vec::new();
+    layout.state_of(&target, &mut state);
+    // Colour by colour, each in x order: red's left block, red's, then
+    // blue's; the zone in the zone's slot.
+    let slot = |i: usize| &state[i * SLOT..(i + 1) * SLOT];
+    assert_eq!((slot(0)[2], slot(1)[2], slot(2)[2]), (-0.2, 0.4, 0.1));
+    assert_eq!((slot(0)[16], slot(2)[17]), (1.0, 1.0));
+    assert_eq!(&slot(3)[..4], &[0.0, 1.0, 0.3, 0.3]);
+    // What the target holds is kept: the state gives the same target.
+    let mut again = Vec::new();
+    layout.target(&state, &mut again);
+    for (a, b) in target.iter().zip(&again) {
+        assert!((a - b).abs() < 1e-5, "{target:?} against {again:?}");
+    }
+    // The heading within a quarter turn; the roles are unknown.
+    assert!((slot(1)[5] - (1.0f32 - std::f32::consts::FRAC_PI_2).sin()).abs() < 1e-5);
+    assert!(state.chunks(SLOT).all(|s| s[12..16] == [0.0; 4]));
+    // An unsure row (presence one half or less) is no object.
+    let mut unsure = target.clone();
+    unsure[0] = 0.5;
+    let mut fewer = Vec::new();
+    layout.state_of(&unsure, &mut fewer);
+    assert_eq!(
+        (fewer[2], fewer[SLOT + 2], fewer[2 * SLOT]),
+        (0.4, 0.1, 0.0)
     );
 }

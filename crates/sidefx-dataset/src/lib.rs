@@ -16,6 +16,7 @@ pub mod labels;
 pub mod merge;
 pub mod reader;
 pub mod relabel;
+pub mod rewrite;
 pub mod schema;
 pub mod stats;
 pub mod summary;

@@ -60,15 +60,7 @@ impl ColumnBuffer {
     /// The Arrow column; `field` is its schema field.
     pub fn to_array(&self, field: &Field) -> ArrayRef {
         match self {
-            ColumnBuffer::Numeric(v) => {
-                let flat = numeric_array(v);
-                match field.data_type() {
-                    DataType::FixedSizeList(item, n) => {
-                        Arc::new(FixedSizeListArray::new(item.clone(), *n, flat, None))
-                    }
-                    _ => flat,
-                }
-            }
+            ColumnBuffer::Numeric(v) => numeric_column(v, field),
             ColumnBuffer::Strings(s) => {
                 let mut b = StringBuilder::with_capacity(s.len(), s.iter().map(String::len).sum());
                 s.iter().for_each(|x| b.append_value(x));
@@ -87,6 +79,18 @@ impl ColumnBuffer {
             }
             ColumnBuffer::Frames { .. } => unreachable!("video frames have no data column"),
         }
+    }
+}
+
+/// The Arrow column of numeric values `v`; `field` is its schema field
+/// (a fixed-size list for a vector feature).
+pub(crate) fn numeric_column(v: &NumericVec, field: &Field) -> ArrayRef {
+    let flat = numeric_array(v);
+    match field.data_type() {
+        DataType::FixedSizeList(item, n) => {
+            Arc::new(FixedSizeListArray::new(item.clone(), *n, flat, None))
+        }
+        _ => flat,
     }
 }
 

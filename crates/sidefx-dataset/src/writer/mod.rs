@@ -14,6 +14,7 @@
 //! directory, never a dataset that reads as complete.
 
 mod buffer;
+pub(crate) use buffer::numeric_column;
 mod meta;
 pub(crate) use meta::{stat_column, stat_field, stat_keys, write_json};
 mod rolling;
