@@ -66,6 +66,12 @@ pub struct PerceiveArgs {
     /// colours, as CoordConv.
     #[arg(long)]
     pub coords: bool,
+    /// Match each colour's predicted object rows to its objects before the
+    /// loss, as DETR matches its queries (a row is then "one of the red
+    /// blocks", not "the n-th from the left"). With --evaluate: judge the
+    /// encoder's rows so matched.
+    #[arg(long = "match")]
+    pub matching: bool,
     /// Frames between the frames trained on.
     #[arg(long, default_value_t = PretrainConfig::default().stride)]
     pub stride: usize,
@@ -126,7 +132,7 @@ pub fn run(a: PerceiveArgs) -> Result<ExitCode> {
     }
     if let Some(file) = &a.evaluate {
         let bars = Bars::new();
-        let f = evaluate(&ds, file, a.stride, &a.device.open()?, &bars)?;
+        let f = evaluate(&ds, file, (a.stride, a.matching), &a.device.open()?, &bars)?;
         bars.finish();
         if a.json {
             println!("{}", serde_json::to_string_pretty(&f)?);
@@ -181,6 +187,7 @@ pub fn run(a: PerceiveArgs) -> Result<ExitCode> {
             .with_weight_decay(base.optim.weight_decay),
         seed: a.seed,
         threads: a.threads,
+        matching: a.matching,
     };
     let bars = Bars::new();
     let out = a.out.unwrap_or_else(|| PathBuf::from("sidefx-encoder"));

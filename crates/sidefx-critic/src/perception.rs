@@ -143,6 +143,12 @@ pub struct PretrainConfig {
     pub optim: OptimConfig,
     pub seed: u64,
     pub threads: usize,
+    /// Match each colour's predicted object rows to its objects before the
+    /// loss ([`TargetLayout::matched`]), as DETR matches its queries: a row
+    /// then means "one of the red blocks", not "the n-th from the left",
+    /// which swaps between frames when look-alikes line up.
+    #[serde(default)]
+    pub matching: bool,
 }
 
 impl Default for PretrainConfig {
@@ -161,6 +167,7 @@ impl Default for PretrainConfig {
                 .with_weight_decay(0.0),
             seed: 0,
             threads: 0,
+            matching: false,
         }
     }
 }
@@ -417,6 +424,37 @@ impl TargetLayout {
         }
     }
 
+    /// `target` (a raw target) with each colour's object rows reordered to
+    /// fit `pred` (a raw prediction) best: each present object goes to a
+    /// different row, the assignment minimising the summed cost of planar
+    /// distance (in [`POSITION_UNIT`]s, squared) and the row's doubt
+    /// (`1 − presence`, squared); the rows left over are empty. Exact for
+    /// up to [`MATCH_EXACT`] rows a colour, greedy (cheapest pair first)
+    /// above. Zones keep their order: a colour has at most one or two.
+    pub fn matched(&self, pred: &[f32], target: &[f32], out: &mut Vec<f32>) {
+        let start = out.len();
+        out.extend_from_slice(target);
+        let ranks = self.object_ranks;
+        for g in 0..self.groups() {
+            let row = |r: usize| g * self.group() + r * OBJECT_ROW;
+            let objects: Vec<usize> = (0..ranks).filter(|&r| target[row(r)] > 0.5).collect();
+            let cost = |p: usize, t: usize| {
+                let (a, b) = (&pred[row(p)..], &target[row(t)..]);
+                let d = ((a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)) / POSITION_UNIT.powi(2);
+                d + (1.0 - a[0]).powi(2)
+            };
+            let rows = assign(ranks, objects.len(), &|p, k| cost(p, objects[k]));
+            let out = &mut out[start..];
+            for r in 0..ranks {
+                out[row(r)..row(r) + OBJECT_ROW].fill(0.0);
+            }
+            for (k, &r) in rows.iter().enumerate() {
+                let t = row(objects[k]);
+                out[row(r)..row(r) + OBJECT_ROW].copy_from_slice(&target[t..t + OBJECT_ROW]);
+            }
+        }
+    }
+
     /// Numbers of one environment state in the dataset's slot layout.
     pub fn state_len(&self) -> usize {
         self.slot * (self.objects.len() + self.zones.len())
@@ -506,6 +544,67 @@ impl TargetLayout {
             }
         }
         out
+    }
+}
+
+/// Rows a colour may have for [`TargetLayout::matched`] to search every
+/// assignment (720 at most).
+pub const MATCH_EXACT: usize = 6;
+
+/// The rows (of `rows`) each of `items` goes to, all different, minimising
+/// the summed `cost(row, item)`.
+fn assign(rows: usize, items: usize, cost: &dyn Fn(usize, usize) -> f32) -> Vec<usize> {
+    if items == 0 {
+        return Vec::new();
+    }
+    if rows <= MATCH_EXACT {
+        let mut best = (f32::INFINITY, Vec::new());
+        let mut taken = vec![false; rows];
+        let mut now = Vec::with_capacity(items);
+        search(rows, items, cost, (&mut taken, &mut now, 0.0), &mut best);
+        return best.1;
+    }
+    let mut pairs: Vec<(f32, usize, usize)> = (0..rows)
+        .flat_map(|r| (0..items).map(move |k| (r, k)))
+        .map(|(r, k)| (cost(r, k), r, k))
+        .collect();
+    pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut out = vec![usize::MAX; items];
+    let mut taken = vec![false; rows];
+    for (_, r, k) in pairs {
+        if out[k] == usize::MAX && !taken[r] {
+            (out[k], taken[r]) = (r, true);
+        }
+    }
+    out
+}
+
+/// Depth-first search over assignments, item by item, pruned by the best
+/// so far; ties keep the first found (rows in order), so the result is
+/// deterministic.
+fn search(
+    rows: usize,
+    items: usize,
+    cost: &dyn Fn(usize, usize) -> f32,
+    (taken, now, sum): (&mut Vec<bool>, &mut Vec<usize>, f32),
+    best: &mut (f32, Vec<usize>),
+) {
+    if sum >= best.0 {
+        return;
+    }
+    let k = now.len();
+    if k == items {
+        *best = (sum, now.clone());
+        return;
+    }
+    for r in 0..rows {
+        if !taken[r] {
+            taken[r] = true;
+            now.push(r);
+            search(rows, items, cost, (taken, now, sum + cost(r, k)), best);
+            now.pop();
+            taken[r] = false;
+        }
     }
 }
 
@@ -715,6 +814,10 @@ struct Frames {
     raw: Vec<f32>,
     /// Each target number's weight in the loss ([`TargetLayout::mask`]).
     mask: Vec<f32>,
+    /// What the targets were made with, for matching them to predictions.
+    layout: Option<TargetLayout>,
+    mean: Vec<f32>,
+    std: Vec<f32>,
 }
 
 impl Frames {
@@ -742,6 +845,9 @@ impl Frames {
             targets: Vec::new(),
             raw: Vec::new(),
             mask: Vec::new(),
+            layout: None,
+            mean: Vec::new(),
+            std: Vec::new(),
         })
     }
 
@@ -765,6 +871,7 @@ impl Frames {
         }
         self.raw = raw;
         self.mask = mask;
+        self.layout = Some(layout.clone());
         self
     }
 
@@ -774,23 +881,46 @@ impl Frames {
             .chunks_exact(mean.len())
             .flat_map(|row| row.iter().zip(mean).zip(std).map(|((v, m), s)| (v - m) / s))
             .collect();
+        (self.mean, self.std) = (mean.to_vec(), std.to_vec());
     }
 
-    /// Images `[b, cams, 3, s, s]`, standardised targets and their loss
-    /// weights `[b, n]` of samples `idx`.
-    fn batch(&self, idx: &[usize], n: usize, device: &Device) -> (Tensor<5>, Tensor<2>, Tensor<2>) {
-        let mut targets = Vec::with_capacity(idx.len() * n);
-        let mut mask = Vec::with_capacity(idx.len() * n);
-        for &i in idx {
-            targets.extend_from_slice(&self.targets[i * n..(i + 1) * n]);
-            mask.extend_from_slice(&self.mask[i * n..(i + 1) * n]);
+    /// Raw targets, standardised targets and their loss weights of samples
+    /// `idx`: as made, or with each colour's object rows matched to `pred`
+    /// (those samples' standardised predictions).
+    fn targets_for(&self, idx: &[usize], pred: Option<&[f32]>) -> [Vec<f32>; 3] {
+        let n = self.mean.len();
+        let mut out = [
+            Vec::with_capacity(idx.len() * n),
+            Vec::with_capacity(idx.len() * n),
+            Vec::with_capacity(idx.len() * n),
+        ];
+        let layout = self.layout.as_ref().expect("targets made");
+        for (j, &i) in idx.iter().enumerate() {
+            let raw = &self.raw[i * n..(i + 1) * n];
+            let Some(pred) = pred else {
+                out[0].extend_from_slice(raw);
+                out[1].extend_from_slice(&self.targets[i * n..(i + 1) * n]);
+                out[2].extend_from_slice(&self.mask[i * n..(i + 1) * n]);
+                continue;
+            };
+            let p: Vec<f32> = pred[j * n..(j + 1) * n]
+                .iter()
+                .zip(&self.mean)
+                .zip(&self.std)
+                .map(|((v, m), s)| v * s + m)
+                .collect();
+            let at = out[0].len();
+            layout.matched(&p, raw, &mut out[0]);
+            let row = out[0][at..].to_vec();
+            layout.mask(&row, &mut out[2]);
+            out[1].extend(
+                row.iter()
+                    .zip(&self.mean)
+                    .zip(&self.std)
+                    .map(|((v, m), s)| (v - m) / s),
+            );
         }
-        let b = idx.len();
-        (
-            self.images(idx, device),
-            Tensor::from_data(TensorData::new(targets, [b, n]), device),
-            Tensor::from_data(TensorData::new(mask, [b, n]), device),
-        )
+        out
     }
 
     /// Images `[b, cams, 3, s, s]` of samples `idx`.
@@ -853,8 +983,17 @@ impl Objective for EncoderObjective<'_> {
     }
 
     fn loss(&self, model: &Encoder, draw: &Vec<usize>, part: Range<usize>) -> Tensor<1> {
-        let (images, targets, mask) = self.train.batch(&draw[part], self.targets, &self.autodiff);
-        ((model.forward(images) - targets).powf_scalar(2.0) * mask).mean()
+        let (idx, n, device) = (&draw[part], self.targets, &self.autodiff);
+        let pred = model.forward(self.train.images(idx, device));
+        let host = self.tc.matching.then(|| {
+            let p = pred.clone().into_data();
+            p.try_to_vec::<f32>().expect("f32 predictions")
+        });
+        let [_, targets, mask] = self.train.targets_for(idx, host.as_deref());
+        let shape = [idx.len(), n];
+        let targets = Tensor::from_data(TensorData::new(targets, shape), device);
+        let mask = Tensor::from_data(TensorData::new(mask, shape), device);
+        ((pred - targets).powf_scalar(2.0) * mask).mean()
     }
 
     fn measures(&self) -> Option<(&'static str, Goal)> {
@@ -862,28 +1001,41 @@ impl Objective for EncoderObjective<'_> {
     }
 
     fn validate(&self, model: &Encoder) -> f64 {
-        predict(model, self.val, self.targets, &self.plain).0
+        predict(model, self.val, self.tc.matching, &self.plain).0
     }
 }
 
-/// Validation loss and standardised predictions of every sample of `frames`.
-fn predict(model: &Encoder, frames: &Frames, n: usize, device: &Device) -> (f64, Vec<f32>) {
+/// Validation loss, standardised predictions of every sample of `frames`,
+/// and the raw targets they were judged against (matched to them where
+/// `matching`).
+fn predict(
+    model: &Encoder,
+    frames: &Frames,
+    matching: bool,
+    device: &Device,
+) -> (f64, Vec<f32>, Vec<f32>) {
     let all: Vec<usize> = (0..frames.set.samples.len()).collect();
+    let n = frames.mean.len();
     let mut out = Vec::with_capacity(all.len() * n);
+    let mut raw = Vec::with_capacity(all.len() * n);
     let mut sum = 0.0;
     for idx in all.chunks(64) {
-        let (images, targets, mask) = frames.batch(idx, n, device);
-        let pred = model.forward(images);
-        sum += ((pred.clone() - targets).powf_scalar(2.0) * mask)
-            .sum()
-            .into_scalar::<f32>() as f64;
-        out.extend(
-            pred.into_data()
-                .try_to_vec::<f32>()
-                .expect("f32 predictions"),
-        );
+        let pred = model.forward(frames.images(idx, device));
+        let pred = pred
+            .into_data()
+            .try_to_vec::<f32>()
+            .expect("f32 predictions");
+        let [r, targets, mask] = frames.targets_for(idx, matching.then_some(pred.as_slice()));
+        sum += pred
+            .iter()
+            .zip(&targets)
+            .zip(&mask)
+            .map(|((p, t), m)| ((p - t) * (p - t) * m) as f64)
+            .sum::<f64>();
+        out.extend(pred);
+        raw.extend(r);
     }
-    (sum / (all.len() * n).max(1) as f64, out)
+    (sum / (all.len() * n).max(1) as f64, out, raw)
 }
 
 /// Planar distance, cm, between present objects and `pred` (raw units):
@@ -947,11 +1099,12 @@ fn figures(
 
 /// The figures of the encoder of `path` on `ds`: on its validation
 /// episodes when `ds` is the dataset it trained on, else on every episode,
-/// frames `stride` apart.
+/// frames `stride` apart; its rows matched to the objects where it trained
+/// so or `matching` asks (a sorted encoder judged as a matched one is).
 pub fn evaluate(
     ds: &Dataset,
     path: &Path,
-    stride: usize,
+    (stride, matching): (usize, bool),
     device: &Device,
     progress: &dyn Progress,
 ) -> Result<EncoderFigures, PerceptionError> {
@@ -972,12 +1125,12 @@ pub fn evaluate(
     )?
     .with_targets(&meta.layout);
     frames.standardise(&meta.mean, &meta.std);
-    let n = meta.layout.len();
-    let (loss, pred) = predict(&enc.encoder, &frames, n, device);
+    let matching = matching || meta.train.matching;
+    let (loss, pred, raw) = predict(&enc.encoder, &frames, matching, device);
     Ok(figures(
         &meta.layout,
         (&meta.mean, &meta.std),
-        &frames.raw,
+        &raw,
         &pred,
         loss,
     ))
@@ -1269,8 +1422,8 @@ pub fn pretrain(
     };
     let encoder = best.0.unwrap_or_else(|| fitted.model.valid());
     let encoder = checkpoint::number_params(encoder);
-    let (loss, pred) = predict(&encoder, &val, n, device);
-    let figures = figures(&layout, (&mean, &std), &val.raw, &pred, loss);
+    let (loss, pred, raw) = predict(&encoder, &val, tc.matching, device);
+    let figures = figures(&layout, (&mean, &std), &raw, &pred, loss);
     let meta = EncoderMeta {
         config: cfg,
         layout,

@@ -153,6 +153,45 @@ fn the_target_gives_each_colour_its_rows_in_x_order_and_leaves_out_what_a_camera
     assert!(e.contains("no field `is_object`"), "{e}");
 }
 
+#[test]
+fn matching_gives_each_object_the_row_that_predicts_it_best() {
+    let names = serde_json::json!(names(&["object0", "object1", "object2", "zone0"]));
+    let a = object(-0.2, 0.0, 0.0, 0, true);
+    let b = object(-0.19, 0.3, 0.0, 0, true);
+    let scene = [a.clone(), b.clone(), vec![0.0; SLOT], zone(0.3, 0.3)].concat();
+    let layout = TargetLayout::from_names(&names)
+        .unwrap()
+        .fitted_to(std::iter::once(scene.as_slice()));
+    assert_eq!(layout.object_ranks, 2);
+    let mut target = Vec::new();
+    layout.target(&scene, &mut target);
+    // In x order `a` is red's first row; a prediction that places `b`
+    // first and `a` second gets the rows swapped, and nothing else moves.
+    let mut pred = target.clone();
+    pred.swap(1, 12);
+    pred.swap(2, 13);
+    let mut matched = Vec::new();
+    layout.matched(&pred, &target, &mut matched);
+    assert_eq!((matched[1], matched[2]), (-0.19, 0.3));
+    assert_eq!((matched[12], matched[13]), (-0.2, 0.0));
+    assert_eq!(&matched[22..], &target[22..]);
+    // A prediction in x order keeps the target as it is.
+    let mut same = Vec::new();
+    layout.matched(&target, &target, &mut same);
+    assert_eq!(same, target);
+    // One object, the second row sure of it: it goes there, the first
+    // row is left empty.
+    let one = [b.clone(), vec![0.0; 2 * SLOT], zone(0.3, 0.3)].concat();
+    let mut t1 = Vec::new();
+    layout.target(&one, &mut t1);
+    let mut p1 = vec![0.0; t1.len()];
+    p1[11..14].copy_from_slice(&[1.0, -0.19, 0.3]);
+    let mut m1 = Vec::new();
+    layout.matched(&p1, &t1, &mut m1);
+    assert!(m1[..11].iter().all(|&v| v == 0.0), "{m1:?}");
+    assert_eq!(&m1[11..22], &t1[..11]);
+}
+
 const CAMERA: &str = "observation.images.top";
 const SIZE: usize = 32;
 
@@ -240,6 +279,7 @@ fn pretrain_config(held_out: usize) -> PretrainConfig {
             .with_weight_decay(0.0),
         seed: 2,
         threads: 1,
+        matching: false,
     }
 }
 
@@ -280,7 +320,7 @@ fn an_encoder_learns_where_the_block_is_and_a_critic_keeps_its_stages_fixed() {
         s.figures
     );
     // Judged again from its file, on its validation frames: the same figures.
-    let again = perception::evaluate(&ds, &enc_dir, 3, &device, &Quiet).unwrap();
+    let again = perception::evaluate(&ds, &enc_dir, (3, false), &device, &Quiet).unwrap();
     assert_eq!(again.frames, s.figures.frames);
     assert!((again.position_error_cm - s.figures.position_error_cm).abs() < 1e-6);
     assert_eq!(again.rows.len(), 1, "{:?}", again.rows);
@@ -503,11 +543,12 @@ fn an_encoder_learns_where_the_block_is_and_a_critic_keeps_its_stages_fixed() {
     assert!(e.contains("--random-shift"), "{e}");
 
     // An encoder that read one of the critic's held-out episodes is refused.
-    // (A few steps: only its split matters. Made twice: same seed, same
-    // bytes.)
+    // (A few steps: only its split matters. Made twice, matching its rows:
+    // same seed, same bytes.)
     let short = || PretrainConfig {
         max_steps: 10,
         eval_every: 5,
+        matching: true,
         ..pretrain_config(0)
     };
     let peeked = dir.path().join("peeked");
