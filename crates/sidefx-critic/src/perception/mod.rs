@@ -473,12 +473,7 @@ impl Frames {
                 out[2].extend_from_slice(&self.mask[i * n..(i + 1) * n]);
                 continue;
             };
-            let p: Vec<f32> = pred[j * n..(j + 1) * n]
-                .iter()
-                .zip(&self.mean)
-                .zip(&self.std)
-                .map(|((v, m), s)| v * s + m)
-                .collect();
+            let p = raw_units(&pred[j * n..(j + 1) * n], &self.mean, &self.std);
             let at = out[0].len();
             layout.matched(&p, raw, &mut out[0]);
             let row = out[0][at..].to_vec();
@@ -508,6 +503,15 @@ impl Frames {
         }
         Tensor::from_data(TensorData::new(images, [idx.len(), cams, 3, s, s]), device)
     }
+}
+
+/// A standardised row back in raw units (`mean`, `std` per number).
+fn raw_units(row: &[f32], mean: &[f32], std: &[f32]) -> Vec<f32> {
+    row.iter()
+        .zip(mean)
+        .zip(std)
+        .map(|((v, m), s)| v * s + m)
+        .collect()
 }
 
 /// Mean of each column of `rows`.
@@ -632,7 +636,7 @@ fn figures(
     let frames = raw.len() / n.max(1);
     let pred: Vec<f32> = pred
         .chunks_exact(n)
-        .flat_map(|r| r.iter().zip(mean).zip(std).map(|((v, m), s)| v * s + m))
+        .flat_map(|r| raw_units(r, mean, std))
         .collect();
     let errors = position_errors(layout, raw, &pred);
     let baseline = position_errors(layout, raw, &mean.repeat(frames));

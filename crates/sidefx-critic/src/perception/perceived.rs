@@ -1,7 +1,7 @@
 //! The scene's state as an encoder reads it from a dataset's cameras, and a
 //! copy of the dataset that holds it.
 
-use super::{Frames, PerceptionError, cameras_of, load, read_meta};
+use super::{Frames, PerceptionError, cameras_of, load, raw_units, read_meta};
 use burn::tensor::Device;
 use serde::Serialize;
 use sidefx_core::Progress;
@@ -68,12 +68,7 @@ pub fn perceive(
             .try_to_vec::<f32>()
             .expect("f32 predictions");
         for (&i, row) in idx.iter().zip(pred.chunks_exact(n)) {
-            let raw: Vec<f32> = row
-                .iter()
-                .zip(&meta.mean)
-                .zip(&meta.std)
-                .map(|((v, m), s)| v * s + m)
-                .collect();
+            let raw = raw_units(row, &meta.mean, &meta.std);
             meta.layout.state_of(&raw, &mut out.states);
             let s = &samples[i];
             out.frames
