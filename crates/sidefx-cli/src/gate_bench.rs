@@ -67,6 +67,12 @@ pub struct GateBenchArgs {
     /// recorded held-out candidates beside the closed loop's.
     #[arg(long)]
     pub offline: Option<PathBuf>,
+    /// A camera encoder (`sidefx perceive` run or file) that reads a
+    /// privileged critic's scene state from the cameras at each decision,
+    /// as `perceive --state-from` wrote its training data (default: the
+    /// simulator's true state).
+    #[arg(long)]
+    pub state_from: Option<PathBuf>,
     /// Folder for gates.{json,md,png} and gate-decisions.json.
     #[arg(long, default_value = "sidefx-gate-bench")]
     pub out: PathBuf,
@@ -100,6 +106,7 @@ pub fn run(a: GateBenchArgs) -> Result<ExitCode> {
         readout: a.readout,
         diagnose: !a.no_diagnosis,
         offline: a.offline,
+        state_from: a.state_from,
     };
     let bars = Bars::new();
     let bench = gate_bench(&plan, &a.device.open()?, &bars)?;

@@ -146,6 +146,11 @@ impl TrainedCritic {
         }
     }
 
+    /// Where the critic's weights live (what runs beside it runs there too).
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
     pub fn with_flow_start(mut self, start: FlowStart) -> TrainedCritic {
         self.flow_start = start;
         self

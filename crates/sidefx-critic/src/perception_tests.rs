@@ -366,6 +366,31 @@ fn an_encoder_learns_where_the_block_is_and_a_critic_keeps_its_stages_fixed() {
         100.0 * off / count as f64,
         s.figures
     );
+    // A moment's cameras read in memory, as a gate reads them, give the
+    // state read from the recorded frame; a camera it lacks is named.
+    let enc = perception::load(&enc_dir, &device).unwrap();
+    let cams = sidefx_dataset::Columns::Only(vec![CAMERA.to_string()]);
+    let frames = ds.episode_frames(5, &cams).unwrap();
+    for f in [0, 6, 27] {
+        let Value::Image(img) = &frames[f].values[CAMERA] else {
+            panic!("frame {f}: no image");
+        };
+        let images = [(CAMERA.to_string(), img.to_rgb().unwrap())].into();
+        let now = enc.read(&images, &device).unwrap();
+        let recorded = seen.at(5, f).unwrap();
+        assert_eq!(now.len(), recorded.len());
+        for (i, (a, b)) in now.iter().zip(recorded).enumerate() {
+            assert!(
+                (a - b).abs() < 1e-4,
+                "frame {f}, number {i}: {a} against {b}"
+            );
+        }
+    }
+    let err = enc
+        .read(&Default::default(), &device)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains(CAMERA) && err.contains("no cameras"), "{err}");
     let spec = DataSpec::standard(&ds, 1).unwrap();
     let meta = perception::read_meta(&enc_dir).unwrap();
     let cfg = perception::critic_config(

@@ -110,6 +110,10 @@ pub struct GateBenchReport {
     /// The same critic on recorded held-out candidates.
     #[serde(default)]
     pub offline: Option<ChoiceEvaluation>,
+    /// Where a privileged critic's scene state came from: `true state`
+    /// (the simulator's), or the camera encoder that read it.
+    #[serde(default)]
+    pub scene_state: Option<String>,
 }
 
 fn median() -> String {
@@ -223,10 +227,14 @@ impl GateBenchReport {
             )
         };
         format!(
-            "{} episodes per task, layouts from seed {}; at each decision {proposer}. Gates: ungated (a random candidate), critic (the gate rule on {}'s scores) and lookahead (the rule on each candidate's true labels, run on a fork of the world). Rule: the {} safe candidate, minimum useful prefix {} actions, {} resample round(s){}; a deferral holds the arm still for one decision's actions and draws afresh.",
+            "{} episodes per task, layouts from seed {}; at each decision {proposer}. Gates: ungated (a random candidate), critic (the gate rule on {}'s scores{}) and lookahead (the rule on each candidate's true labels, run on a fork of the world). Rule: the {} safe candidate, minimum useful prefix {} actions, {} resample round(s){}; a deferral holds the arm still for one decision's actions and draws afresh.",
             self.episodes_per_task,
             self.seed,
             self.critic.as_deref().unwrap_or("no critic"),
+            match &self.scene_state {
+                Some(s) => format!(", the scene's state from {s}"),
+                None => String::new(),
+            },
             self.gate.pick,
             self.gate.min_prefix,
             self.gate.resample_budget,
@@ -492,6 +500,7 @@ mod tests {
             paired: Vec::new(),
             diagnoses: Vec::new(),
             offline: None,
+            scene_state: None,
         };
         let back: GateBenchReport =
             serde_json::from_str(&serde_json::to_string(&r).unwrap()).unwrap();
@@ -584,6 +593,7 @@ mod tests {
             paired: rows,
             diagnoses: Vec::new(),
             offline: None,
+            scene_state: None,
         };
         let md = markdown(&r);
         assert!(md.contains("| critic | all | 20 | 50 ("), "{md}");

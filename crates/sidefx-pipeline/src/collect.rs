@@ -106,7 +106,12 @@ pub fn collect(
         CandidateWriter::create(writer.partial_path(), cfg.horizon, STATE_NAMES.len(), true)
             .map_err(|e| invalid(e.to_string()))?;
     let mut keeper: Box<dyn Gatekeeper + '_> = match &critic {
-        Some(c) => Box::new(Ruled::new(Judge::Critic(c), &plan.gate, cfg.horizon, false)),
+        Some(c) => Box::new(Ruled::new(
+            Judge::Critic(c, None),
+            &plan.gate,
+            cfg.horizon,
+            false,
+        )),
         None => Box::new(Ungated {
             rng: ChaCha8Rng::seed_from_u64(plan.seed ^ 0x0A7E),
             horizon: cfg.horizon,

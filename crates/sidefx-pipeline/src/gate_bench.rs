@@ -22,12 +22,15 @@ use sidefx_core::{Progress, StepLabel};
 use sidefx_critic::checkpoint::run_file;
 use sidefx_critic::gate::{Decision as Rule, GateConfig, decide};
 use sidefx_critic::judge::{Readout, TrainedCritic, Verdict};
+use sidefx_critic::perception::{self, Loaded};
 use sidefx_critic::processor::Observation;
+use sidefx_dataset::features::TOOL_TIP;
 use sidefx_draw::gates::{
     EpisodeOutcome, GateBenchReport, GateDiagnosis, GateRow, STOCHASTIC_ORACLE, chart, markdown,
     paired_rows,
 };
 use sidefx_sim::candidates::ChunkSampler;
+use sidefx_sim::environment;
 use sidefx_sim::episode::{CAMERAS, episode_seed};
 use sidefx_sim::gated::{Choice, Decision, GatedConfig, Gatekeeper, gated_rollout};
 use sidefx_sim::tasks::TaskKind;
@@ -61,6 +64,11 @@ pub struct GateBenchPlan {
     /// The same critic's figures on recorded held-out candidates (a
     /// `candidates.json` of an evaluation), shown beside the closed loop's.
     pub offline: Option<PathBuf>,
+    /// A camera encoder (`perceive` run or file) that reads a privileged
+    /// critic's scene state from the cameras at each decision, as
+    /// `perceive --state-from` wrote its training data; none: the
+    /// simulator's true state.
+    pub state_from: Option<PathBuf>,
 }
 
 impl Default for GateBenchPlan {
@@ -76,6 +84,7 @@ impl Default for GateBenchPlan {
             readout: Readout::Median,
             diagnose: true,
             offline: None,
+            state_from: None,
         }
     }
 }
@@ -112,7 +121,9 @@ impl Gatekeeper for Ungated {
 
 /// Who judges a gate's candidates.
 pub(crate) enum Judge<'a> {
-    Critic(&'a TrainedCritic),
+    /// A critic, and the encoder that reads its scene state where it
+    /// takes one (none: the simulator's true state).
+    Critic(&'a TrainedCritic, Option<&'a Loaded>),
     /// Each candidate's true labels, run on a fork of the world.
     Lookahead,
 }
@@ -134,7 +145,7 @@ pub(crate) struct Ruled<'a> {
 
 impl Gatekeeper for Ruled<'_> {
     fn needs_images(&self) -> bool {
-        matches!(self.judge, Judge::Critic(_))
+        matches!(self.judge, Judge::Critic(c, eyes) if !c.processor.cameras.is_empty() || eyes.is_some())
     }
     fn choose(&mut self, d: &Decision) -> Result<Choice, String> {
         if d.round == 1 {
@@ -147,7 +158,7 @@ impl Gatekeeper for Ruled<'_> {
                 .extend((from..d.candidates.len()).map(|c| d.lookahead(c)));
         }
         let new = match self.judge {
-            Judge::Critic(c) => judged(c, d, from)?,
+            Judge::Critic(c, eyes) => judged(c, eyes, d, from)?,
             Judge::Lookahead => self.labels[from..].iter().map(|l| labeled(l)).collect(),
         };
         self.verdicts.extend(new);
@@ -220,9 +231,14 @@ fn labeled(labels: &[sidefx_core::StepLabel]) -> Verdict {
 }
 
 /// The critic's verdicts of candidates `from..` of `d`.
-fn judged(critic: &TrainedCritic, d: &Decision, from: usize) -> Result<Vec<Verdict>, String> {
+fn judged(
+    critic: &TrainedCritic,
+    eyes: Option<&Loaded>,
+    d: &Decision,
+    from: usize,
+) -> Result<Vec<Verdict>, String> {
     let o = &d.observation;
-    let obs = Observation {
+    let mut obs = Observation {
         images: CAMERAS
             .iter()
             .map(|c| c.to_string())
@@ -232,11 +248,30 @@ fn judged(critic: &TrainedCritic, d: &Decision, from: usize) -> Result<Vec<Verdi
         instruction: o.instruction.to_string(),
         environment: None,
     };
+    // A privileged critic reads the scene's state before each chunk, as
+    // its dataset recorded it: the simulator's, or what its encoder reads.
+    if critic.processor.environment_dim > 0 {
+        obs.environment = Some(match eyes {
+            Some(e) => e
+                .read(&obs.images, critic.device())
+                .map_err(|e| e.to_string())?,
+            None => d.environment_state(),
+        });
+    }
+    // A critic trained with `action.tool_tip` reads each action's tool
+    // tip beside it, as the simulator recorded it.
+    let tips = critic.meta.spec.action_extra.is_some();
     let chunks: Vec<Vec<Vec<f32>>> = d.candidates[from..]
         .iter()
         .map(|c| {
             c.iter()
-                .map(|a| a.iter().map(|&v| v as f32).collect())
+                .map(|a| {
+                    let mut row: Vec<f32> = a.iter().map(|&v| v as f32).collect();
+                    if tips {
+                        row.extend(d.tool_tip(a));
+                    }
+                    row
+                })
                 .collect()
         })
         .collect();
@@ -259,16 +294,34 @@ pub(crate) fn load_critic(
     };
     let mut critic = TrainedCritic::load(&file, device).map_err(|e| invalid(e.to_string()))?;
     let p = &critic.processor;
-    if p.state_dim != 7 || p.action_dim != 7 || p.environment_dim > 0 {
+    let extra = critic.meta.spec.action_extra.as_deref();
+    let tips = match extra {
+        None => 0,
+        Some(TOOL_TIP) => 3,
+        Some(other) => {
+            return Err(invalid(format!(
+                "this critic's actions carry `{other}`, which the simulator does not give (it gives `{TOOL_TIP}`)"
+            )));
+        }
+    };
+    if p.state_dim != 7 || p.action_dim != 7 + tips {
         return Err(invalid(format!(
-            "the gate benchmark drives the simulator's arm (7-D state and action, cameras only); this critic takes {}-D state, {}-D actions{}",
+            "the gate benchmark drives the simulator's arm (7-D state and action{}); this critic takes {}-D state and {}-D actions",
+            match tips {
+                0 => "",
+                _ => ", and the tool tip beside each action",
+            },
             p.state_dim,
-            p.action_dim,
-            if p.environment_dim > 0 {
-                " and the scene's true state"
-            } else {
-                ""
-            }
+            p.action_dim
+        )));
+    }
+    if p.environment_dim > 0 && p.environment_dim != environment::DIM {
+        return Err(invalid(format!(
+            "this critic reads a {}-number scene state; the simulator's is {} ({} slots of {})",
+            p.environment_dim,
+            environment::DIM,
+            environment::SLOTS,
+            environment::SLOT
         )));
     }
     if let Some(c) = p.cameras.iter().find(|c| !CAMERAS.contains(&c.as_str())) {
@@ -284,6 +337,43 @@ pub(crate) fn load_critic(
     Ok(critic)
 }
 
+/// The camera encoder of `path`, checked against the privileged critic
+/// whose scene state it reads.
+pub(crate) fn load_eyes(
+    path: &Path,
+    critic: &TrainedCritic,
+    device: &Device,
+) -> Result<Loaded, ReportError> {
+    let file = perception::encoder_file(path);
+    let invalid = |problem: String| ReportError::Invalid {
+        path: file.clone(),
+        problem,
+    };
+    let eyes = perception::load(&file, device).map_err(|e| invalid(e.to_string()))?;
+    let (want, width) = (
+        critic.processor.environment_dim,
+        eyes.meta.layout.state_len(),
+    );
+    if want != width {
+        return Err(invalid(match want {
+            0 => "this critic reads no scene state (train it with --privileged on a `perceive --state-from` copy)".into(),
+            _ => format!("the encoder reads a {width}-number scene state; the critic takes {want}"),
+        }));
+    }
+    if let Some(c) = eyes
+        .meta
+        .cameras
+        .iter()
+        .find(|c| !CAMERAS.contains(&c.as_str()))
+    {
+        return Err(invalid(format!(
+            "camera `{c}` is not one of the simulator's ({})",
+            CAMERAS.join(", ")
+        )));
+    }
+    Ok(eyes)
+}
+
 /// Runs every gate on the same episodes (see the module documentation).
 pub fn gate_bench(
     plan: &GateBenchPlan,
@@ -296,6 +386,19 @@ pub fn gate_bench(
     let critic = match &plan.critic {
         Some(p) => Some(load_critic(p, &plan.gate, plan.readout, device)?),
         None => None,
+    };
+    let eyes = match (&plan.state_from, &critic) {
+        (Some(p), Some(c)) => Some(load_eyes(p, c, device)?),
+        (Some(p), None) => {
+            return Err(ReportError::stage(
+                "gate-bench",
+                format!(
+                    "{}: a camera encoder reads a critic's scene state; there is no critic",
+                    p.display()
+                ),
+            ));
+        }
+        _ => None,
     };
     let sampler = match &plan.policy {
         Some(p) => Some(crate::proposer::PolicySampler::load(
@@ -335,7 +438,10 @@ pub fn gate_bench(
             horizon: h,
         };
         let mut ruled = match name {
-            "critic" => Some(make(Judge::Critic(critic.as_ref().expect("a critic")))),
+            "critic" => Some(make(Judge::Critic(
+                critic.as_ref().expect("a critic"),
+                eyes.as_ref(),
+            ))),
             "lookahead" => Some(make(Judge::Lookahead)),
             _ => None,
         };
@@ -405,6 +511,13 @@ pub fn gate_bench(
         paired,
         diagnoses,
         offline,
+        scene_state: match (&plan.state_from, &critic) {
+            (Some(p), _) => Some(format!("the camera encoder {}", p.display())),
+            (None, Some(c)) if c.processor.environment_dim > 0 => {
+                Some("the simulator (true state)".into())
+            }
+            _ => None,
+        },
     };
     Ok(GateBench { report, decisions })
 }

@@ -602,3 +602,92 @@ fn policy_proposes_candidates(policy: &Path, demo: &DemoConfig, device: &Device)
     .unwrap_err();
     assert!(e.to_string().contains("candidates"), "{e}");
 }
+
+/// A critic that reads the scene's true state and each action's tool tip
+/// gates the simulator on what the simulator gives it at each decision;
+/// a camera encoder without a critic is refused by name.
+#[test]
+fn a_privileged_critic_gates_the_simulator_on_the_scene_state_it_is_given() {
+    use crate::gate_bench::{GateBenchPlan, gate_bench};
+    use sidefx_critic::data::DataSpec;
+    use sidefx_critic::model::{CriticConfig, HeadKind};
+    use sidefx_critic::train::{TrainConfig, train_on};
+    let dir = tempfile::tempdir().unwrap();
+    let device = Device::flex();
+    let data = dir.path().join("data");
+    let generate = GenerateConfig {
+        tasks: vec![sidefx_sim::tasks::TaskKind::Stack],
+        episodes: 4,
+        seed: 11,
+        episode: EpisodeConfig {
+            resolution: None,
+            environment_state: true,
+            ..EpisodeConfig::default()
+        },
+        threads: 1,
+        ..GenerateConfig::default()
+    };
+    sidefx_sim::record::generate(&data, &generate, |_, _| {}).unwrap();
+    let ds = sidefx_dataset::Dataset::open(&data).unwrap();
+    let spec = DataSpec::standard(&ds, 0)
+        .unwrap()
+        .privileged()
+        .with_tool_tip();
+    let cfg = spec.size(&ds, CriticConfig::tiny(HeadKind::Flow)).unwrap();
+    let mut tc = TrainConfig {
+        batch_size: 8,
+        max_steps: 4,
+        eval_every: 2,
+        min_val_chunks: 0,
+        threads: 1,
+        ..TrainConfig::default()
+    };
+    (tc.split.held_out, tc.split.val_fraction) = (1, 0.25);
+    tc.optim = tc.optim.with_total_steps(4).with_warmup_steps(1);
+    let run = dir.path().join("run");
+    train_on(&ds, Some(&spec), cfg, tc, &run, false, &device, &Quiet).unwrap();
+
+    let plan = GateBenchPlan {
+        tasks: vec![sidefx_sim::tasks::TaskKind::Stack],
+        episodes: 1,
+        seed: 5,
+        gated: sidefx_sim::gated::GatedConfig {
+            perturb: 0.5,
+            max_steps: 150,
+            ..Default::default()
+        },
+        critic: Some(run.clone()),
+        ..GateBenchPlan::default()
+    };
+    let bench = gate_bench(&plan, &device, &Quiet).unwrap();
+    let r = &bench.report;
+    assert_eq!(r.scene_state.as_deref(), Some("the simulator (true state)"));
+    assert!(
+        r.intro().contains("the scene's state from the simulator"),
+        "{}",
+        r.intro()
+    );
+    let critic = r.overall("critic").expect("a critic row");
+    assert!(critic.counts.decisions > 0);
+    let judged = bench
+        .decisions
+        .iter()
+        .find(|(g, _)| g == "critic")
+        .map(|(_, d)| d.len())
+        .unwrap_or(0);
+    assert!(judged > 0, "the critic's decisions were logged");
+
+    let e = gate_bench(
+        &GateBenchPlan {
+            critic: None,
+            state_from: Some(dir.path().join("enc")),
+            ..plan
+        },
+        &device,
+        &Quiet,
+    )
+    .err()
+    .expect("refused")
+    .to_string();
+    assert!(e.contains("enc") && e.contains("no critic"), "{e}");
+}

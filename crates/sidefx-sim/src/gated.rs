@@ -145,6 +145,18 @@ pub struct Decision<'a> {
 }
 
 impl Decision<'_> {
+    /// The scene's true state now, as the datasets record it
+    /// ([`crate::environment`]): what a privileged critic reads.
+    pub fn environment_state(&self) -> Vec<f32> {
+        crate::environment::environment_state(self.world, self.history.subtasks)
+    }
+
+    /// Where `action` puts the tool tip (`action.tool_tip`): what a
+    /// privileged critic trained with it reads beside each action.
+    pub fn tool_tip(&self, action: &[f64; 7]) -> [f32; 3] {
+        crate::environment::tool_tip(self.world, action)
+    }
+
     /// The labels candidate `c` would get: it is run on a fork of the world.
     pub fn lookahead(&self, c: usize) -> Vec<StepLabel> {
         let mut traces = self.traces.to_vec();
@@ -576,6 +588,44 @@ mod tests {
             .find(|&i| oracle.scene().objects[i].role != crate::scene::Role::Goal(0))
             .unwrap();
         assert!(oracle.carry_on(&world, 0, other).is_none());
+    }
+
+    /// Runs the first candidate, noting the scene's state at each decision
+    /// and the frame it was taken at.
+    struct Notes(Vec<(usize, Vec<f32>)>);
+    impl Gatekeeper for Notes {
+        fn needs_images(&self) -> bool {
+            false
+        }
+        fn choose(&mut self, d: &Decision) -> Result<Choice, String> {
+            self.0.push((d.traces.len(), d.environment_state()));
+            Ok(Choice::Run {
+                candidate: 0,
+                steps: 50,
+            })
+        }
+    }
+
+    #[test]
+    fn a_decision_gives_the_scene_state_its_frame_is_recorded_with() {
+        // What a privileged critic reads closed loop is what its datasets
+        // hold for the same moment.
+        let mut c = cfg(0.5);
+        c.record = true;
+        c.episode.environment_state = true;
+        c.episode.resolution = Some(16);
+        let mut notes = Notes(Vec::new());
+        let g = gated_rollout(TaskKind::Stack, 2, &c, &mut notes, None).unwrap();
+        let frames = &g.episode.frames;
+        let inside: Vec<_> = notes.0.iter().filter(|(f, _)| *f < frames.len()).collect();
+        assert!(inside.len() > 4, "{} decisions", notes.0.len());
+        let mut moved = 0;
+        for (f, state) in &inside {
+            assert_eq!(state.len(), crate::environment::DIM);
+            assert_eq!(&frames[*f].environment, state, "frame {f}");
+            moved += (*state != inside[0].1) as usize;
+        }
+        assert!(moved > 0, "the scene never changed between decisions");
     }
 
     /// Truncates, defers and runs in turn, noting what each decision saw.

@@ -1,12 +1,15 @@
 //! The scene's state as an encoder reads it from a dataset's cameras, and a
 //! copy of the dataset that holds it.
 
-use super::{Frames, PerceptionError, cameras_of, load, raw_units, read_meta};
+use super::{Frames, Loaded, PerceptionError, cameras_of, load, raw_units, read_meta};
+use crate::processor::{push_chw, resize};
 use burn::tensor::Device;
 use serde::Serialize;
 use sidefx_core::Progress;
+use sidefx_dataset::RgbImage;
 use sidefx_dataset::features::ENVIRONMENT_STATE;
 use sidefx_dataset::reader::Dataset;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// The scene's state as an encoder reads it from a dataset's cameras, in
@@ -53,7 +56,7 @@ pub fn perceive(
         progress,
         "frames",
     )?;
-    let (n, width) = (meta.layout.len(), meta.layout.state_len());
+    let width = meta.layout.state_len();
     let samples = &frames.set.samples;
     let mut out = Perceived {
         width,
@@ -62,20 +65,72 @@ pub fn perceive(
     };
     let all: Vec<usize> = (0..samples.len()).collect();
     for idx in all.chunks(64) {
-        let pred = enc.encoder.forward(frames.images(idx, device));
-        let pred = pred
+        enc.states_of(frames.images(idx, device), &mut out.states);
+        out.frames.extend(idx.iter().map(|&i| {
+            let s = &samples[i];
+            (frames.set.episodes[s.episode].index, s.window.start)
+        }));
+    }
+    Ok(out)
+}
+
+impl Loaded {
+    /// Appends the state read from each of `images` `[b, cams, 3, s, s]`.
+    fn states_of(&self, images: burn::tensor::Tensor<5>, out: &mut Vec<f32>) {
+        let meta = &self.meta;
+        let pred = self
+            .encoder
+            .forward(images)
             .into_data()
             .try_to_vec::<f32>()
             .expect("f32 predictions");
-        for (&i, row) in idx.iter().zip(pred.chunks_exact(n)) {
+        for row in pred.chunks_exact(meta.layout.len()) {
             let raw = raw_units(row, &meta.mean, &meta.std);
-            meta.layout.state_of(&raw, &mut out.states);
-            let s = &samples[i];
-            out.frames
-                .push((frames.set.episodes[s.episode].index, s.window.start));
+            meta.layout.state_of(&raw, out);
         }
     }
-    Ok(out)
+
+    /// The scene's state read from one moment's cameras, as [`perceive`]
+    /// reads a recorded frame: `images` by the dataset keys the encoder
+    /// was trained on, of any size (resized as the datasets' frames are).
+    /// What a privileged critic trained on a [`write_perceived`] copy reads
+    /// where a robot has no true state.
+    pub fn read(
+        &self,
+        images: &BTreeMap<String, RgbImage>,
+        device: &Device,
+    ) -> Result<Vec<f32>, PerceptionError> {
+        let s = self.meta.config.image_size;
+        let mut values = Vec::with_capacity(self.meta.cameras.len() * 3 * s * s);
+        for cam in &self.meta.cameras {
+            let img = images.get(cam).ok_or_else(|| {
+                PerceptionError::Config(format!(
+                    "the camera encoder reads camera `{cam}`; the observation has {}",
+                    match images.is_empty() {
+                        true => "no cameras".to_string(),
+                        false => images.keys().cloned().collect::<Vec<_>>().join(", "),
+                    }
+                ))
+            })?;
+            if img.pixels.len() != img.width as usize * img.height as usize * 3 {
+                return Err(PerceptionError::Config(format!(
+                    "camera `{cam}`: {} bytes for a {}×{} RGB image",
+                    img.pixels.len(),
+                    img.width,
+                    img.height
+                )));
+            }
+            push_chw(&resize(img.clone(), s), &mut values);
+        }
+        let cams = self.meta.cameras.len();
+        let images = burn::tensor::Tensor::from_data(
+            burn::tensor::TensorData::new(values, [1, cams, 3, s, s]),
+            device,
+        );
+        let mut out = Vec::with_capacity(self.meta.layout.state_len());
+        self.states_of(images, &mut out);
+        Ok(out)
+    }
 }
 
 /// What [`write_perceived`] wrote.
