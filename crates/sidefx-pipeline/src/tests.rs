@@ -620,7 +620,7 @@ fn a_privileged_critic_gates_the_simulator_on_the_scene_state_it_is_given() {
         episodes: 4,
         seed: 11,
         episode: EpisodeConfig {
-            resolution: None,
+            resolution: Some(16),
             environment_state: true,
             ..EpisodeConfig::default()
         },
@@ -677,10 +677,51 @@ fn a_privileged_critic_gates_the_simulator_on_the_scene_state_it_is_given() {
         .unwrap_or(0);
     assert!(judged > 0, "the critic's decisions were logged");
 
+    // The same critic on the state a camera encoder reads closed loop.
+    let enc = dir.path().join("enc");
+    let mut pc = sidefx_critic::perception::PretrainConfig {
+        stride: 20,
+        batch_size: 4,
+        max_steps: 2,
+        eval_every: 2,
+        min_steps: 0,
+        threads: 1,
+        ..Default::default()
+    };
+    (pc.split.held_out, pc.split.val_fraction) = (1, 0.25);
+    let ec = sidefx_critic::perception::EncoderConfig {
+        image_size: 16,
+        patch: 8,
+        hidden: 8,
+        ..Default::default()
+    };
+    sidefx_critic::perception::pretrain(&ds, ec, pc, &enc, &device, &Quiet).unwrap();
+    let read = gate_bench(
+        &GateBenchPlan {
+            state_from: Some(enc.clone()),
+            ..plan.clone()
+        },
+        &device,
+        &Quiet,
+    )
+    .unwrap();
+    let r = &read.report;
+    assert_eq!(
+        r.scene_state,
+        Some(format!("the camera encoder {}", enc.display()))
+    );
+    assert!(r.overall("critic").unwrap().counts.decisions > 0);
+    // What the encoder reads is not the true state, so the first scores differ.
+    let first_scores = |b: &crate::gate_bench::GateBench| -> Vec<f64> {
+        let (_, log) = b.decisions.iter().find(|(g, _)| g == "critic").unwrap();
+        log[0].candidates.iter().map(|c| c.score).collect()
+    };
+    assert_ne!(first_scores(&bench), first_scores(&read));
+
     let e = gate_bench(
         &GateBenchPlan {
             critic: None,
-            state_from: Some(dir.path().join("enc")),
+            state_from: Some(enc),
             ..plan
         },
         &device,
