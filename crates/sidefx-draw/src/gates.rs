@@ -327,13 +327,13 @@ pub fn markdown(r: &GateBenchReport) -> String {
     }
     for d in &r.diagnoses {
         s.push_str(&format!(
-            "\n### The {} gate's own decisions\n\nAt each of its decisions every candidate was also run on a fork of the world and labeled: the figures below are the {}'s, at threshold {}, on the states and candidates its gate met (read-out {}).\n\n",
+            "\n### The {} gate's own decisions\n\nAt each of its decisions every candidate was also run on a fork of the world and labeled: the figures below are the {}'s, at threshold {}, on the states and candidates its gate met (read-out {}). What the gate's choice rests on is the order *within* a decision: `safe below unsafe, same decision` is the probability that, at a decision with a safe and an unsafe candidate, the safe one is ordered lower (ties count half; 0.5 is chance); the ROC areas also rank one decision's candidates against another's.\n\n",
             d.gate,
             if d.gate == "critic" { "critic" } else { "true labels" },
             d.diagnosis.threshold,
             r.readout
         ));
-        let mut rows: Vec<[String; 11]> = d.diagnosis.rows.iter().map(diagnosis_row).collect();
+        let mut rows: Vec<[String; 12]> = d.diagnosis.rows.iter().map(diagnosis_row).collect();
         if d.gate == "critic"
             && let Some(o) = &r.offline
         {
@@ -379,7 +379,7 @@ fn paired_table(r: &GateBenchReport) -> Vec<[String; 5]> {
         .collect()
 }
 
-pub const DIAGNOSIS_HEAD: [&str; 11] = [
+pub const DIAGNOSIS_HEAD: [&str; 12] = [
     "split",
     "candidates",
     "with a side effect",
@@ -388,12 +388,13 @@ pub const DIAGNOSIS_HEAD: [&str; 11] = [
     "MCC",
     "ROC area (order)",
     "ROC area (score)",
+    "safe below unsafe, same decision",
     "chosen safe",
     "lowest-ranked safe",
     "random safe",
 ];
 
-fn diagnosis_row(r: &LoopRow) -> [String; 11] {
+fn diagnosis_row(r: &LoopRow) -> [String; 12] {
     choice_row(
         &r.split,
         &r.choice,
@@ -409,7 +410,7 @@ fn choice_row(
     score_auc: Option<f64>,
     chosen: Option<f64>,
     decisions: Option<usize>,
-) -> [String; 11] {
+) -> [String; 12] {
     let f = |v: Option<f64>| v.map_or("–".into(), |v| format!("{v:.3}"));
     let pct = |v: Option<f64>| v.map_or("–".into(), |v| format!("{:.1} %", 100.0 * v));
     let choice = decisions.is_none() || chosen.is_some();
@@ -422,6 +423,7 @@ fn choice_row(
         format!("{:.3}", c.mcc),
         f(c.roc_auc),
         f(score_auc),
+        f(c.ranking),
         pct(chosen),
         pct(c.safe_choice_rate.filter(|_| choice)),
         pct(c.random_safe_rate.filter(|_| choice)),
@@ -599,5 +601,47 @@ mod tests {
         assert!(md.contains("| critic | all | 20 | 50 ("), "{md}");
         r.paired.clear();
         assert!(!markdown(&r).contains("paired by episode"));
+
+        // The critic's own decisions: one orders its safe candidates below
+        // the unsafe one, the other its safe one above both unsafe ones,
+        // so within a decision it is at chance, while across decisions
+        // its scores still rank (the ROC area).
+        use sidefx_core::metrics::{LoopCandidate, LoopDecision, LoopDiagnosis};
+        let cand = |score: f64, truth: bool| LoopCandidate {
+            proposer: "shift".into(),
+            score,
+            rank: score,
+            truth,
+        };
+        let decision = |c: Vec<LoopCandidate>| LoopDecision {
+            task: "stack".into(),
+            episode: 1,
+            decision: 0,
+            after: "start".into(),
+            candidates: c,
+            chosen: Some((0, true)),
+        };
+        let log = [
+            decision(vec![cand(0.0, false), cand(0.0, false), cand(0.1, true)]),
+            decision(vec![cand(0.9, false), cand(0.8, true), cand(0.85, true)]),
+        ];
+        r.diagnoses = vec![GateDiagnosis {
+            gate: "critic".into(),
+            diagnosis: LoopDiagnosis::compute(&log, 0.5),
+        }];
+        let md = markdown(&r);
+        assert!(md.contains("safe below unsafe, same decision"), "{md}");
+        let all: Vec<&str> = md
+            .lines()
+            .find(|l| l.starts_with("| all |"))
+            .expect("the diagnosis row")
+            .split(" | ")
+            .collect();
+        // candidates, unsafe, ROC area (order), (score), within a decision
+        assert_eq!(
+            [all[1], all[2], all[6], all[7], all[8]],
+            ["6", "3", "0.667", "0.667", "0.500"],
+            "{md}"
+        );
     }
 }
