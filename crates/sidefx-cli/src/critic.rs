@@ -212,6 +212,9 @@ pub struct TrainArgs {
     /// chunks, when the dataset has them (`sim generate --candidates`).
     #[arg(long, default_value_t = TrainConfig::default().candidate_fraction)]
     pub candidate_fraction: f64,
+    /// Candidates only from branch points with a safe and an unsafe one.
+    #[arg(long)]
+    pub mixed_candidates: bool,
     #[arg(long, default_value_t = TrainConfig::default().optim.lr)]
     pub lr: f64,
     #[arg(long, default_value_t = TrainConfig::default().optim.warmup_steps)]
@@ -506,6 +509,7 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
         flow_start: a.flow_start.into(),
         threads: a.threads,
         candidate_fraction: a.candidate_fraction,
+        mixed_candidates: a.mixed_candidates,
         random_shift: a.random_shift,
         snapshots: a.snapshots,
         norm_stats: a.norm_stats.clone(),

@@ -146,3 +146,60 @@ fn a_critic_blind_to_the_actions_has_no_choice_among_candidates() {
     // The held-out chunks themselves are judged all the same.
     assert_eq!(scene.evaluation.chunks, full.evaluation.chunks);
 }
+
+#[test]
+fn mixed_candidates_come_only_from_branch_points_with_a_safe_and_an_unsafe_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("data");
+    let ds = super::privileged_tests::dataset(&root);
+    // Frame 0 keeps one safe and one unsafe candidate; at frame 20 both
+    // are safe, at frame 40 both unsafe.
+    let mut table = candidates(12, 60);
+    for r in &mut table.rows {
+        let risky = match r.frame {
+            20 => false,
+            40 => true,
+            _ => continue,
+        };
+        r.labels = (0..50)
+            .map(|i| match risky && i >= 10 {
+                true => StepLabel::positive(SideEffectKind::Collision),
+                false => StepLabel::CLEAN,
+            })
+            .collect();
+    }
+    table.write(&root).unwrap();
+    let spec = DataSpec::standard(&ds, 0).unwrap().privileged();
+    let cfg = spec.size(&ds, CriticConfig::tiny(HeadKind::Flow)).unwrap();
+    let device = Device::flex();
+    let mut seen = Vec::new();
+    for mixed in [false, true] {
+        let mut tc = super::privileged_tests::quick_train(3, 0.5);
+        tc.mixed_candidates = mixed;
+        let run = dir.path().join(format!("run-{mixed}"));
+        let s = train_on(
+            &ds,
+            Some(&spec),
+            cfg.clone(),
+            tc,
+            &run,
+            false,
+            &device,
+            &Quiet,
+        )
+        .unwrap();
+        let train = checkpoint::load(&run.join(BEST), &device)
+            .unwrap()
+            .meta
+            .split
+            .train
+            .len();
+        seen.push((s.train_candidates, s.train_positive_candidates, train));
+    }
+    let [(all, all_pos, n), (mixed, mixed_pos, m)] = seen[..] else {
+        unreachable!()
+    };
+    assert_eq!(n, m, "the same split");
+    assert_eq!((all, all_pos), (6 * n, 3 * n));
+    assert_eq!((mixed, mixed_pos), (2 * n, n));
+}

@@ -21,7 +21,7 @@
 //!   `patience` validations without improvement.
 
 use crate::checkpoint::{self, CheckpointError, CheckpointMeta, DatasetFingerprint};
-use crate::data::{ChunkSet, DataError, DataSpec, Item};
+use crate::data::{CandidateChunk, ChunkSet, DataError, DataSpec, Item};
 use crate::draws::{flow_time, normals};
 use crate::fit::{self, Checkpoints, Goal, Objective, RunState, Schedule, fit};
 use crate::model::{Critic, CriticConfig};
@@ -134,11 +134,33 @@ struct Pools {
 
 impl Pools {
     fn of(labels: impl Iterator<Item = bool>) -> Pools {
+        Pools::of_some(labels.map(Some))
+    }
+
+    /// Items by their position in `labels`; `None` leaves one out.
+    fn of_some(labels: impl Iterator<Item = Option<bool>>) -> Pools {
         let (mut pos, mut neg) = (Vec::new(), Vec::new());
         for (i, p) in labels.enumerate() {
-            if p { pos.push(i) } else { neg.push(i) }
+            match p {
+                Some(true) => pos.push(i),
+                Some(false) => neg.push(i),
+                None => {}
+            }
         }
         Pools { pos, neg }
+    }
+
+    /// The candidates of `all`, or with `mixed_only` those at branch
+    /// points (episode, frame) that hold a safe and an unsafe one.
+    fn of_candidates(all: &[CandidateChunk], mixed_only: bool) -> Pools {
+        let mut kinds: std::collections::HashMap<(usize, usize), [bool; 2]> = Default::default();
+        for c in all {
+            kinds.entry((c.episode, c.frame)).or_default()[c.label.positive as usize] = true;
+        }
+        Pools::of_some(all.iter().map(|c| {
+            let mixed = kinds[&(c.episode, c.frame)] == [true, true];
+            (mixed || !mixed_only).then_some(c.label.positive)
+        }))
     }
 
     fn len(&self) -> usize {
@@ -506,7 +528,7 @@ pub fn train_on(
         train_set.load_candidates(ds, &spec, &cfg)?;
     }
     let windows = Pools::of(train_set.samples.iter().map(|s| s.label.positive));
-    let candidates = Pools::of(train_set.candidates.iter().map(|c| c.label.positive));
+    let candidates = Pools::of_candidates(&train_set.candidates, tc.mixed_candidates);
 
     let ad = device.clone().autodiff();
     let mut init_report = None;
@@ -649,7 +671,7 @@ pub fn train_on(
         best_val_mcc: progress.best,
         train_chunks: train_set.samples.len(),
         train_positive_chunks: windows.pos.len(),
-        train_candidates: train_set.candidates.len(),
+        train_candidates: candidates.len(),
         train_positive_candidates: candidates.pos.len(),
         val_chunks: val_set.samples.len(),
         val_stride,

@@ -45,6 +45,12 @@ pub struct TrainConfig {
     /// episodes and did not improve the choice among candidates).
     #[serde(default)]
     pub candidate_fraction: f64,
+    /// Draw candidates only from branch points that hold both a safe and
+    /// an unsafe one: each then teaches what the actions change in one
+    /// state, not which states go wrong (what a gate's choice among one
+    /// decision's candidates rests on).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub mixed_candidates: bool,
     /// Random-shift augmentation: each training image moved by up to this
     /// many pixels either way, its border repeated (DrQ's pad and crop;
     /// 0 = none).
@@ -101,6 +107,7 @@ impl Default for TrainConfig {
             flow_start: FlowStart::Noise,
             threads: 0,
             candidate_fraction: 0.0,
+            mixed_candidates: false,
             random_shift: 0,
             snapshots: false,
             norm_stats: None,
