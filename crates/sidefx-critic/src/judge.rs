@@ -46,6 +46,14 @@ pub enum Readout {
     Raw,
     /// The mean of `n` flow samples from noise (clamped), as score and order.
     Mean(usize),
+    /// The flow's expected score, as score and order: one Euler step from
+    /// 0 at t = 1 to t = 0. At t = 1 the noised score is pure noise,
+    /// independent of the labels, so the velocity there is `x − E[y]`
+    /// and the step lands on each action's probability of a side effect
+    /// as the critic learned it — the mean of many flow samples for the
+    /// cost of one backbone pass, where one sample (`median`) lands on 0
+    /// or 1 and ties most candidates.
+    Expected,
 }
 
 impl std::fmt::Display for Readout {
@@ -54,6 +62,7 @@ impl std::fmt::Display for Readout {
             Readout::Median => f.write_str("median"),
             Readout::Raw => f.write_str("raw"),
             Readout::Mean(n) => write!(f, "mean:{n}"),
+            Readout::Expected => f.write_str("expected"),
         }
     }
 }
@@ -64,10 +73,11 @@ impl std::str::FromStr for Readout {
         match s {
             "median" => Ok(Readout::Median),
             "raw" => Ok(Readout::Raw),
+            "expected" => Ok(Readout::Expected),
             _ => match s.strip_prefix("mean:").map(str::parse::<usize>) {
                 Some(Ok(n)) if n > 0 => Ok(Readout::Mean(n)),
                 _ => Err(format!(
-                    "read-out `{s}` is not one of median, raw, mean:N (N ≥ 1 flow samples)"
+                    "read-out `{s}` is not one of median, raw, expected, mean:N (N ≥ 1 flow samples)"
                 )),
             },
         }
@@ -163,6 +173,14 @@ impl TrainedCritic {
         if let (Readout::Mean(n), true) = (self.readout, flow) {
             return self.judge_mean(obs, chunks, n);
         }
+        if let (Readout::Expected, true) = (self.readout, flow) {
+            let raw = self.endpoints_in(obs, chunks, vec![0.0; chunks.len() * h], 1)?;
+            let scores = raw
+                .iter()
+                .map(|s| s.iter().map(|v| v.clamp(0.0, 1.0)).collect())
+                .collect();
+            return Ok(self.verdicts(chunks, scores, None));
+        }
         let noise: Vec<f32> = (0..chunks.len())
             .flat_map(|k| match self.flow_start {
                 // candidate k of a live observation: its own stream of the seed
@@ -196,12 +214,27 @@ impl TrainedCritic {
         chunks: &[Chunk],
         noise: Vec<f32>,
     ) -> Result<Vec<Vec<f32>>, ProcessError> {
+        self.endpoints_in(obs, chunks, noise, self.meta.config.flow_steps)
+    }
+
+    /// [`TrainedCritic::endpoints`] in `steps` Euler steps.
+    fn endpoints_in(
+        &self,
+        obs: &Observation,
+        chunks: &[Chunk],
+        noise: Vec<f32>,
+        steps: usize,
+    ) -> Result<Vec<Vec<f32>>, ProcessError> {
         let x = self.processor.observation(obs, &self.device)?;
         let (candidates, _) = self.processor.chunks(chunks, &self.device)?;
         let (k, h) = (chunks.len(), self.processor.horizon);
         assert_eq!(noise.len(), k * h, "noise for K × H actions");
         let noise = Tensor::from_data(TensorData::new(noise, [k, h]), &self.device);
-        let flat = candidate_endpoints(&self.critic, &x, candidates, noise, parallel::threads(0));
+        let critic = match steps == self.meta.config.flow_steps {
+            true => std::borrow::Cow::Borrowed(&self.critic),
+            false => std::borrow::Cow::Owned(self.critic.clone().with_flow_steps(steps)),
+        };
+        let flat = candidate_endpoints(&critic, &x, candidates, noise, parallel::threads(0));
         Ok(flat.chunks_exact(h).map(<[f32]>::to_vec).collect())
     }
 

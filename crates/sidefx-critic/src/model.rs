@@ -861,6 +861,13 @@ impl Critic {
         self.endpoints_from(&prefix, noise)
     }
 
+    /// The same critic sampling its flow in `steps` Euler steps.
+    pub fn with_flow_steps(mut self, steps: usize) -> Critic {
+        self.flow_steps = steps.max(1);
+        self.pi = self.pi.map(|p| p.with_flow_steps(steps));
+        self
+    }
+
     /// Scores from an encoded prefix (see [`Critic::scores`]).
     pub fn scores_from(&self, prefix: &Prefix, noise: Tensor<2>) -> Tensor<2> {
         self.endpoints_from(prefix, noise).clamp(0.0, 1.0)

@@ -171,6 +171,34 @@ fn a_privileged_critic_reads_the_environment_state_and_the_tool_tip_instead_of_c
         near.scores, far.scores,
         "the scores depend on the environment state"
     );
+    // The expected read-out: one Euler step from 0 at t = 1, each action
+    // its velocity's estimate of E[y]; the same as the flow in one step.
+    let two = vec![
+        chunk.clone(),
+        chunk
+            .iter()
+            .map(|a| a.iter().map(|v| 1.0 - v).collect())
+            .collect(),
+    ];
+    let mut expected = TrainedCritic::load(&run.join(BEST), &device).unwrap();
+    expected.readout = crate::judge::Readout::Expected;
+    let e = expected.judge(&obs, &two).unwrap();
+    let mut one = TrainedCritic::load(&run.join(BEST), &device).unwrap();
+    one.critic = one.critic.clone().with_flow_steps(1);
+    let o = one.judge_with_noise(&obs, &two, vec![0.0; 2 * 50]).unwrap();
+    assert_eq!(e.scores, o.scores);
+    assert_ne!(
+        e.scores,
+        critic.judge(&obs, &two).unwrap().scores,
+        "not the ten-step flow's"
+    );
+    for v in &e.verdicts {
+        assert_eq!(v.rank, v.score, "ordered by the expected score");
+    }
+    assert_eq!(
+        "expected".parse::<crate::judge::Readout>(),
+        Ok(crate::judge::Readout::Expected)
+    );
     obs.environment = None;
     let e = critic.judge(&obs, &[chunk]).unwrap_err();
     assert!(matches!(e, ProcessError::Environment(_)), "{e}");

@@ -328,6 +328,12 @@ pub struct PiPrefix {
 }
 
 impl PiCritic {
+    /// The same critic sampling its flow in `steps` Euler steps.
+    pub fn with_flow_steps(mut self, steps: usize) -> PiCritic {
+        self.flow_steps = steps.max(1);
+        self
+    }
+
     pub fn head(&self) -> HeadKind {
         self.head
     }
