@@ -349,6 +349,10 @@ pub struct EvalArgs {
     /// Where the flow head's sampler starts (default: as the run was validated).
     #[arg(long, value_enum)]
     pub flow_start: Option<Start>,
+    /// Euler steps of the flow head's sampler (default: the run's); 1 from
+    /// the median start is the flow's expected score.
+    #[arg(long)]
+    pub flow_steps: Option<usize>,
     /// Folder for eval.json, eval.md and timelines.png (default: the run folder).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -591,6 +595,7 @@ pub fn run_eval(a: EvalArgs) -> Result<ExitCode> {
         batch_size: a.batch,
         seed: a.seed,
         flow_start: a.flow_start.map(Into::into),
+        flow_steps: a.flow_steps,
         episodes: match a.episodes {
             Which::HeldOut => EvalEpisodes::HeldOut,
             Which::All => EvalEpisodes::All,

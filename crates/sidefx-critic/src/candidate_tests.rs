@@ -105,7 +105,10 @@ fn candidates_train_only_on_training_episodes_and_are_judged_by_choice() {
         &|_, _, _| {},
     )
     .unwrap();
-    let c = report.candidates.expect("the dataset has candidates");
+    let c = report
+        .candidates
+        .clone()
+        .expect("the dataset has candidates");
     assert_eq!(c.branch_points, split.test.len() * 3);
     assert_eq!(
         (c.candidates, c.positive),
@@ -114,6 +117,22 @@ fn candidates_train_only_on_training_episodes_and_are_judged_by_choice() {
     assert_eq!(c.mixed_branch_points, c.branch_points);
     assert_eq!(c.random_safe_rate, Some(0.5));
     assert!(c.ranking.is_some() && c.safe_choice_rate.is_some());
+    // In one Euler step the flow reads out its expected score instead.
+    let one = EvalConfig {
+        flow_steps: Some(1),
+        ..EvalConfig::default()
+    };
+    let expected = evaluate(&ds, &run.join(BEST), &one, &device, &|_, _, _| {}).unwrap();
+    assert_eq!((report.flow_steps, expected.flow_steps), (10, 1));
+    let scores = |r: &crate::eval::EvalReport| -> Vec<f32> {
+        r.record
+            .chunks
+            .iter()
+            .flat_map(|c| c.actions.clone())
+            .collect()
+    };
+    assert_eq!(scores(&report).len(), scores(&expected).len());
+    assert_ne!(scores(&report), scores(&expected));
 }
 
 #[test]

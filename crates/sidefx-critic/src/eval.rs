@@ -31,6 +31,11 @@ pub struct EvalConfig {
     /// its training validated it.
     #[serde(default)]
     pub flow_start: Option<FlowStart>,
+    /// Euler steps of a flow head's sampler (`None`: the run's). One step
+    /// from the median start is the flow's expected score
+    /// ([`crate::judge::Readout::Expected`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub flow_steps: Option<usize>,
     pub episodes: EvalEpisodes,
     pub threads: usize,
 }
@@ -42,6 +47,7 @@ impl Default for EvalConfig {
             batch_size: 64,
             seed: 0,
             flow_start: None,
+            flow_steps: None,
             episodes: EvalEpisodes::HeldOut,
             threads: 0,
         }
@@ -264,7 +270,8 @@ pub fn evaluate(
     }
     let idx: Vec<usize> = (0..set.samples.len()).collect();
     let scored_at = std::time::Instant::now();
-    let critic = loaded.critic;
+    let steps = ec.flow_steps.unwrap_or(config.flow_steps).max(1);
+    let critic = loaded.critic.with_flow_steps(steps);
     let processor = Processor::new(&config, &spec, norm);
     let candidates = (!set.candidates.is_empty()).then(|| {
         let items: Vec<Item> = (0..set.candidates.len()).map(Item::Candidate).collect();
@@ -354,7 +361,7 @@ pub fn evaluate(
         dataset: ds.root().to_path_buf(),
         head: format!("{:?}", config.head).to_lowercase(),
         action_conditioning: config.action_conditioning,
-        flow_steps: config.flow_steps,
+        flow_steps: steps,
         flow_start: record.flow_start,
         flow_start_as_validated: ec.flow_start.is_none_or(|s| s == train.flow_start),
         episodes: ec.episodes,
