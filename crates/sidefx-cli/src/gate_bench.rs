@@ -56,7 +56,8 @@ pub struct GateBenchArgs {
     pub threshold: Option<f64>,
     /// How the critic's candidates are read: median (one flow sample,
     /// ordered by the clamped score), raw (the same sample ordered by the
-    /// flow's unclamped end) or mean:N (the mean of N flow samples).
+    /// flow's unclamped end), expected (the flow's expected score, one
+    /// Euler step from t = 1) or mean:N (the mean of N flow samples).
     #[arg(long, default_value_t = GateBenchPlan::default().readout)]
     pub readout: sidefx_critic::judge::Readout,
     /// Do not label every candidate of the critic's and the lookahead's
