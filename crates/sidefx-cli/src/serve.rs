@@ -65,6 +65,11 @@ pub struct ServeArgs {
     /// (the first drawn: the policy's own choice among the safe ones).
     #[arg(long, default_value_t = GateConfig::default().pick)]
     pub pick: sidefx_critic::gate::Pick,
+    /// How the critic's scores are read: expected (the flow's expected
+    /// score, one Euler step), median (one flow sample from its start),
+    /// raw or mean:N (see gate-bench).
+    #[arg(long, default_value_t = sidefx_critic::judge::Readout::GATE)]
+    pub readout: sidefx_critic::judge::Readout,
     /// Policy: the seed of each connection's flow noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -89,6 +94,7 @@ pub fn run_serve(a: ServeArgs) -> Result<ExitCode> {
             resample_budget: a.resample_budget,
             pick: a.pick,
         },
+        readout: a.readout,
         seed: a.seed,
         serve: ServeConfig {
             addr: SocketAddr::new(a.host, a.port),

@@ -56,6 +56,14 @@ pub enum Readout {
     Expected,
 }
 
+impl Readout {
+    /// How a gate reads its candidates unless told otherwise (`gate-bench`,
+    /// `sim collect`, `aggregate`, `serve`): the expected score keeps the
+    /// order among one decision's candidates that one flow sample loses
+    /// (docs/closed-loop.md, *The order within a decision*).
+    pub const GATE: Readout = Readout::Expected;
+}
+
 impl std::fmt::Display for Readout {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {

@@ -51,7 +51,7 @@ impl Default for CollectPlan {
             gated: GatedConfig::default(),
             gate: GateConfig::default(),
             critic: None,
-            readout: Readout::Median,
+            readout: Readout::GATE,
             overwrite: false,
         }
     }

@@ -81,7 +81,7 @@ impl Default for GateBenchPlan {
             gate: GateConfig::default(),
             critic: None,
             policy: None,
-            readout: Readout::Median,
+            readout: Readout::GATE,
             diagnose: true,
             offline: None,
             state_from: None,

@@ -31,7 +31,7 @@ use model::{Actor, Scorer};
 use server::{Log, ServeConfig};
 use sidefx_critic::burn::tensor::Device;
 use sidefx_critic::checkpoint::run_file;
-use sidefx_critic::judge::TrainedCritic;
+use sidefx_critic::judge::{Readout, TrainedCritic};
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -49,6 +49,8 @@ pub struct Launch {
     /// The robot's key map (default: the model's own names).
     pub keys: Option<PathBuf>,
     pub gate: GateConfig,
+    /// How the critic's scores are read out (its verdicts and the gate's order).
+    pub readout: Readout,
     /// The policy's flow noise (each connection's stream starts here).
     pub seed: u64,
     pub serve: ServeConfig,
@@ -93,6 +95,7 @@ pub async fn service(launch: &Launch, device: &Device) -> Result<Service, Launch
             if let Some(t) = launch.gate.threshold {
                 critic.threshold = t;
             }
+            critic.readout = launch.readout;
             let info = Scorer::info(&critic);
             let keys = key_map(launch, &info.cameras, info.environment)?;
             let scorer: Arc<dyn Scorer> = Arc::new(critic);
