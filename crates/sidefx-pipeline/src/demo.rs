@@ -107,12 +107,22 @@ impl DemoConfig {
             // Measured and timed at stride 10 (1,200 validation chunks);
             // denser validation would cost the demo's time.
             min_val_chunks: 0,
+            // Candidates from branch points with a safe and an unsafe one
+            // teach what the actions change in one state: with the gate's
+            // expected read-out they took the critic-gated side-effect
+            // episodes from 26 to 14 of 90 (docs/closed-loop.md).
+            candidate_fraction: 0.3,
+            mixed_candidates: true,
             ..TrainConfig::default()
         };
         let scene_train = TrainConfig {
             max_steps: 600,
             optim: critic_train.optim.clone().with_total_steps(600),
             snapshots: false,
+            // A critic that never sees the actions cannot tell one
+            // state's candidates apart.
+            candidate_fraction: 0.0,
+            mixed_candidates: false,
             ..critic_train.clone()
         };
         let policy_train = PolicyTrainConfig {
