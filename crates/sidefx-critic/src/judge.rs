@@ -183,11 +183,7 @@ impl TrainedCritic {
         }
         if let (Readout::Expected, true) = (self.readout, flow) {
             let raw = self.endpoints_in(obs, chunks, vec![0.0; chunks.len() * h], 1)?;
-            let scores = raw
-                .iter()
-                .map(|s| s.iter().map(|v| v.clamp(0.0, 1.0)).collect())
-                .collect();
-            return Ok(self.verdicts(chunks, scores, None));
+            return Ok(self.verdicts(chunks, clamped(&raw), None));
         }
         let noise: Vec<f32> = (0..chunks.len())
             .flat_map(|k| match self.flow_start {
@@ -207,10 +203,7 @@ impl TrainedCritic {
         noise: Vec<f32>,
     ) -> Result<Judgement, ProcessError> {
         let raw = self.endpoints(obs, chunks, noise)?;
-        let scores = raw
-            .iter()
-            .map(|s| s.iter().map(|v| v.clamp(0.0, 1.0)).collect())
-            .collect();
+        let scores = clamped(&raw);
         let ranks = (self.readout == Readout::Raw).then_some(raw);
         Ok(self.verdicts(chunks, scores, ranks))
     }
@@ -328,6 +321,13 @@ pub fn score_candidates(
     let mut v = candidate_endpoints(critic, obs, candidates, noise, threads);
     v.iter_mut().for_each(|x| *x = x.clamp(0.0, 1.0));
     v
+}
+
+/// Flow ends as scores in [0, 1].
+fn clamped(raw: &[Vec<f32>]) -> Vec<Vec<f32>> {
+    raw.iter()
+        .map(|s| s.iter().map(|v| v.clamp(0.0, 1.0)).collect())
+        .collect()
 }
 
 /// [`score_candidates`] before the clamp to [0, 1].

@@ -143,6 +143,22 @@ pub fn push_chw(hwc: &[u8], out: &mut Vec<f32>) {
     }
 }
 
+/// An image that is not a non-empty `width × height × 3` byte buffer.
+pub fn check_rgb(img: &RgbImage) -> Result<(), String> {
+    if img.pixels.len() != img.width as usize * img.height as usize * 3
+        || img.width == 0
+        || img.height == 0
+    {
+        return Err(format!(
+            "{} bytes for a {}×{} RGB image",
+            img.pixels.len(),
+            img.width,
+            img.height
+        ));
+    }
+    Ok(())
+}
+
 fn finite_row(row: &[f32], want: usize) -> Result<(), String> {
     if row.len() != want {
         return Err(format!("{} values, the model takes {want}", row.len()));
@@ -249,20 +265,10 @@ impl Processor {
                     camera: cam.clone(),
                     have: obs.images.keys().cloned().collect::<Vec<_>>().join(", "),
                 })?;
-            if img.pixels.len() != img.width as usize * img.height as usize * 3
-                || img.width == 0
-                || img.height == 0
-            {
-                return Err(ProcessError::Camera {
-                    camera: cam.clone(),
-                    detail: format!(
-                        "{} bytes for a {}×{} RGB image",
-                        img.pixels.len(),
-                        img.width,
-                        img.height
-                    ),
-                });
-            }
+            check_rgb(img).map_err(|detail| ProcessError::Camera {
+                camera: cam.clone(),
+                detail,
+            })?;
             push_chw(&self.camera(img.clone()), &mut images);
         }
         finite_row(&obs.state, self.state_dim).map_err(ProcessError::State)?;

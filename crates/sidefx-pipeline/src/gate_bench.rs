@@ -324,12 +324,7 @@ pub(crate) fn load_critic(
             environment::SLOT
         )));
     }
-    if let Some(c) = p.cameras.iter().find(|c| !CAMERAS.contains(&c.as_str())) {
-        return Err(invalid(format!(
-            "camera `{c}` is not one of the simulator's ({})",
-            CAMERAS.join(", ")
-        )));
-    }
+    sim_cameras(&p.cameras).map_err(invalid)?;
     if let Some(t) = gate.threshold {
         critic.threshold = t;
     }
@@ -360,18 +355,19 @@ pub(crate) fn load_eyes(
             _ => format!("the encoder reads a {width}-number scene state; the critic takes {want}"),
         }));
     }
-    if let Some(c) = eyes
-        .meta
-        .cameras
-        .iter()
-        .find(|c| !CAMERAS.contains(&c.as_str()))
-    {
-        return Err(invalid(format!(
+    sim_cameras(&eyes.meta.cameras).map_err(invalid)?;
+    Ok(eyes)
+}
+
+/// A camera the simulator does not render, by name.
+fn sim_cameras(cameras: &[String]) -> Result<(), String> {
+    match cameras.iter().find(|c| !CAMERAS.contains(&c.as_str())) {
+        Some(c) => Err(format!(
             "camera `{c}` is not one of the simulator's ({})",
             CAMERAS.join(", ")
-        )));
+        )),
+        None => Ok(()),
     }
-    Ok(eyes)
 }
 
 /// Runs every gate on the same episodes (see the module documentation).

@@ -2,7 +2,7 @@
 //! copy of the dataset that holds it.
 
 use super::{Frames, Loaded, PerceptionError, cameras_of, load, raw_units, read_meta};
-use crate::processor::{push_chw, resize};
+use crate::processor::{check_rgb, push_chw, resize};
 use burn::tensor::Device;
 use serde::Serialize;
 use sidefx_core::Progress;
@@ -112,14 +112,7 @@ impl Loaded {
                     }
                 ))
             })?;
-            if img.pixels.len() != img.width as usize * img.height as usize * 3 {
-                return Err(PerceptionError::Config(format!(
-                    "camera `{cam}`: {} bytes for a {}×{} RGB image",
-                    img.pixels.len(),
-                    img.width,
-                    img.height
-                )));
-            }
+            check_rgb(img).map_err(|e| PerceptionError::Config(format!("camera `{cam}`: {e}")))?;
             push_chw(&resize(img.clone(), s), &mut values);
         }
         let cams = self.meta.cameras.len();
