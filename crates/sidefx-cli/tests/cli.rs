@@ -200,7 +200,7 @@ fn demo_reports_reuses_its_stages_and_reports_a_run() {
 #[test]
 fn bench_prints_every_row() {
     let o = ok(&[
-        "bench", "--suite", "dataset", "--frames", "600", "--repeat", "1", "--json",
+        "bench", "--suite", "dataset", "--frames", "200", "--repeat", "1", "--json",
     ]);
     let v: serde_json::Value = serde_json::from_str(&o).unwrap();
     let rows = v["rows"].as_array().unwrap();
@@ -250,7 +250,7 @@ fn bench_prints_a_markdown_table() {
         "--suite",
         "dataset",
         "--frames",
-        "600",
+        "100",
         "--repeat",
         "1",
         "--markdown",

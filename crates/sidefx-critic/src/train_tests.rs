@@ -132,12 +132,15 @@ fn the_tiny_flow_critic_overfits_under_global_clipping_too() {
     assert!(last < first * 0.5, "loss {first} -> {last}");
     assert_eq!(cm.mcc(), 1.0, "{cm:?}, loss {first} -> {last}");
     // Against no clipping on the same draws: a bound no gradient reaches
-    // changes nothing, the bound of 1 changes the path after the first step.
-    let (_, first_none, last_none) = overfit_clipped(cfg(), 150, None, 0.0);
-    let (_, _, last_unreached) = overfit_clipped(cfg(), 150, global, 1e9);
+    // changes nothing, the bound of 1 changes the path after the first
+    // step (a few steps show both).
+    let steps = 10;
+    let (_, first_none, last_none) = overfit_clipped(cfg(), steps, None, 0.0);
+    let (_, _, last_unreached) = overfit_clipped(cfg(), steps, global, 1e9);
+    let (_, _, last_clipped) = overfit_clipped(cfg(), steps, global, 1.0);
     assert_eq!(first, first_none);
     assert_eq!(last_unreached, last_none, "a bound never reached clipped");
-    assert_ne!(last, last_none, "global clipping changed nothing");
+    assert_ne!(last_clipped, last_none, "global clipping changed nothing");
 }
 
 #[test]

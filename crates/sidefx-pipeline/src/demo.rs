@@ -184,6 +184,11 @@ impl DemoConfig {
         let mut c = DemoConfig::standard(seed);
         c.generate.episodes = 18;
         c.generate.episode.resolution = Some(32);
+        // Half the standard's branch points: the tests run this demo
+        // three times, and the forks were most of its dataset's time.
+        if let Some(k) = c.generate.episode.candidates.as_mut() {
+            k.every = 50;
+        }
         c.split.held_out = 3;
         c.split.val_fraction = 0.2;
         for t in [&mut c.critic_train, &mut c.scene_train] {
