@@ -51,6 +51,11 @@ pub struct GateBenchArgs {
     /// first drawn: the policy's own choice among the safe ones).
     #[arg(long, default_value_t = GateConfig::default().pick)]
     pub pick: sidefx_critic::gate::Pick,
+    /// With the safest pick: safe candidates ranked within this of the
+    /// lowest are tied, and the first drawn of them runs (0: the lowest;
+    /// the first pick ignores it).
+    #[arg(long, default_value_t = GateConfig::default().pick_margin)]
+    pub pick_margin: f64,
     /// Score at or above which an action is risky (default: the critic's).
     #[arg(long)]
     pub threshold: Option<f64>,
@@ -101,6 +106,7 @@ pub fn run(a: GateBenchArgs) -> Result<ExitCode> {
             min_prefix: a.min_prefix,
             resample_budget: a.resample_budget,
             pick: a.pick,
+            pick_margin: a.pick_margin,
         },
         critic: a.critic,
         policy: a.policy,

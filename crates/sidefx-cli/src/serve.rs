@@ -65,6 +65,11 @@ pub struct ServeArgs {
     /// (the first drawn: the policy's own choice among the safe ones).
     #[arg(long, default_value_t = GateConfig::default().pick)]
     pub pick: sidefx_critic::gate::Pick,
+    /// With the safest pick: safe candidates ranked within this of the
+    /// lowest are tied, and the first drawn of them runs (0: the lowest;
+    /// the first pick ignores it).
+    #[arg(long, default_value_t = GateConfig::default().pick_margin)]
+    pub pick_margin: f64,
     /// How the critic's scores are read: expected (the flow's expected
     /// score, one Euler step), median (one flow sample from its start),
     /// raw or mean:N (see gate-bench).
@@ -93,6 +98,7 @@ pub fn run_serve(a: ServeArgs) -> Result<ExitCode> {
             min_prefix: a.min_prefix,
             resample_budget: a.resample_budget,
             pick: a.pick,
+            pick_margin: a.pick_margin,
         },
         readout: a.readout,
         seed: a.seed,

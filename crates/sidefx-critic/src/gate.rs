@@ -4,6 +4,8 @@
 //! 1. **Execute** a safe candidate, if any is safe: the one with the
 //!    lowest score (ordered by the verdicts' `rank`: the score, or the
 //!    read-out's order), or with [`Pick::First`] the first one drawn.
+//!    With a `pick_margin`, the safe candidates ranked within it of the
+//!    lowest count as tied, and the first drawn of them runs.
 //! 2. **Truncate**: otherwise, the longest safe prefix (the actions before
 //!    a candidate's first risky one), if it is at least `min_prefix`
 //!    actions long; ties go to the lower score. The robot runs the prefix
@@ -33,7 +35,19 @@ pub struct GateConfig {
     pub resample_budget: usize,
     /// Which safe candidate runs.
     pub pick: Pick,
+    /// For [`Pick::Safest`] (the first pick ignores it): safe candidates ranked within this of the
+    /// lowest are tied, and the first drawn of them runs — the policy's own
+    /// choice among those the critic cannot tell apart, where the lowest
+    /// alone leans to candidates that do little (docs/closed-loop.md).
+    /// A config written before the margin existed ran without one.
+    #[serde(default)]
+    pub pick_margin: f64,
 }
+
+/// The default pick margin, on the expected read-out's scale: measured on
+/// the closed-loop benchmark's tuning seed against 0, 0.1 and 0.2 (0.2
+/// let side effects through), then reported on another.
+pub const PICK_MARGIN: f64 = 0.05;
 
 /// Which of the candidates judged safe the gate runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -77,6 +91,7 @@ impl Default for GateConfig {
             min_prefix: 10,
             resample_budget: 1,
             pick: Pick::Safest,
+            pick_margin: PICK_MARGIN,
         }
     }
 }
@@ -93,6 +108,12 @@ impl GateConfig {
             && !(t > 0.0 && t <= 1.0)
         {
             return Err(format!("threshold {t} is not in (0, 1]"));
+        }
+        if !(self.pick_margin >= 0.0 && self.pick_margin.is_finite()) {
+            return Err(format!(
+                "pick margin {} is not a finite number at least 0",
+                self.pick_margin
+            ));
         }
         Ok(())
     }
@@ -134,6 +155,10 @@ pub fn decide(verdicts: &[Verdict], resamples_left: usize, cfg: &GateConfig) -> 
     };
     let mut safe = (0..verdicts.len()).filter(|&i| !verdicts[i].risky);
     let best = match cfg.pick {
+        Pick::Safest if cfg.pick_margin > 0.0 => safe.clone().min_by(lower).and_then(|lowest| {
+            let within = verdicts[lowest].rank + cfg.pick_margin;
+            safe.find(|&i| verdicts[i].rank <= within)
+        }),
         Pick::Safest => safe.min_by(lower),
         Pick::First => safe.next(),
     };
@@ -259,6 +284,50 @@ mod tests {
                 .contains("safest or first")
         );
         assert_eq!(Pick::Safest.to_string(), "safest");
+    }
+
+    #[test]
+    fn a_margin_ties_the_safest_and_the_first_drawn_of_them_runs() {
+        let margin = |m: f64| GateConfig {
+            pick_margin: m,
+            ..GateConfig::default()
+        };
+        let vs = [v(0.2, None), v(0.9, Some(3)), v(0.06, None), v(0.01, None)];
+        assert_eq!(
+            decide(&vs, 1, &margin(0.0)),
+            Decision::Execute { candidate: 3 }
+        );
+        // 0.06 is within 0.1 of 0.01, 0.2 is not
+        assert_eq!(
+            decide(&vs, 1, &margin(0.1)),
+            Decision::Execute { candidate: 2 }
+        );
+        assert_eq!(
+            decide(&vs, 1, &margin(0.5)),
+            Decision::Execute { candidate: 0 }
+        );
+        // a risky candidate never runs, however low it ranks
+        let mut low_risky = v(0.0, Some(40));
+        low_risky.rank = -1.0;
+        let d = decide(&[low_risky, v(0.3, None)], 1, &margin(2.0));
+        assert_eq!(d, Decision::Execute { candidate: 1 });
+        assert!(margin(-0.1).check().unwrap_err().contains("pick margin"));
+        assert!(margin(f64::NAN).check().is_err());
+        // the first pick takes the first safe one, margin or not
+        let first = GateConfig {
+            pick: Pick::First,
+            ..margin(0.1)
+        };
+        assert_eq!(decide(&vs, 1, &first), Decision::Execute { candidate: 0 });
+        // a config written before the margin ran without one
+        let json = serde_json::to_string(&GateConfig::default()).unwrap();
+        assert!(json.contains("\"pick_margin\":0.05"), "{json}");
+        let back: GateConfig = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, GateConfig::default());
+        let old = json.replace(",\"pick_margin\":0.05", "");
+        assert!(!old.contains("pick_margin"), "{old}");
+        let old: GateConfig = serde_json::from_str(&old).unwrap();
+        assert_eq!(old.pick_margin, 0.0);
     }
 
     #[test]

@@ -227,7 +227,7 @@ impl GateBenchReport {
             )
         };
         format!(
-            "{} episodes per task, layouts from seed {}; at each decision {proposer}. Gates: ungated (a random candidate), critic (the gate rule on {}'s scores{}) and lookahead (the rule on each candidate's true labels, run on a fork of the world). Rule: the {} safe candidate, minimum useful prefix {} actions, {} resample round(s){}; a deferral holds the arm still for one decision's actions and draws afresh.",
+            "{} episodes per task, layouts from seed {}; at each decision {proposer}. Gates: ungated (a random candidate), critic (the gate rule on {}'s scores{}) and lookahead (the rule on each candidate's true labels, run on a fork of the world). Rule: the {}, minimum useful prefix {} actions, {} resample round(s){}; a deferral holds the arm still for one decision's actions and draws afresh.",
             self.episodes_per_task,
             self.seed,
             self.critic.as_deref().unwrap_or("no critic"),
@@ -235,7 +235,11 @@ impl GateBenchReport {
                 Some(s) => format!(", the scene's state from {s}"),
                 None => String::new(),
             },
-            self.gate.pick,
+            match self.gate.pick_margin {
+                m if m > 0.0 =>
+                    format!("first drawn of the safe candidates within {m} of the safest"),
+                _ => format!("{} safe candidate", self.gate.pick),
+            },
             self.gate.min_prefix,
             self.gate.resample_budget,
             match (self.threshold, self.gate.threshold) {

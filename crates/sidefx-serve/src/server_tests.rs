@@ -551,13 +551,15 @@ async fn the_gate_executes_truncates_resamples_and_defers() {
     let r = ask(&mut ws, observation(3.0).encode()).await.unwrap();
     assert_eq!(decision(&r), "execute");
     assert_eq!(get(&r, &["sidefx", "rounds"]).as_u64(), Some(2));
-    // one of the second round's two, the lower-scored
+    // one of the second round's two: the first drawn of those within the
+    // pick margin of the lower-scored
     let c = get(&r, &["sidefx", "candidate"]).as_u64().unwrap() as usize;
     let s = NdArray::from_value(get(&r, &["sidefx", "chunk_scores"]))
         .unwrap()
         .unwrap()
         .to_f64();
-    assert!(c >= 2 && s[c] == s[2].min(s[3]), "{c} of {s:?}");
+    let within = s[2].min(s[3]) + GateConfig::default().pick_margin;
+    assert_eq!(Some(c), (2..4).find(|&i| s[i] <= within), "{c} of {s:?}");
     let lines = srv.lines.lock().unwrap().join("\n");
     assert!(
         lines.contains(&format!(
