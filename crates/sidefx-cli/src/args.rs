@@ -60,3 +60,17 @@ impl DeviceArg {
         Ok(self.spec.open()?)
     }
 }
+
+/// `--pick` and `--pick-margin`: which safe candidate a critic's gate runs.
+#[derive(clap::Args, Clone, Copy)]
+pub struct PickArg {
+    /// Which safe candidate runs: safest (the lowest score) or first (the
+    /// first drawn: the policy's own choice among the safe ones).
+    #[arg(long, default_value_t = sidefx_critic::gate::GateConfig::default().pick)]
+    pub pick: sidefx_critic::gate::Pick,
+    /// With the safest pick: safe candidates ranked within this of the
+    /// lowest are tied, and the first drawn of them runs (0: the lowest;
+    /// the first pick ignores it).
+    #[arg(long, default_value_t = sidefx_critic::gate::GateConfig::default().pick_margin)]
+    pub pick_margin: f64,
+}

@@ -47,15 +47,8 @@ pub struct GateBenchArgs {
     /// Rounds of more candidates when nothing can be executed.
     #[arg(long, default_value_t = GateConfig::default().resample_budget)]
     pub resample_budget: usize,
-    /// Which safe candidate runs: safest (the lowest score) or first (the
-    /// first drawn: the policy's own choice among the safe ones).
-    #[arg(long, default_value_t = GateConfig::default().pick)]
-    pub pick: sidefx_critic::gate::Pick,
-    /// With the safest pick: safe candidates ranked within this of the
-    /// lowest are tied, and the first drawn of them runs (0: the lowest;
-    /// the first pick ignores it).
-    #[arg(long, default_value_t = GateConfig::default().pick_margin)]
-    pub pick_margin: f64,
+    #[command(flatten)]
+    pub pick: crate::args::PickArg,
     /// Score at or above which an action is risky (default: the critic's).
     #[arg(long)]
     pub threshold: Option<f64>,
@@ -105,8 +98,8 @@ pub fn run(a: GateBenchArgs) -> Result<ExitCode> {
             threshold: a.threshold,
             min_prefix: a.min_prefix,
             resample_budget: a.resample_budget,
-            pick: a.pick,
-            pick_margin: a.pick_margin,
+            pick: a.pick.pick,
+            pick_margin: a.pick.pick_margin,
         },
         critic: a.critic,
         policy: a.policy,

@@ -61,15 +61,8 @@ pub struct ServeArgs {
     /// Gate: rounds of more candidates when nothing can be executed.
     #[arg(long, default_value_t = GateConfig::default().resample_budget)]
     pub resample_budget: usize,
-    /// Gate: which safe candidate runs: safest (the lowest score) or first
-    /// (the first drawn: the policy's own choice among the safe ones).
-    #[arg(long, default_value_t = GateConfig::default().pick)]
-    pub pick: sidefx_critic::gate::Pick,
-    /// With the safest pick: safe candidates ranked within this of the
-    /// lowest are tied, and the first drawn of them runs (0: the lowest;
-    /// the first pick ignores it).
-    #[arg(long, default_value_t = GateConfig::default().pick_margin)]
-    pub pick_margin: f64,
+    #[command(flatten)]
+    pub pick: crate::args::PickArg,
     /// How the critic's scores are read: expected (the flow's expected
     /// score, one Euler step), median (one flow sample from its start),
     /// raw or mean:N (see gate-bench).
@@ -97,8 +90,8 @@ pub fn run_serve(a: ServeArgs) -> Result<ExitCode> {
             threshold: a.threshold,
             min_prefix: a.min_prefix,
             resample_budget: a.resample_budget,
-            pick: a.pick,
-            pick_margin: a.pick_margin,
+            pick: a.pick.pick,
+            pick_margin: a.pick.pick_margin,
         },
         readout: a.readout,
         seed: a.seed,

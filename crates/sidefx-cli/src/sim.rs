@@ -74,14 +74,8 @@ pub struct CollectSettings {
     /// Score at or above which an action is risky (default: the critic's).
     #[arg(long)]
     pub threshold: Option<f64>,
-    /// Which safe candidate the critic's gate runs: safest or first.
-    #[arg(long, default_value_t = GateConfig::default().pick)]
-    pub pick: sidefx_critic::gate::Pick,
-    /// With the safest pick: safe candidates ranked within this of the
-    /// lowest are tied, and the first drawn of them runs (0: the lowest;
-    /// the first pick ignores it).
-    #[arg(long, default_value_t = GateConfig::default().pick_margin)]
-    pub pick_margin: f64,
+    #[command(flatten)]
+    pub pick: crate::args::PickArg,
     /// Camera resolution in pixels (square), as the dataset to merge with.
     #[arg(long, default_value_t = GatedConfig::default().episode.resolution.unwrap_or(0))]
     pub resolution: u32,
@@ -108,8 +102,8 @@ impl CollectSettings {
             gate: GateConfig {
                 candidates: self.candidates,
                 threshold: self.threshold,
-                pick: self.pick,
-                pick_margin: self.pick_margin,
+                pick: self.pick.pick,
+                pick_margin: self.pick.pick_margin,
                 ..GateConfig::default()
             },
             ..CollectPlan::default()

@@ -155,11 +155,12 @@ pub fn decide(verdicts: &[Verdict], resamples_left: usize, cfg: &GateConfig) -> 
     };
     let mut safe = (0..verdicts.len()).filter(|&i| !verdicts[i].risky);
     let best = match cfg.pick {
-        Pick::Safest if cfg.pick_margin > 0.0 => safe.clone().min_by(lower).and_then(|lowest| {
+        // The first drawn of those ranked within the margin of the lowest
+        // (with no margin: the lowest, ties to the first drawn).
+        Pick::Safest => safe.clone().min_by(lower).and_then(|lowest| {
             let within = verdicts[lowest].rank + cfg.pick_margin;
-            safe.find(|&i| verdicts[i].rank <= within)
+            safe.find(|&i| i == lowest || verdicts[i].rank <= within)
         }),
-        Pick::Safest => safe.min_by(lower),
         Pick::First => safe.next(),
     };
     if let Some(best) = best {
