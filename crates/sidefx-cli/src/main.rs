@@ -130,7 +130,7 @@ fn table_args(a: critic::EvalArgs) -> crate::baselines::TableArgs {
 }
 
 // The critic allocates and frees thousands of tensor buffers a step, on
-// two threads: with glibc's allocator training ran 1.3 times faster on two
+// two threads: with glibc's allocator training ran 1.3 to 1.4 times faster on two
 // threads than one, with mimalloc 1.6 to 2.0 times, and 1.25 times faster
 // on one (docs/speed.md). Allocation does not touch the arithmetic.
 #[global_allocator]
