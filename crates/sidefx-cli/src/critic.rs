@@ -63,7 +63,9 @@ pub struct TrainArgs {
     /// A labeled LeRobot dataset (v2.1 or v3.0).
     #[arg(long)]
     pub data: PathBuf,
-    #[arg(long, value_enum, default_value = "small")]
+    /// The small backbone's size (`tiny` with the conv stem is the
+    /// measured recipe on two cores; `small` is the larger one).
+    #[arg(long, value_enum, default_value = "tiny")]
     pub config: Preset,
     /// The backbone: the small one of `--config`, or a π backbone
     /// (`--init`, `--tokenizer`).
@@ -135,10 +137,11 @@ pub struct TrainArgs {
     /// a multiple of its patch).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     pub image_size: Option<u64>,
-    /// Camera tokens from a convolutional stem (strided residual convs with
-    /// GroupNorm) instead of linear patches.
-    #[arg(long)]
-    pub conv_stem: bool,
+    /// How camera tokens are made on the small backbone: a convolutional
+    /// stem (strided residual convs with GroupNorm; the default, which led
+    /// the ablation) or linear patches.
+    #[arg(long, value_enum)]
+    pub camera_stem: Option<StemArg>,
     /// A camera encoder pretrained on the scene's state (`sidefx
     /// perceive`): the critic takes its image size, grid and stem stages,
     /// and keeps the stages fixed.
@@ -146,7 +149,7 @@ pub struct TrainArgs {
     pub camera_init: Option<PathBuf>,
     /// Random-shift augmentation: training images moved by up to this many
     /// pixels, their border repeated (0 = none).
-    #[arg(long, default_value_t = TrainConfig::default().random_shift)]
+    #[arg(long, default_value_t = TrainConfig::recipe().random_shift)]
     pub random_shift: usize,
     /// Keep the weights of every validation under snapshots/, for
     /// `sidefx eval --curve`.
@@ -154,7 +157,7 @@ pub struct TrainArgs {
     pub snapshots: bool,
     /// Validate and keep an exponential moving average of the weights with
     /// this decay (e.g. 0.995; 0 = the raw weights).
-    #[arg(long, default_value_t = TrainConfig::default().ema)]
+    #[arg(long, default_value_t = TrainConfig::recipe().ema)]
     pub ema: f64,
     /// Flow head: the output predicts the clean score and the velocity is
     /// derived from it, instead of predicting the velocity (π0.5).
@@ -174,61 +177,63 @@ pub struct TrainArgs {
     #[arg(long, conflicts_with_all = ["resume", "norm_stats", "init"])]
     pub warm_start: Option<PathBuf>,
     /// Episodes held out for evaluation, never trained on.
-    #[arg(long, default_value_t = TrainConfig::default().split.held_out)]
+    #[arg(long, default_value_t = TrainConfig::recipe().split.held_out)]
     pub held_out: usize,
-    #[arg(long, default_value_t = TrainConfig::default().split.val_fraction)]
+    #[arg(long, default_value_t = TrainConfig::recipe().split.val_fraction)]
     pub val_fraction: f64,
-    #[arg(long, default_value_t = TrainConfig::default().split.seed)]
+    #[arg(long, default_value_t = TrainConfig::recipe().split.seed)]
     pub split_seed: u64,
     /// Frames between training chunk starts.
-    #[arg(long, default_value_t = TrainConfig::default().stride)]
+    #[arg(long, default_value_t = TrainConfig::recipe().stride)]
     pub stride: usize,
     /// Frames between validation chunk starts.
-    #[arg(long, default_value_t = TrainConfig::default().val_stride)]
+    #[arg(long, default_value_t = TrainConfig::recipe().val_stride)]
     pub val_stride: usize,
     /// Validation windows made denser (the stride halved, down to 1) until
     /// there are at least this many (0 = --val-stride as given).
-    #[arg(long, default_value_t = TrainConfig::default().min_val_chunks)]
+    #[arg(long, default_value_t = TrainConfig::recipe().min_val_chunks)]
     pub min_val_chunks: usize,
-    #[arg(long, default_value_t = TrainConfig::default().batch_size)]
+    #[arg(long, default_value_t = TrainConfig::recipe().batch_size)]
     pub batch: usize,
-    #[arg(long, default_value_t = TrainConfig::default().max_steps)]
+    #[arg(long, default_value_t = TrainConfig::recipe().max_steps)]
     pub steps: usize,
-    #[arg(long, default_value_t = TrainConfig::default().eval_every)]
+    #[arg(long, default_value_t = TrainConfig::recipe().eval_every)]
     pub eval_every: usize,
     /// Validations without improvement before stopping early.
-    #[arg(long, default_value_t = TrainConfig::default().patience)]
+    #[arg(long, default_value_t = TrainConfig::recipe().patience)]
     pub patience: usize,
     /// No early stop before this step.
-    #[arg(long, default_value_t = TrainConfig::default().min_steps)]
+    #[arg(long, default_value_t = TrainConfig::recipe().min_steps)]
     pub min_steps: usize,
     /// Share of positive chunks in a batch (0 = sample uniformly).
-    #[arg(long, default_value_t = TrainConfig::default().positive_fraction)]
+    #[arg(long, default_value_t = TrainConfig::recipe().positive_fraction)]
     pub positive_fraction: f64,
     /// BCE weight of positive actions, on top of the sampling.
-    #[arg(long, default_value_t = TrainConfig::default().pos_weight)]
+    #[arg(long, default_value_t = TrainConfig::recipe().pos_weight)]
     pub pos_weight: f64,
     /// Share of batch elements drawn from the training episodes' candidate
     /// chunks, when the dataset has them (`sim generate --candidates`).
-    #[arg(long, default_value_t = TrainConfig::default().candidate_fraction)]
+    #[arg(long, default_value_t = TrainConfig::recipe().candidate_fraction)]
     pub candidate_fraction: f64,
-    /// Candidates only from branch points with a safe and an unsafe one.
-    #[arg(long)]
+    /// Candidates only from branch points with a safe and an unsafe one
+    /// (`--mixed-candidates false`: from every branch point).
+    #[arg(long, num_args = 0..=1, default_value_t = TrainConfig::recipe().mixed_candidates,
+          default_missing_value = "true", action = clap::ArgAction::Set)]
     pub mixed_candidates: bool,
-    #[arg(long, default_value_t = TrainConfig::default().optim.lr)]
+    #[arg(long, default_value_t = TrainConfig::recipe().optim.lr)]
     pub lr: f64,
-    #[arg(long, default_value_t = TrainConfig::default().optim.warmup_steps)]
+    #[arg(long, default_value_t = TrainConfig::recipe().optim.warmup_steps)]
     pub warmup: usize,
     /// What the gradient clipping norm (1) bounds (default: each parameter).
     #[arg(long, value_enum)]
     pub clip: Option<ClipArg>,
-    #[arg(long, default_value_t = TrainConfig::default().seed)]
+    #[arg(long, default_value_t = TrainConfig::recipe().seed)]
     pub seed: u64,
     /// How validation reads the flow head.
-    #[arg(long, value_enum, default_value = "noise")]
+    #[arg(long, value_enum, default_value = "median")]
     pub flow_start: Start,
     /// Threads reading the dataset (0 = all cores).
-    #[arg(long, default_value_t = TrainConfig::default().threads)]
+    #[arg(long, default_value_t = TrainConfig::recipe().threads)]
     pub threads: usize,
     #[arg(long)]
     pub json: bool,
@@ -250,6 +255,62 @@ impl From<ClipArg> for ClipScope {
         match c {
             ClipArg::Parameter => ClipScope::PerParameter,
             ClipArg::Global => ClipScope::Global,
+        }
+    }
+}
+
+/// The training settings the flags give: each default is
+/// [`TrainConfig::recipe`]'s.
+fn train_config(a: &TrainArgs) -> TrainConfig {
+    TrainConfig {
+        split: SplitConfig {
+            held_out: a.held_out,
+            val_fraction: a.val_fraction,
+            seed: a.split_seed,
+        },
+        stride: a.stride,
+        val_stride: a.val_stride,
+        min_val_chunks: a.min_val_chunks,
+        batch_size: a.batch,
+        max_steps: a.steps,
+        eval_every: a.eval_every,
+        patience: a.patience,
+        min_steps: a.min_steps,
+        positive_fraction: a.positive_fraction,
+        pos_weight: a.pos_weight,
+        optim: OptimConfig::new()
+            .with_lr(a.lr)
+            .with_warmup_steps(a.warmup)
+            .with_total_steps(a.steps)
+            .with_clip_scope(a.clip.map(Into::into)),
+        seed: a.seed,
+        flow_start: a.flow_start.into(),
+        threads: a.threads,
+        candidate_fraction: a.candidate_fraction,
+        mixed_candidates: a.mixed_candidates,
+        random_shift: a.random_shift,
+        snapshots: a.snapshots,
+        norm_stats: a.norm_stats.clone(),
+        ema: a.ema,
+        warm_start: a.warm_start.clone(),
+        camera_init: a.camera_init.clone(),
+    }
+}
+
+/// How the small backbone makes camera tokens.
+#[derive(Clone, Copy, ValueEnum)]
+pub enum StemArg {
+    /// Strided residual convolutions down to the patch grid.
+    Conv,
+    /// One linear map of each patch (a ViT stem).
+    Patches,
+}
+
+impl From<StemArg> for sidefx_critic::stem::CameraStem {
+    fn from(s: StemArg) -> Self {
+        match s {
+            StemArg::Conv => Self::Conv,
+            StemArg::Patches => Self::Patches,
         }
     }
 }
@@ -421,7 +482,7 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
         let small_only = [
             ("--privileged", a.privileged),
             ("--image-size", a.image_size.is_some()),
-            ("--conv-stem", a.conv_stem),
+            ("--camera-stem", a.camera_stem.is_some()),
             ("--camera-init", a.camera_init.is_some()),
             ("--staged", a.staged),
             ("--flow-predicts-score", a.flow_predicts_score),
@@ -481,46 +542,14 @@ pub fn run_train(a: TrainArgs) -> Result<ExitCode> {
         cfg.prefix_layout = sidefx_critic::model::PrefixLayout::Staged;
     }
     cfg.flow_predicts_score = a.flow_predicts_score;
-    if a.conv_stem {
-        cfg.camera_stem = sidefx_critic::stem::CameraStem::Conv;
+    if a.backbone == BackboneArg::Small {
+        cfg.camera_stem = a.camera_stem.unwrap_or(StemArg::Conv).into();
     }
     if let Some(file) = &a.camera_init {
         let meta = sidefx_critic::perception::read_meta(file)?;
         cfg = sidefx_critic::perception::critic_config(cfg, &meta);
     }
-    let tc = TrainConfig {
-        split: SplitConfig {
-            held_out: a.held_out,
-            val_fraction: a.val_fraction,
-            seed: a.split_seed,
-        },
-        stride: a.stride,
-        val_stride: a.val_stride,
-        min_val_chunks: a.min_val_chunks,
-        batch_size: a.batch,
-        max_steps: a.steps,
-        eval_every: a.eval_every,
-        patience: a.patience,
-        min_steps: a.min_steps,
-        positive_fraction: a.positive_fraction,
-        pos_weight: a.pos_weight,
-        optim: OptimConfig::new()
-            .with_lr(a.lr)
-            .with_warmup_steps(a.warmup)
-            .with_total_steps(a.steps)
-            .with_clip_scope(a.clip.map(Into::into)),
-        seed: a.seed,
-        flow_start: a.flow_start.into(),
-        threads: a.threads,
-        candidate_fraction: a.candidate_fraction,
-        mixed_candidates: a.mixed_candidates,
-        random_shift: a.random_shift,
-        snapshots: a.snapshots,
-        norm_stats: a.norm_stats.clone(),
-        ema: a.ema,
-        warm_start: a.warm_start.clone(),
-        camera_init: a.camera_init.clone(),
-    };
+    let tc = train_config(&a);
     if !(0.0..1.0).contains(&tc.ema) {
         bail!("--ema must be in [0, 1): the moving average's decay per step");
     }
@@ -659,4 +688,33 @@ pub fn run_eval(a: EvalArgs) -> Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        train: TrainArgs,
+    }
+
+    fn settings(args: &[&str]) -> serde_json::Value {
+        let cli = Cli::try_parse_from([&["train", "--data", "d"], args].concat()).unwrap();
+        serde_json::to_value(train_config(&cli.train)).unwrap()
+    }
+
+    #[test]
+    fn the_flags_left_out_give_the_recipe() {
+        let recipe = serde_json::to_value(TrainConfig::recipe()).unwrap();
+        assert_eq!(settings(&[]), recipe);
+        // and each flag still moves its own setting
+        let mut all = settings(&["--mixed-candidates", "false", "--flow-start", "noise"]);
+        assert_eq!(all["mixed_candidates"], serde_json::json!(null));
+        assert_eq!(all["flow_start"], serde_json::json!("noise"));
+        all = settings(&["--mixed-candidates"]);
+        assert_eq!(all["mixed_candidates"], serde_json::json!(true));
+    }
 }

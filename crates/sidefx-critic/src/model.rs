@@ -498,7 +498,7 @@ impl Critic {
             .obs
             .as_mut()
             .and_then(|o| o.conv.take())
-            .ok_or("the critic has no convolutional camera stem (--conv-stem)")?;
+            .ok_or("the critic has no convolutional camera stem (--camera-stem conv)")?;
         let conv = conv.with_stages_of(stem)?;
         if let Some(o) = self.obs.as_mut() {
             o.conv = Some(conv);

@@ -40,9 +40,9 @@ pub struct TrainConfig {
     /// Threads reading the dataset (0 = all cores).
     pub threads: usize,
     /// Share of batch elements drawn from the training episodes' candidate
-    /// chunks, when the dataset has them (0 = recorded windows only, the
-    /// default: at equal steps, 0.5 cost held-out MCC on the recorded
-    /// episodes and did not improve the choice among candidates).
+    /// chunks, when the dataset has them (0 = recorded windows only; 0.5
+    /// cost held-out MCC at equal steps, while 0.3 from mixed branch
+    /// points is what lets a gate choose among one state's candidates).
     #[serde(default)]
     pub candidate_fraction: f64,
     /// Draw candidates only from branch points that hold both a safe and
@@ -82,6 +82,35 @@ pub struct TrainConfig {
     /// the critic starts from and keeps fixed ([`crate::perception`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub camera_init: Option<std::path::PathBuf>,
+}
+
+impl TrainConfig {
+    /// The measured settings of a flow critic trained on two CPU cores,
+    /// what `sidefx train` and the demo start from (docs/critic.md,
+    /// *Ablation*; docs/closed-loop.md): batches of 64 at learning rate
+    /// 3e-3 for up to 2,500 steps, one-pixel random shifts, validation
+    /// read at the median start, and a third of each batch from candidate
+    /// chunks at branch points holding a safe and an unsafe one, when the
+    /// dataset has them. `Default` stays the plain settings the tests
+    /// build on, so a test's meaning does not move with the recipe.
+    pub fn recipe() -> TrainConfig {
+        let max_steps = 2500;
+        TrainConfig {
+            batch_size: 64,
+            max_steps,
+            eval_every: 250,
+            patience: 6,
+            optim: OptimConfig::new()
+                .with_lr(3e-3)
+                .with_warmup_steps(100)
+                .with_total_steps(max_steps),
+            flow_start: FlowStart::Median,
+            random_shift: 1,
+            candidate_fraction: 0.3,
+            mixed_candidates: true,
+            ..TrainConfig::default()
+        }
+    }
 }
 
 fn is_zero(v: &f64) -> bool {

@@ -22,7 +22,6 @@ use sidefx_critic::curve::learning_curve;
 use sidefx_critic::eval::{EvalConfig, EvalReport};
 use sidefx_critic::model::{CriticConfig, HeadKind};
 use sidefx_critic::optim::OptimConfig;
-use sidefx_critic::scoring::FlowStart;
 use sidefx_critic::split::SplitConfig;
 use sidefx_critic::stem::CameraStem;
 use sidefx_critic::train::{BEST, TrainConfig, train};
@@ -90,30 +89,19 @@ impl DemoConfig {
         // The conv stem with random shifts led the ablation on this data
         // (held-out MCC 0.48 against 0.38 for linear patches at 1,500 steps).
         let critic = CriticConfig::tiny(HeadKind::Flow).with_camera_stem(CameraStem::Conv);
+        // `train`'s own recipe: the candidates from branch points with a
+        // safe and an unsafe one teach what the actions change in one
+        // state; with the gate's expected read-out they took the
+        // critic-gated side-effect episodes from 26 to 14 of 90
+        // (docs/closed-loop.md).
         let critic_train = TrainConfig {
             split: split.clone(),
-            batch_size: 64,
-            max_steps: 2500,
-            eval_every: 250,
-            patience: 6,
-            optim: OptimConfig::new()
-                .with_lr(3e-3)
-                .with_warmup_steps(100)
-                .with_total_steps(2500),
             seed,
-            flow_start: FlowStart::Median,
-            random_shift: 1,
             snapshots: true,
             // Measured and timed at stride 10 (1,200 validation chunks);
             // denser validation would cost the demo's time.
             min_val_chunks: 0,
-            // Candidates from branch points with a safe and an unsafe one
-            // teach what the actions change in one state: with the gate's
-            // expected read-out they took the critic-gated side-effect
-            // episodes from 26 to 14 of 90 (docs/closed-loop.md).
-            candidate_fraction: 0.3,
-            mixed_candidates: true,
-            ..TrainConfig::default()
+            ..TrainConfig::recipe()
         };
         let scene_train = TrainConfig {
             max_steps: 600,

@@ -901,7 +901,7 @@ pub fn check_for_critic(
     let f = file.display();
     if !cfg.camera_stem.is_conv() {
         return Err(format!(
-            "{f}: a camera encoder is a convolutional stem; pass --conv-stem"
+            "{f}: a camera encoder is a convolutional stem; pass --camera-stem conv"
         ));
     }
     if (cfg.image_size, cfg.patch) != (enc.config.image_size, enc.config.patch) {
