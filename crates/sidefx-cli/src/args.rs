@@ -7,9 +7,10 @@ use sidefx_critic::model::{CriticConfig, HeadKind};
 
 #[derive(Clone, Copy, ValueEnum)]
 pub enum Preset {
-    /// Seconds to train; for tests, smoke runs and the demo.
+    /// 16-pixel cameras, width 32, 2 layers: `train`'s default (with the
+    /// conv stem) and the demo's; seconds to train in tests.
     Tiny,
-    /// The CPU default.
+    /// 64-pixel cameras, width 64, 4 layers: the speed benchmarks' preset.
     Small,
     /// For GPUs (≈8 M parameters, 128-pixel cameras).
     Wide,

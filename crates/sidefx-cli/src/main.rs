@@ -2,6 +2,7 @@
 //! only; the work happens in the library crates.
 
 mod aggregate;
+mod allocator;
 mod args;
 mod baselines;
 mod bench;
@@ -77,6 +78,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    allocator::keep_freed_pages();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Dataset { command } => dataset::run(command),
@@ -128,10 +130,3 @@ fn table_args(a: critic::EvalArgs) -> crate::baselines::TableArgs {
         device: a.device,
     }
 }
-
-// The critic allocates and frees thousands of tensor buffers a step, on
-// two threads: with glibc's allocator training ran 1.3 to 1.4 times faster on two
-// threads than one, with mimalloc 1.6 to 2.0 times, and 1.25 times faster
-// on one (docs/speed.md). Allocation does not touch the arithmetic.
-#[global_allocator]
-static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
