@@ -211,6 +211,11 @@ pub struct TrainArgs {
     /// BCE weight of positive actions, on top of the sampling.
     #[arg(long, default_value_t = TrainConfig::recipe().pos_weight)]
     pub pos_weight: f64,
+    /// Positive chunks drawn kind by kind (each kind present equally
+    /// often), not in proportion to how many each kind has.
+    #[arg(long, num_args = 0..=1, default_value_t = TrainConfig::recipe().balance_kinds,
+          default_missing_value = "true", action = clap::ArgAction::Set)]
+    pub balance_kinds: bool,
     /// Share of batch elements drawn from the training episodes' candidate
     /// chunks, when the dataset has them (`sim generate --candidates`).
     #[arg(long, default_value_t = TrainConfig::recipe().candidate_fraction)]
@@ -278,6 +283,7 @@ fn train_config(a: &TrainArgs) -> TrainConfig {
         min_steps: a.min_steps,
         positive_fraction: a.positive_fraction,
         pos_weight: a.pos_weight,
+        balance_kinds: a.balance_kinds,
         optim: OptimConfig::new()
             .with_lr(a.lr)
             .with_warmup_steps(a.warmup)
@@ -716,5 +722,8 @@ mod tests {
         assert_eq!(all["flow_start"], serde_json::json!("noise"));
         all = settings(&["--mixed-candidates"]);
         assert_eq!(all["mixed_candidates"], serde_json::json!(true));
+        assert_eq!(all["balance_kinds"], serde_json::json!(null));
+        all = settings(&["--balance-kinds"]);
+        assert_eq!(all["balance_kinds"], serde_json::json!(true));
     }
 }

@@ -35,7 +35,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use sidefx_core::metrics::ConfusionMatrix;
-use sidefx_core::{EndPolicy, Progress, WindowConfig};
+use sidefx_core::{ChunkLabel, EndPolicy, Progress, SideEffectKind, WindowConfig};
 use sidefx_dataset::reader::Dataset;
 use std::ops::Range;
 
@@ -130,24 +130,38 @@ fn val_stride(
 struct Pools {
     pos: Vec<usize>,
     neg: Vec<usize>,
+    /// The positives again, one group per side-effect kind present (a
+    /// chunk of two kinds in both; positives without a kind in a group of
+    /// their own), for kind-balanced draws.
+    by_kind: Vec<Vec<usize>>,
 }
 
 impl Pools {
-    fn of(labels: impl Iterator<Item = bool>) -> Pools {
+    fn of<'a>(labels: impl Iterator<Item = &'a ChunkLabel>) -> Pools {
         Pools::of_some(labels.map(Some))
     }
 
     /// Items by their position in `labels`; `None` leaves one out.
-    fn of_some(labels: impl Iterator<Item = Option<bool>>) -> Pools {
+    fn of_some<'a>(labels: impl Iterator<Item = Option<&'a ChunkLabel>>) -> Pools {
         let (mut pos, mut neg) = (Vec::new(), Vec::new());
-        for (i, p) in labels.enumerate() {
-            match p {
-                Some(true) => pos.push(i),
-                Some(false) => neg.push(i),
+        let mut groups: [Vec<usize>; SideEffectKind::COUNT + 1] = Default::default();
+        for (i, l) in labels.enumerate() {
+            match l {
+                Some(l) if l.positive => {
+                    pos.push(i);
+                    if l.kinds.is_empty() {
+                        groups[SideEffectKind::COUNT].push(i);
+                    }
+                    for k in l.kinds.iter() {
+                        groups[k.index()].push(i);
+                    }
+                }
+                Some(_) => neg.push(i),
                 None => {}
             }
         }
-        Pools { pos, neg }
+        let by_kind = groups.into_iter().filter(|g| !g.is_empty()).collect();
+        Pools { pos, neg, by_kind }
     }
 
     /// The candidates of `all`, or with `mixed_only` those at branch
@@ -159,7 +173,7 @@ impl Pools {
         }
         Pools::of_some(all.iter().map(|c| {
             let mixed = kinds[&(c.episode, c.frame)] == [true, true];
-            (mixed || !mixed_only).then_some(c.label.positive)
+            (mixed || !mixed_only).then_some(&c.label)
         }))
     }
 
@@ -167,14 +181,21 @@ impl Pools {
         self.pos.len() + self.neg.len()
     }
 
-    /// One index, positive with probability `positive_fraction` (0: uniform).
-    fn pick(&self, rng: &mut ChaCha8Rng, positive_fraction: f64) -> usize {
+    /// One index, positive with probability `positive_fraction` (0:
+    /// uniform); with `balance_kinds` a positive is of a kind drawn
+    /// uniformly from the kinds present, so a rare kind is seen as often
+    /// as a common one.
+    fn pick(&self, rng: &mut ChaCha8Rng, positive_fraction: f64, balance_kinds: bool) -> usize {
         let want_pos = positive_fraction > 0.0 && rng.random::<f64>() < positive_fraction;
         if positive_fraction <= 0.0 {
             return rng.random_range(0..self.len());
         }
         let p = if (want_pos && !self.pos.is_empty()) || self.neg.is_empty() {
-            &self.pos
+            if balance_kinds && !self.by_kind.is_empty() {
+                &self.by_kind[rng.random_range(0..self.by_kind.len())]
+            } else {
+                &self.pos
+            }
         } else {
             &self.neg
         };
@@ -209,9 +230,9 @@ fn draw(
     let items: Vec<Item> = (0..b)
         .map(|_| {
             if mix && rng.random::<f64>() < tc.candidate_fraction {
-                Item::Candidate(candidates.pick(&mut rng, tc.positive_fraction))
+                Item::Candidate(candidates.pick(&mut rng, tc.positive_fraction, tc.balance_kinds))
             } else {
-                Item::Window(windows.pick(&mut rng, tc.positive_fraction))
+                Item::Window(windows.pick(&mut rng, tc.positive_fraction, tc.balance_kinds))
             }
         })
         .collect();
@@ -527,7 +548,7 @@ pub fn train_on(
     if tc.candidate_fraction > 0.0 {
         train_set.load_candidates(ds, &spec, &cfg)?;
     }
-    let windows = Pools::of(train_set.samples.iter().map(|s| s.label.positive));
+    let windows = Pools::of(train_set.samples.iter().map(|s| &s.label));
     let candidates = Pools::of_candidates(&train_set.candidates, tc.mixed_candidates);
 
     let ad = device.clone().autodiff();
@@ -683,4 +704,51 @@ pub fn train_on(
         seconds,
         samples_per_second: trained as f64 / fitted.step_seconds.max(1e-9),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sidefx_core::KindSet;
+
+    fn label(kinds: &[SideEffectKind], positive: bool) -> ChunkLabel {
+        ChunkLabel {
+            y: vec![positive],
+            mask: vec![true],
+            positive,
+            kinds: kinds.iter().copied().collect::<KindSet>(),
+        }
+    }
+
+    #[test]
+    fn balanced_draws_give_each_kind_an_equal_share() {
+        use SideEffectKind::{Collision, WrongGoal};
+        // 90 collisions, 10 wrong goals, one of both, 100 negatives
+        let mut labels: Vec<ChunkLabel> = (0..90).map(|_| label(&[Collision], true)).collect();
+        labels.extend((0..10).map(|_| label(&[WrongGoal], true)));
+        labels.push(label(&[WrongGoal, Collision], true));
+        labels.extend((0..100).map(|_| label(&[], false)));
+        let pools = Pools::of(labels.iter());
+        assert_eq!(pools.by_kind.len(), 2);
+        assert_eq!(pools.by_kind.iter().map(Vec::len).sum::<usize>(), 102);
+        let share = |balance: bool| {
+            let mut rng = ChaCha8Rng::seed_from_u64(7);
+            let (mut pos, mut wrong) = (0, 0);
+            for _ in 0..20_000 {
+                let l = &labels[pools.pick(&mut rng, 0.5, balance)];
+                pos += l.positive as usize;
+                wrong += l.kinds.contains(WrongGoal) as usize;
+            }
+            (pos as f64 / 20_000.0, wrong as f64 / pos as f64)
+        };
+        let (pos, wrong) = share(false);
+        assert!((pos - 0.5).abs() < 0.02, "{pos}");
+        assert!((wrong - 11.0 / 101.0).abs() < 0.02, "{wrong}");
+        let (pos, wrong) = share(true);
+        assert!((pos - 0.5).abs() < 0.02, "{pos}");
+        // half the positives from the wrong-goal group, and the chunk of
+        // both kinds now and then from the collision group
+        let expected = 0.5 + 0.5 / 91.0;
+        assert!((wrong - expected).abs() < 0.02, "{wrong}");
+    }
 }

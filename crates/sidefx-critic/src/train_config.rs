@@ -32,6 +32,12 @@ pub struct TrainConfig {
     pub positive_fraction: f64,
     /// BCE weight of positive actions, on top of the sampling.
     pub pos_weight: f64,
+    /// Draw each positive chunk's kind uniformly from the kinds the
+    /// training chunks hold, then a chunk of that kind: a kind a few
+    /// episodes show is seen as often as one most positives show. Not
+    /// written when false, so runs without it keep their bytes.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub balance_kinds: bool,
     pub optim: OptimConfig,
     pub seed: u64,
     /// How validation reads the flow head (the best checkpoint is chosen by it).
@@ -131,6 +137,7 @@ impl Default for TrainConfig {
             min_steps: 1000,
             positive_fraction: 0.25,
             pos_weight: 1.0,
+            balance_kinds: false,
             optim: OptimConfig::new(),
             seed: 0,
             flow_start: FlowStart::Noise,
