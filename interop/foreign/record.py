@@ -20,6 +20,8 @@ Used to measure `sidefx train`'s defaults on data they were not made for
 
 import argparse
 import math
+import os
+import shutil
 import sys
 from pathlib import Path
 
@@ -249,12 +251,16 @@ def main():
     args = ap.parse_args()
     if args.out.exists():
         sys.exit(f"{args.out} exists; choose another --out")
+    # written under a temporary name, renamed when whole: an interrupted
+    # recording never looks like a dataset
+    partial = args.out.with_name(args.out.name + ".partial")
+    shutil.rmtree(partial, ignore_errors=True)
     p.connect(p.DIRECT)
     ds = LeRobotDataset.create(
         repo_id="local/pybullet_red_block",
         fps=FPS,
         features=features(args.resolution),
-        root=args.out,
+        root=partial,
         robot_type="suction_tool",
         use_videos=True,
     )
@@ -288,6 +294,7 @@ def main():
         ds.save_episode()
         print(f"episode {ep}: {mode}, side effect {any_pos}, success {scene.success()}", flush=True)
     ds.finalize()
+    os.replace(partial, args.out)
     print(tally, modes)
 
 
