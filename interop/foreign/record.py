@@ -14,6 +14,11 @@ caused them:
 - collision (4): the tool or the block it holds presses on the table with
   more than 15 N.
 
+`--environment-state` also records the blocks' poses, which one the
+suction holds and the goal (`observation.environment_state`, a slot of
+eight numbers each), for a privileged critic; the frames and labels are
+the same with or without it.
+
 Used to measure `sidefx train`'s defaults on data they were not made for
 (docs/critic.md, "A dataset from another simulator").
 """
@@ -48,9 +53,23 @@ MODES = ["clean", "wrong_pick", "low_carry", "drop_on", "slam"]
 MODE_P = [0.5, 0.125, 0.15, 0.1, 0.125]
 
 
-def features(res):
+SLOT = ["x", "y", "z", "qx", "qy", "qz", "qw", "held"]
+
+
+def environment_names():
+    """One slot of eight numbers per block (red first) and one for the goal,
+    each name `slot.field`, so a privileged critic reads a token a slot."""
+    names = [f"{c}.{f}" for c in COLOURS for f in SLOT]
+    return names + [f"goal.{f}" for f in ["x", "y"] + [f"pad{i}" for i in range(len(SLOT) - 2)]]
+
+
+def features(res, environment_state):
     cam = {"dtype": "video", "shape": (res, res, 3), "names": ["height", "width", "channels"]}
-    return {
+    extra = {}
+    if environment_state:
+        names = environment_names()
+        extra["observation.environment_state"] = {"dtype": "float32", "shape": (len(names),), "names": names}
+    return extra | {
         "observation.images.overhead": cam,
         "observation.images.side": dict(cam),
         "observation.state": {
@@ -116,6 +135,15 @@ class Scene:
     def pose(self, name):
         pos, orn = p.getBasePositionAndOrientation(self.blocks[name])
         return np.array(pos), np.array(orn)
+
+    def environment(self):
+        held = self.grip[1] if self.grip else None
+        out = []
+        for n in self.blocks:
+            pos, orn = self.pose(n)
+            out += [*pos, *orn, 1.0 if n == held else 0.0]
+        out += [*self.goal] + [0.0] * (len(SLOT) - 2)
+        return np.array(out, dtype=np.float32)
 
     def observe(self):
         images = []
@@ -248,6 +276,11 @@ def main():
     ap.add_argument("--episodes", type=int, default=300)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--resolution", type=int, default=96)
+    ap.add_argument(
+        "--environment-state",
+        action="store_true",
+        help="also record the blocks' poses and the goal (observation.environment_state), for a privileged critic",
+    )
     args = ap.parse_args()
     if args.out.exists():
         sys.exit(f"{args.out} exists; choose another --out")
@@ -259,7 +292,7 @@ def main():
     ds = LeRobotDataset.create(
         repo_id="local/pybullet_red_block",
         fps=FPS,
-        features=features(args.resolution),
+        features=features(args.resolution, args.environment_state),
         root=partial,
         robot_type="suction_tool",
         use_videos=True,
@@ -274,9 +307,11 @@ def main():
         any_pos = False
         for a in actions(scene.tip, way, rng):
             images, state = scene.observe()
+            extra = {"observation.environment_state": scene.environment()} if args.environment_state else {}
             kind = scene.step(a)
             ds.add_frame(
-                {
+                extra
+                | {
                     "observation.images.overhead": images[0],
                     "observation.images.side": images[1],
                     "observation.state": state,
